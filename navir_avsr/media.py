@@ -1,0 +1,174 @@
+"""Reading and writing audio (WAV) and video (MP4, MPG) files.
+
+Libraries, and why: ``soundfile`` (libsndfile) reads every WAV flavour (PCM of
+any width, float, WAVE_FORMAT_EXTENSIBLE) and reports truncation; ``soxr`` is a
+fast, high-quality resampler; PyAV wraps FFmpeg, which decodes GRID's MPEG-1
+and encodes H.264 MP4 with an optional sound track, without a system ffmpeg.
+
+All audio leaves this module as 1-D float32 in [-1, 1] at the requested rate.
+"""
+
+from __future__ import annotations
+
+import os
+from fractions import Fraction
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["MediaError", "read_audio", "write_wav", "read_video", "write_video", "to_mono_float", "resample"]
+
+
+class MediaError(ValueError):
+    """A media file that is missing, unreadable, truncated, or holds unusable samples."""
+
+
+def to_mono_float(samples: np.ndarray, *, source: str = "audio") -> np.ndarray:
+    """Down-mix (channels last) to mono float32 and reject non-finite samples."""
+    a = np.asarray(samples)
+    if a.dtype.kind in "iu":
+        a = a.astype(np.float32) / float(np.iinfo(a.dtype).max)
+    a = a.astype(np.float32, copy=False)
+    if a.ndim == 2:
+        # soundfile gives (frames, channels); averaging keeps the level of a centred source.
+        a = a.mean(axis=1)
+    elif a.ndim != 1:
+        raise MediaError(f"{source}: expected 1-D or (samples, channels) audio, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise MediaError(f"{source}: audio holds NaN or infinite samples")
+    return np.ascontiguousarray(a)
+
+
+def resample(audio: np.ndarray, from_rate: int, to_rate: int) -> np.ndarray:
+    """Resample mono float32 audio (identity when the rates match)."""
+    if from_rate <= 0 or to_rate <= 0:
+        raise MediaError(f"sample rates must be positive, got {from_rate} -> {to_rate}")
+    if from_rate == to_rate or audio.size == 0:
+        return audio.astype(np.float32, copy=False)
+    import soxr
+
+    return soxr.resample(audio, from_rate, to_rate, quality="HQ").astype(np.float32)
+
+
+def read_audio(path: str | os.PathLike, sample_rate: int = 16000) -> np.ndarray:
+    """Read a sound file as mono float32 at ``sample_rate`` (down-mixed, resampled).
+
+    Raises:
+        MediaError: the file is missing, unreadable or truncated, empty, or holds NaN.
+    """
+    import soundfile as sf
+
+    path = Path(path)
+    if not path.is_file():
+        raise MediaError(f"{path}: no such audio file")
+    try:
+        data, rate = sf.read(str(path), dtype="float32", always_2d=False)
+    except Exception as exc:  # libsndfile raises its own error types
+        raise MediaError(f"{path}: unreadable audio ({exc})") from exc
+    audio = to_mono_float(data, source=str(path))
+    if audio.size == 0:
+        raise MediaError(f"{path}: audio file holds no samples")
+    return resample(audio, int(rate), sample_rate)
+
+
+def write_wav(path: str | os.PathLike, audio: np.ndarray, sample_rate: int) -> None:
+    """Write mono audio as 16-bit PCM WAV (clipped to [-1, 1])."""
+    import soundfile as sf
+
+    a = to_mono_float(audio, source=str(path))
+    sf.write(str(path), np.clip(a, -1.0, 1.0), sample_rate, subtype="PCM_16", format="WAV")
+
+
+def write_video(
+    path: str | os.PathLike,
+    frames: np.ndarray,
+    fps: float,
+    *,
+    audio: np.ndarray | None = None,
+    sample_rate: int | None = None,
+    crf: int = 18,
+) -> None:
+    """Encode frames as H.264 MP4, with an optional AAC sound track.
+
+    Args:
+        frames: uint8, (T, H, W) grayscale or (T, H, W, 3) RGB. Odd sizes are padded
+            by one pixel (H.264 in yuv420p needs even sizes) and cropped back by
+            :func:`read_video` callers that know the size.
+        audio: mono float32 to mux beside the picture.
+    """
+    import av
+
+    f = np.asarray(frames)
+    if f.dtype != np.uint8 or f.ndim not in (3, 4) or len(f) == 0:
+        raise MediaError(f"{path}: frames must be non-empty uint8 (T,H,W[,3]), got {f.dtype} {f.shape}")
+    if f.ndim == 3:
+        f = np.repeat(f[..., None], 3, axis=3)
+    pad_h, pad_w = f.shape[1] % 2, f.shape[2] % 2
+    if pad_h or pad_w:
+        f = np.pad(f, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
+    rate = Fraction(fps).limit_denominator(1000)
+    with av.open(str(path), mode="w", format="mp4") as container:
+        vstream = container.add_stream("libx264", rate=rate)
+        vstream.width, vstream.height = f.shape[2], f.shape[1]
+        vstream.pix_fmt = "yuv420p"
+        # Deterministic, single-threaded encoding: same frames give the same file.
+        vstream.options = {"crf": str(crf), "preset": "veryfast", "threads": "1"}
+        vstream.codec_context.thread_count = 1
+        astream = None
+        if audio is not None:
+            if sample_rate is None:
+                raise MediaError("sample_rate is required with audio")
+            astream = container.add_stream("aac", rate=sample_rate)
+            astream.layout = "mono"
+        for img in f:
+            for packet in vstream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                container.mux(packet)
+        for packet in vstream.encode():
+            container.mux(packet)
+        if astream is not None:
+            a = np.clip(to_mono_float(audio), -1, 1).astype(np.float32)[None, :]
+            aframe = av.AudioFrame.from_ndarray(a, format="fltp", layout="mono")
+            aframe.sample_rate = sample_rate
+            for packet in astream.encode(aframe):
+                container.mux(packet)
+            for packet in astream.encode():
+                container.mux(packet)
+
+
+def read_video(path: str | os.PathLike, *, gray: bool = True, size: Sequence[int] | None = None) -> tuple[np.ndarray, float]:
+    """Decode every frame of a video file.
+
+    Args:
+        gray: return (T, H, W) luminance, else (T, H, W, 3) RGB.
+        size: optional (H, W) to crop to (undoing :func:`write_video`'s even padding).
+
+    Returns:
+        frames (uint8) and frames per second.
+
+    Raises:
+        MediaError: missing, unreadable, or without a decodable frame.
+    """
+    import av
+
+    path = Path(path)
+    if not path.is_file():
+        raise MediaError(f"{path}: no such video file")
+    frames: list[np.ndarray] = []
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            fps = float(stream.average_rate or stream.base_rate or 25)
+            for frame in container.decode(stream):
+                frames.append(frame.to_ndarray(format="gray" if gray else "rgb24"))
+    except (av.error.FFmpegError, IndexError) as exc:
+        if not frames:
+            raise MediaError(f"{path}: unreadable video ({exc})") from exc
+        # A truncated file still yields the frames before the damage; keep them.
+    if not frames:
+        raise MediaError(f"{path}: video holds no frames")
+    out = np.stack(frames)
+    if size is not None:
+        out = out[:, : size[0], : size[1]]
+    return out, fps
