@@ -1,0 +1,40 @@
+"""The ``navir`` command.
+
+Each layer contributes its own sub-commands (``navir_avsr.cli`` for corpora
+and recognizers); this module only assembles them, so the top of the stack is
+the one place that knows every layer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+from navir_avsr import __version__
+from navir_avsr import cli as avsr_cli
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="navir",
+        description="Spoken-command robot manipulation benchmark: corpora, recognizers, environments.",
+    )
+    parser.add_argument("--version", action="version", version=f"navir {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    avsr_cli.add_commands(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except avsr_cli.UserError as exc:
+        print(f"navir: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
