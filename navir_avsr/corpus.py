@@ -195,6 +195,7 @@ class Corpus:
         items = self.all_items() if items is None else list(items)
         todo = self.missing(items)
         self._write_spec()
+        self._remove_stale_temporaries()
         if not todo:
             return 0
         workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
@@ -258,6 +259,12 @@ class Corpus:
             lambda p: _savez(p, audio=clip.audio, frames=clip.frames, record=np.array(record)),
         )
         return clip
+
+    def _remove_stale_temporaries(self) -> None:
+        # A killed writer leaves its temporary behind; readers never look at them.
+        if self.clip_dir.is_dir():
+            for tmp in self.clip_dir.glob(".*.tmp*"):
+                tmp.unlink(missing_ok=True)
 
     def _write_spec(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
