@@ -141,7 +141,8 @@ class Corpus:
         n = max(1, round(len(sentences) * self.spec.heldout_fraction))
         return frozenset(sentences[:n])
 
-    def _item(self, pool: str, speaker_index: int, sentence: str) -> CorpusItem:
+    def item(self, pool: str, speaker_index: int, sentence: str) -> CorpusItem:
+        """The clip of ``sentence`` said by speaker ``speaker_index`` of ``pool`` (``train``/``unseen``)."""
         speaker = self.speakers[pool][speaker_index]
         key = f"{self.spec.seed}|{speaker.id}|{sentence}".encode()
         digest = hashlib.sha1(key).hexdigest()
@@ -170,7 +171,7 @@ class Corpus:
             pool = "train"
             held = self.heldout_sentences
             chosen = [s for s in sentences if (s in held) == (split == "test")]
-        return [self._item(pool, i, s) for i in range(len(self.speakers[pool])) for s in chosen]
+        return [self.item(pool, i, s) for i in range(len(self.speakers[pool])) for s in chosen]
 
     def all_items(self) -> list[CorpusItem]:
         """Every clip the corpus holds (both speaker pools, all sentences)."""
