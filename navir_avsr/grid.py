@@ -329,24 +329,37 @@ class GridCorpus:
 _detector_cache: dict[str, Any] = {}
 
 
+def _face_cascade() -> Any | None:
+    """OpenCV's frontal-face cascade, loaded once; None (with one warning) where the wheel lacks it."""
+    if _FACE_CASCADE not in _detector_cache:
+        import cv2
+
+        path = os.path.join(getattr(getattr(cv2, "data", None), "haarcascades", ""), _FACE_CASCADE)
+        det = cv2.CascadeClassifier(path) if os.path.isfile(path) else None
+        if det is None or det.empty():
+            det = None
+            warnings.warn(
+                f"OpenCV's Haar cascade {path!r} is missing (opencv-python-headless 5.x wheels no longer ship "
+                f"the cascades; install a 4.x wheel); GRID lips use the fixed fallback crop",
+                GridWarning,
+                stacklevel=4,
+            )
+        _detector_cache[_FACE_CASCADE] = det
+    return _detector_cache[_FACE_CASCADE]
+
+
 def detect_faces(gray: np.ndarray) -> np.ndarray:
     """Face boxes ``(x, y, w, h)`` in one grayscale frame, largest first (OpenCV Haar cascade).
 
-    Frames wider than 360 pixels (GRID's 720x576 archive) are halved first: the cascade
-    needs no more detail and runs four times faster.
+    Frames wider than 360 pixels (GRID's 720x576 archive) are halved until they are not:
+    the cascade needs no more detail and runs about four times faster per halving.
+    Returns no boxes where the cascade file is missing (see :func:`crop_lips`).
     """
     import cv2
 
-    det = _detector_cache.get(_FACE_CASCADE)
+    det = _face_cascade()
     if det is None:
-        path = os.path.join(getattr(getattr(cv2, "data", None), "haarcascades", ""), _FACE_CASCADE)
-        det = cv2.CascadeClassifier(path)
-        if det.empty():
-            raise RuntimeError(
-                f"OpenCV's Haar cascade {path!r} is missing (opencv-python-headless 5.x no longer ships "
-                f"the cascades; install a 4.x wheel)"
-            )
-        _detector_cache[_FACE_CASCADE] = det
+        return np.zeros((0, 4), dtype=np.float64)
     scale = 1
     while gray.shape[1] // scale > 360:
         scale *= 2
@@ -386,7 +399,8 @@ def crop_lips(
     so the crop follows slow head motion without jitter.  The crop keeps the output's
     aspect ratio; parts outside the frame repeat the edge pixels.
 
-    If no face is found in any sampled frame, the fixed :data:`FALLBACK_MOUTH` crop is used.
+    If no face is found in any sampled frame (or OpenCV lacks its cascade file, which is
+    warned about once), the fixed :data:`FALLBACK_MOUTH` crop is used.
 
     Returns:
         uint8 frames (T, H, W) and a dict with ``lip_crop`` ("haar" or "fallback"),

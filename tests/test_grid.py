@@ -322,3 +322,14 @@ def test_iter_clips_can_skip_bad_utterances(root_copy):
     with pytest.warns(GridWarning, match="skipped s2/sgbp4s"):
         out = list(iter_clips(root_copy, speakers=["s2"], skip_errors=True))
     assert [c.sentence for c in out] == [SENTENCES["bbaf2n"]]
+
+
+def test_missing_cascade_falls_back_with_a_warning(monkeypatch):
+    import cv2
+
+    monkeypatch.setattr(grid, "_detector_cache", {})
+    monkeypatch.setattr(cv2.data, "haarcascades", "/nonexistent/")
+    frames = np.full((10, 288, 360), 100, np.uint8)
+    with pytest.warns(GridWarning, match="cascade .* missing"):
+        out, meta = crop_lips(frames)
+    assert meta["lip_crop"] == "fallback" and out.shape == (10, 44, 88)
