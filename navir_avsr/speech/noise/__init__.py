@@ -1,0 +1,23 @@
+"""Noise for the spoken commands: machinery generators, file and UrbanSound8K loaders, mixing.
+
+Modules, one job each:
+    base        NOISE_CLASSES, the NoiseSource protocol, split-salted seeding
+    procedural  ProceduralNoise / MachineryNoise: synthetic machinery classes
+    files       FileNoise: any WAV file or folder, decoded once and cached
+    urbansound  UrbanSound8K: a real UrbanSound8K folder, fold 1 held out for test
+    spec        noise_source(spec, split): a name or a path to a source
+    mixing      mix / mix_parts / measure_snr_db / add_noise: SNR over the whole clip
+"""
+
+from .base import NOISE_CLASSES, SPLITS, NoiseSource, split_rng
+from .files import AudioCache, FileNoise
+from .mixing import PEAK, add_noise, measure_snr_db, mix, mix_parts
+from .procedural import MachineryNoise, ProceduralNoise
+from .spec import NOISE_NAMES, noise_source
+from .urbansound import US8K_CLASSES, UrbanSound8K
+
+__all__ = [
+    "NOISE_CLASSES", "NOISE_NAMES", "SPLITS", "US8K_CLASSES", "PEAK",
+    "NoiseSource", "ProceduralNoise", "MachineryNoise", "FileNoise", "UrbanSound8K", "AudioCache",
+    "noise_source", "mix", "mix_parts", "measure_snr_db", "add_noise", "split_rng",
+]

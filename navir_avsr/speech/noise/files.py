@@ -1,0 +1,134 @@
+"""Noise from recorded sound files: any WAV file or folder of WAVs.
+
+Files are decoded through :func:`navir_avsr.media.read_audio` (down-mixed to
+mono, resampled with soxr to the requested rate) the first time they are
+drawn, and kept in a bounded in-memory cache. Each draw picks a file at random
+and a random excerpt of it, looping the file when it is shorter than the
+request.
+
+Bad files: a missing path or a folder without WAVs raises ``ValueError`` at
+construction; a file truncated in its header, unreadable, empty or holding
+NaN raises :class:`~navir_avsr.media.MediaError` (a ``ValueError``) naming it
+when it is first decoded; an all-silent file raises likewise. A file
+truncated inside its sample data is used as far as it goes (libsndfile reads
+the samples that are there).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ...media import MediaError, read_audio
+from .base import check_request
+
+__all__ = ["FileNoise", "AudioCache", "find_wavs", "excerpt"]
+
+# Below this mean power (RMS 1e-7, about -140 dBFS) a file or excerpt counts as silent.
+_SILENT_POWER = 1e-14
+
+
+def find_wavs(path: str | os.PathLike) -> list[Path]:
+    """``path`` itself if it is a file, else every ``*.wav`` below it (recursively, sorted)."""
+    p = Path(path).expanduser()
+    if p.is_file():
+        return [p]
+    if p.is_dir():
+        return sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() == ".wav")
+    raise ValueError(f"{p}: no such noise file or folder")
+
+
+class AudioCache:
+    """Decoded audio by (path, sample rate), least recently used dropped first.
+
+    Args:
+        max_bytes: memory bound; UrbanSound8K's machinery classes at 16 kHz are
+            about 0.9 GB decoded, so the default keeps roughly half of them.
+    """
+
+    def __init__(self, max_bytes: int = 512 * 2**20) -> None:
+        self.max_bytes = int(max_bytes)
+        self._items: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    def get(self, path: Path, sample_rate: int) -> np.ndarray:
+        """The file's audio at ``sample_rate``; raises ``MediaError`` if unusable or silent."""
+        key = (str(path), int(sample_rate))
+        audio = self._items.get(key)
+        if audio is not None:
+            self._items.move_to_end(key)
+            return audio
+        audio = read_audio(path, sample_rate=sample_rate)
+        if audio.size == 0:
+            # read_audio rejects empty files; resampling a one-sample file can still give none.
+            raise MediaError(f"{path}: too short to use as noise")
+        if float(np.mean(np.square(audio, dtype=np.float64))) < _SILENT_POWER:
+            raise MediaError(f"{path}: noise file is silent")
+        self._items[key] = audio
+        self._bytes += audio.nbytes
+        while self._bytes > self.max_bytes and len(self._items) > 1:
+            _, old = self._items.popitem(last=False)
+            self._bytes -= old.nbytes
+        return audio
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def excerpt(audio: np.ndarray, n_samples: int, rng: np.random.Generator, *, source: str = "noise") -> np.ndarray:
+    """A random ``n_samples`` excerpt of ``audio``, looping it when it is shorter.
+
+    A few offsets are tried so that a silent stretch (a pause in a recording)
+    does not become a silent excerpt; if all are silent, raises ``MediaError``.
+    """
+    for _ in range(8):
+        start = int(rng.integers(audio.size))
+        idx = (start + np.arange(n_samples)) % audio.size
+        out = audio[idx]
+        if float(np.mean(np.square(out, dtype=np.float64))) >= _SILENT_POWER:
+            return out.astype(np.float32, copy=False)
+    raise MediaError(f"{source}: every excerpt of {n_samples} samples tried was silent")
+
+
+class FileNoise:
+    """Noise excerpts from one WAV file, a folder of WAVs (recursive), or a list of either.
+
+    Args:
+        paths: a path or a sequence of paths.
+        name: the name recorded in clips; by default the file's or folder's stem.
+        cache: share one :class:`AudioCache` between sources, or get a private one.
+
+    Raises:
+        ValueError: a path that does not exist, or no WAV file found.
+    """
+
+    def __init__(self, paths: str | os.PathLike | Sequence[str | os.PathLike], name: str | None = None,
+                 cache: AudioCache | None = None) -> None:
+        items: Iterable = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+        files: list[Path] = []
+        for p in items:
+            files.extend(find_wavs(p))
+        if not files:
+            raise ValueError(f"no WAV files found in {', '.join(map(str, items)) or '(no paths given)'}")
+        self.files = files
+        first = Path(next(iter(items)))
+        self.name = name or first.expanduser().resolve().stem or "file"
+        self.cache = cache or AudioCache()
+
+    def sample(self, n_samples: int, sample_rate: int, rng: np.random.Generator) -> np.ndarray:
+        """A random excerpt of a random file, resampled to ``sample_rate``."""
+        check_request(n_samples, sample_rate)
+        path = self.files[int(rng.integers(len(self.files)))]
+        return excerpt(self.cache.get(path, sample_rate), int(n_samples), rng, source=str(path))
+
+    def load_all(self, sample_rate: int) -> None:
+        """Decode every file now (surfaces bad files up front instead of mid-run)."""
+        for f in self.files:
+            self.cache.get(f, sample_rate)
+
+    def __repr__(self) -> str:
+        return f"FileNoise({len(self.files)} files, name={self.name!r})"
