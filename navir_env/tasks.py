@@ -1,0 +1,455 @@
+"""One task per verb: initial state, physical success check, reward.
+
+A task is built from the *spoken* (ground-truth) :class:`Command`. It uses the
+command only to set up the episode and to judge and reward the physical
+outcome; it never produces observations, so nothing a policy sees can leak the
+command.
+
+Success predicates (all read the simulator state only):
+
+========  ==================================================================
+move      the named object rests inside the named container: centre inside
+          the inner walls, below the rim and above the floor, slower than
+          :data:`REST_SPEED`, and not touching the robot.
+place     as ``move``; the episode starts with the object in the gripper.
+pick      the named object is held (touching both finger pads) with its
+          bottom at least :data:`LIFT_HEIGHT` above the table.
+goto      the TCP is within :data:`GOTO_TOLERANCE` of the target:
+          :data:`GOTO_CLEARANCE` above the named object's centre, or above
+          the named container's rim, or the named pose's TCP position.
+rotate    the named object has turned clockwise (seen from above, i.e. a
+          negative turn about +z) by at least :data:`ROTATE_ANGLE` since the
+          start, and is still on the table: resting height within 1.5 cm,
+          upright within 20 degrees (not checked for the ball), not inside a
+          container. The turn is accumulated step by step, so turns past
+          180 degrees count.
+========  ==================================================================
+
+Rewards: sparse by default, 1 on success and 0 otherwise. Dense shaping
+(``dense=True``) adds a non-positive term to the sparse reward (distances in m):
+
+========  ==================================================================
+move      - |tcp - object| - 2 |object_xy - container_xy|
+place     - 2 |object_xy - container_xy| - max(0, object_z - rim_z)
+pick      - |tcp - object| - 2 max(0, LIFT_HEIGHT - lift)
+goto      - |tcp - target|
+rotate    - |tcp_xy - object_xy| - max(0, ROTATE_ANGLE - clockwise turn) / ROTATE_ANGLE
+          - 1 if the object left the table
+========  ==================================================================
+
+Touching or moving other objects is allowed; :meth:`Task.disturbed` lists the
+objects (other than the named one) that moved more than
+:data:`DISTURB_DISTANCE` or turned more than :data:`DISTURB_ANGLE`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+
+from navir_avsr.grammar import CONTAINERS, OBJECTS, POSES, Command
+
+from .robot import MAX_OPENING, Arm, pose_q, pose_tcp, solve_pose
+from .scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP, Cell, Layout
+
+__all__ = [
+    "LIFT_HEIGHT",
+    "GOTO_CLEARANCE",
+    "GOTO_TOLERANCE",
+    "ROTATE_ANGLE",
+    "REST_SPEED",
+    "DISTURB_DISTANCE",
+    "DISTURB_ANGLE",
+    "HOLD_HEIGHT",
+    "Outcome",
+    "Task",
+    "MoveTask",
+    "PlaceTask",
+    "PickTask",
+    "GotoTask",
+    "RotateTask",
+    "make_task",
+    "twist_about_z",
+]
+
+LIFT_HEIGHT = 0.10  # m, object bottom above the table for "pick"
+GOTO_CLEARANCE = 0.10  # m, above an object's centre or a container's rim
+GOTO_TOLERANCE = 0.02  # m
+ROTATE_ANGLE = math.radians(60.0)
+REST_SPEED = 0.05  # m/s, slower than this counts as resting
+DISTURB_DISTANCE = 0.01  # m
+DISTURB_ANGLE = math.radians(10.0)
+HOLD_HEIGHT = 0.20  # m, TCP height at which place episodes start with the object held
+_ON_TABLE_DZ = 0.015
+_UPRIGHT_COS = math.cos(math.radians(20.0))
+_TABLE_HALF = (0.6, 0.75)  # table top half-extents about (0.35, 0)
+_TABLE_CENTRE = (0.35, 0.0)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The verdict on the current state: success, or why not."""
+
+    success: bool
+    reason: str = ""
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def twist_about_z(q_from, q_to) -> float:
+    """Angle (rad, in [-pi, pi)) of the rotation from ``q_from`` to ``q_to`` about world +z.
+
+    The swing-twist decomposition of the relative world-frame rotation, so a
+    ball that also rolls still reports only its turn about the vertical.
+    """
+    rel = np.zeros(4)
+    inv = np.zeros(4)
+    mujoco.mju_negQuat(inv, np.asarray(q_from, float))
+    mujoco.mju_mulQuat(rel, np.asarray(q_to, float), inv)
+    return _wrap(2.0 * math.atan2(rel[3], rel[0]))
+
+
+def _touching(data: mujoco.MjData, geoms_a: frozenset[int], geoms_b: frozenset[int]) -> bool:
+    n = data.ncon
+    if n == 0:
+        return False
+    g1 = data.contact.geom1[:n]
+    g2 = data.contact.geom2[:n]
+    for a, b in zip(g1.tolist(), g2.tolist()):
+        if (a in geoms_a and b in geoms_b) or (a in geoms_b and b in geoms_a):
+            return True
+    return False
+
+
+class Task:
+    """Base class: bookkeeping shared by every verb.
+
+    Args:
+        command: the spoken command (ground truth); only the success check and
+            the reward use it.
+        cell: handles into the cell model.
+        arm: handles of the xArm 6 in the same model.
+    """
+
+    verb: ClassVar[str]
+
+    def __init__(self, command: Command, cell: Cell, arm: Arm):
+        if command.verb != self.verb:
+            raise ValueError(f"{type(self).__name__} cannot run a {command.verb!r} command")
+        self.command = command
+        self.cell = cell
+        self.arm = arm
+        self._left_pad = frozenset({cell.model.geom("left_pad").id})
+        self._right_pad = frozenset({cell.model.geom("right_pad").id})
+        self._initial: dict[str, np.ndarray] = {}
+        self._check_command()
+
+    # -- episode -------------------------------------------------------------
+    def start_pose(self, rng: np.random.Generator) -> str:
+        """Named pose the arm starts from (a goto-pose target is never the start)."""
+        choices = [p for p in POSES if p != self.command.location]
+        return str(rng.choice(choices))
+
+    def setup(self, data: mujoco.MjData, rng: np.random.Generator, layout: Layout) -> None:
+        """Write the episode's initial state into ``data`` (layout, arm, anything task-specific)."""
+        mujoco.mj_resetData(self.cell.model, data)
+        self.cell.apply_layout(data, layout)
+        q = pose_q(self.start_pose(rng))
+        q[0] += rng.uniform(-0.1, 0.1)  # base yaw jitter keeps the gripper pointing down
+        self.arm.set_state(data, q, MAX_OPENING)
+        mujoco.mj_forward(self.cell.model, data)
+        self._setup_task(data, rng)
+        self.record_initial(data)
+
+    def record_initial(self, data: mujoco.MjData) -> None:
+        """Remember every object's pose, for rotation tracking and disturbance bookkeeping."""
+        self._initial = {n: data.qpos[self.cell.object_qpos[n]:self.cell.object_qpos[n] + 7].copy()
+                         for n in OBJECTS}
+        self._reset_tracking(data)
+
+    def update(self, data: mujoco.MjData) -> None:
+        """Per control step bookkeeping (accumulated rotation); cheap, idempotent."""
+
+    def evaluate(self, data: mujoco.MjData) -> Outcome:
+        raise NotImplementedError
+
+    def reward(self, data: mujoco.MjData, dense: bool = False) -> float:
+        """1 on success else 0; with ``dense`` the documented shaping term is added."""
+        r = 1.0 if self.evaluate(data).success else 0.0
+        return r + self._shaping(data) if dense else r
+
+    def disturbed(self, data: mujoco.MjData) -> tuple[str, ...]:
+        """Objects other than the named one that moved or turned noticeably since the start."""
+        out = []
+        for name in OBJECTS:
+            if name == self.command.object or name not in self._initial:
+                continue
+            a = self.cell.object_qpos[name]
+            now = data.qpos[a:a + 7]
+            start = self._initial[name]
+            moved = np.linalg.norm(now[:3] - start[:3]) > DISTURB_DISTANCE
+            angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(now[3:], start[3:])))))
+            if moved or angle > DISTURB_ANGLE:
+                out.append(name)
+        return tuple(out)
+
+    # -- hooks ---------------------------------------------------------------
+    def _check_command(self) -> None:
+        pass
+
+    def _setup_task(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        pass
+
+    def _reset_tracking(self, data: mujoco.MjData) -> None:
+        pass
+
+    def _shaping(self, data: mujoco.MjData) -> float:
+        return 0.0
+
+    # -- shared predicates ---------------------------------------------------
+    def _require(self, field: str, allowed: tuple[str, ...]) -> None:
+        value = getattr(self.command, field)
+        if value not in allowed:
+            raise ValueError(f"a {self.verb!r} command needs {field} in {allowed}, got {value!r}")
+
+    def held(self, data: mujoco.MjData, name: str) -> bool:
+        """The object touches both finger pads."""
+        geoms = self.cell.object_geoms[name]
+        return _touching(data, geoms, self._left_pad) and _touching(data, geoms, self._right_pad)
+
+    def touches_robot(self, data: mujoco.MjData, name: str) -> bool:
+        return _touching(data, self.cell.object_geoms[name], self.arm.geoms)
+
+    def inside(self, data: mujoco.MjData, name: str, container: str) -> bool:
+        """Object centre within the container's inner walls, above its floor and below its rim."""
+        p = self.cell.object_pos(data, name)
+        c = self.cell.container_pos(data, container)
+        spec = CONTAINER_SPECS[container]
+        return (abs(p[0] - c[0]) <= spec.inner[0] and abs(p[1] - c[1]) <= spec.inner[1]
+                and c[2] + spec.floor <= p[2] <= c[2] + spec.height)
+
+    def rests_inside(self, data: mujoco.MjData, name: str, container: str) -> Outcome:
+        if not self.inside(data, name, container):
+            p = self.cell.object_pos(data, name)
+            c = self.cell.container_pos(data, container)
+            others = [k for k in CONTAINERS if k != container and self.inside(data, name, k)]
+            if others:
+                return Outcome(False, f"{name} is in the {others[0]}, not the {container}")
+            return Outcome(False, f"{name} is not inside the {container} "
+                                  f"({np.linalg.norm(p[:2] - c[:2]):.3f} m from its centre, {p[2]:.3f} m high)")
+        if self.touches_robot(data, name):
+            return Outcome(False, f"{name} is inside the {container} but still touches the gripper")
+        speed = self.cell.object_speed(data, name)
+        if speed > REST_SPEED:
+            return Outcome(False, f"{name} is inside the {container} but still moving ({speed:.2f} m/s)")
+        return Outcome(True)
+
+    def lift(self, data: mujoco.MjData, name: str) -> float:
+        """Height of the object's bottom above the table (its centre above the resting height)."""
+        return float(self.cell.object_pos(data, name)[2] - TABLE_TOP - OBJECT_SPECS[name].half_height)
+
+    def off_table(self, data: mujoco.MjData, name: str) -> bool:
+        """The object's centre is beyond the table top or below its surface."""
+        p = self.cell.object_pos(data, name)
+        return (abs(p[0] - _TABLE_CENTRE[0]) > _TABLE_HALF[0] or abs(p[1] - _TABLE_CENTRE[1]) > _TABLE_HALF[1]
+                or p[2] < TABLE_TOP)
+
+    def on_table(self, data: mujoco.MjData, name: str) -> Outcome:
+        if self.off_table(data, name):
+            return Outcome(False, f"{name} fell off the table")
+        for c in CONTAINERS:
+            if self.inside(data, name, c):
+                return Outcome(False, f"{name} is in the {c}, not on the table")
+        if abs(self.lift(data, name)) > _ON_TABLE_DZ:
+            return Outcome(False, f"{name} is not resting on the table ({self.lift(data, name):.3f} m off)")
+        if name != "white_ball":
+            quat = self.cell.object_quat(data, name)
+            mat = np.zeros(9)
+            mujoco.mju_quat2Mat(mat, quat)
+            if mat[8] < _UPRIGHT_COS:
+                return Outcome(False, f"{name} has tipped over")
+        return Outcome(True)
+
+
+class MoveTask(Task):
+    """Move [object] into [container], starting from the object on the table."""
+
+    verb = "move"
+
+    def _check_command(self) -> None:
+        self._require("object", OBJECTS)
+        self._require("location", CONTAINERS)
+
+    def evaluate(self, data: mujoco.MjData) -> Outcome:
+        return self.rests_inside(data, self.command.object, self.command.location)
+
+    def _shaping(self, data: mujoco.MjData) -> float:
+        p = self.cell.object_pos(data, self.command.object)
+        c = self.cell.container_pos(data, self.command.location)
+        return float(-np.linalg.norm(self.arm.tcp_pos(data) - p) - 2.0 * np.linalg.norm(p[:2] - c[:2]))
+
+
+class PlaceTask(MoveTask):
+    """Place [object] in [container], starting with the object already in the gripper.
+
+    The grasp is built directly: the arm is put (by IK) with the TCP
+    :data:`HOLD_HEIGHT` above the object's layout spot, the object is put
+    between the open pads with its grasp axis along the fingers, the gripper
+    is commanded shut and the physics runs until the pads hold it.
+    """
+
+    verb = "place"
+    settle_steps: ClassVar[int] = 150
+
+    def _setup_task(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        name = self.command.object
+        m = self.cell.model
+        x, y = self.cell.object_pos(data, name)[:2]
+        grip_yaw = float(rng.uniform(-math.pi / 2, math.pi / 2))  # the gripper is symmetric under a half turn
+        pos = np.array([x, y, TABLE_TOP + HOLD_HEIGHT])
+        q, err = solve_pose(pos, grip_yaw, q0=self.arm.q(data))
+        if err > 1e-3:
+            raise RuntimeError(f"place: cannot reach the hold pose above {name} ({err:.4f})")
+        width = OBJECT_SPECS[name].grasp_width
+        self.arm.set_state(data, q, min(MAX_OPENING, width + 0.004))
+        mujoco.mj_forward(m, data)
+        # object frame: y along the finger axis, z up (R_obj = R_tcp diag(-1, 1, -1))
+        r_obj = self.arm.tcp_mat(data) @ np.diag([-1.0, 1.0, -1.0])
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, r_obj.ravel())
+        self.cell.set_object_pose(data, name, self.arm.tcp_pos(data), quat)
+        data.ctrl[self.arm.gripper_actuator] = 0.0
+        for _ in range(self.settle_steps):
+            mujoco.mj_step(m, data)
+        if not self.held(data, name):
+            raise RuntimeError(f"place: the gripper did not close on {name}")
+
+    def _shaping(self, data: mujoco.MjData) -> float:
+        p = self.cell.object_pos(data, self.command.object)
+        c = self.cell.container_pos(data, self.command.location)
+        rim = c[2] + CONTAINER_SPECS[self.command.location].height
+        return float(-2.0 * np.linalg.norm(p[:2] - c[:2]) - max(0.0, p[2] - rim))
+
+
+class PickTask(Task):
+    """Pick up [object]: hold it with its bottom at least :data:`LIFT_HEIGHT` above the table."""
+
+    verb = "pick"
+
+    def _check_command(self) -> None:
+        self._require("object", OBJECTS)
+
+    def evaluate(self, data: mujoco.MjData) -> Outcome:
+        name = self.command.object
+        lift = self.lift(data, name)
+        if not self.held(data, name):
+            return Outcome(False, f"{name} is not held by the gripper ({lift:.3f} m above the table)")
+        if lift < LIFT_HEIGHT:
+            return Outcome(False, f"{name} is held but only {lift:.3f} m above the table (< {LIFT_HEIGHT} m)")
+        return Outcome(True)
+
+    def _shaping(self, data: mujoco.MjData) -> float:
+        name = self.command.object
+        d = np.linalg.norm(self.arm.tcp_pos(data) - self.cell.object_pos(data, name))
+        return float(-d - 2.0 * max(0.0, LIFT_HEIGHT - self.lift(data, name)))
+
+
+class GotoTask(Task):
+    """Go to an object, a container or a named pose (see :meth:`target`)."""
+
+    verb = "goto"
+
+    def _check_command(self) -> None:
+        c = self.command
+        if (c.object is None) == (c.location is None):
+            raise ValueError(f"a goto command needs exactly one of object or location, got {c}")
+        if c.location is not None:
+            self._require("location", CONTAINERS + POSES)
+
+    def target(self, data: mujoco.MjData) -> np.ndarray:
+        """TCP target: :data:`GOTO_CLEARANCE` above the object centre / container rim, or the pose's TCP."""
+        c = self.command
+        if c.object is not None:
+            return self.cell.object_pos(data, c.object) + np.array([0.0, 0.0, GOTO_CLEARANCE])
+        if c.location in CONTAINERS:
+            p = self.cell.container_pos(data, c.location)
+            return p + np.array([0.0, 0.0, CONTAINER_SPECS[c.location].height + GOTO_CLEARANCE])
+        return pose_tcp(c.location)
+
+    def _name(self) -> str:
+        return self.command.object or self.command.location
+
+    def evaluate(self, data: mujoco.MjData) -> Outcome:
+        d = float(np.linalg.norm(self.arm.tcp_pos(data) - self.target(data)))
+        if d > GOTO_TOLERANCE:
+            return Outcome(False, f"TCP is {d:.3f} m from the {self._name()} target (> {GOTO_TOLERANCE} m)")
+        return Outcome(True)
+
+    def _shaping(self, data: mujoco.MjData) -> float:
+        return float(-np.linalg.norm(self.arm.tcp_pos(data) - self.target(data)))
+
+
+class RotateTask(Task):
+    """Rotate [object] clockwise by at least :data:`ROTATE_ANGLE`, leaving it on the table."""
+
+    verb = "rotate"
+
+    def _check_command(self) -> None:
+        self._require("object", OBJECTS)
+
+    def _reset_tracking(self, data: mujoco.MjData) -> None:
+        self._last_quat = self.cell.object_quat(data, self.command.object)
+        self.turned = 0.0  # accumulated turn about +z (rad); clockwise is negative
+
+    def update(self, data: mujoco.MjData) -> None:
+        quat = self.cell.object_quat(data, self.command.object)
+        self.turned += twist_about_z(self._last_quat, quat)
+        self._last_quat = quat
+
+    @property
+    def clockwise(self) -> float:
+        """Accumulated clockwise turn (rad), seen from above."""
+        return -self.turned
+
+    def evaluate(self, data: mujoco.MjData) -> Outcome:
+        self.update(data)
+        name = self.command.object
+        table = self.on_table(data, name)
+        if not table.success:
+            return table
+        if self.clockwise < ROTATE_ANGLE:
+            return Outcome(False, f"{name} turned {math.degrees(self.clockwise):.0f} deg clockwise "
+                                  f"(< {math.degrees(ROTATE_ANGLE):.0f})")
+        return Outcome(True)
+
+    def _shaping(self, data: mujoco.MjData) -> float:
+        name = self.command.object
+        self.update(data)
+        p = self.cell.object_pos(data, name)
+        r = -float(np.linalg.norm(self.arm.tcp_pos(data)[:2] - p[:2]))
+        r -= max(0.0, ROTATE_ANGLE - self.clockwise) / ROTATE_ANGLE
+        if self.off_table(data, name):
+            r -= 1.0
+        return r
+
+
+TASKS: dict[str, type[Task]] = {t.verb: t for t in (MoveTask, PlaceTask, PickTask, GotoTask, RotateTask)}
+
+
+def make_task(command: Command, cell: Cell, arm: Arm) -> Task:
+    """The task for a command's verb.
+
+    Raises:
+        ValueError: for a command whose verb has no task or whose arguments do not fit it.
+    """
+    try:
+        cls = TASKS[command.verb]
+    except KeyError:
+        raise ValueError(f"no task for verb {command.verb!r}; expected one of {tuple(TASKS)}") from None
+    return cls(command, cell, arm)
