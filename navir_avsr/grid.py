@@ -8,15 +8,20 @@ initials (``bbaf2n`` = bin blue at f two now), so one stem is one sentence, whoe
 
 Layout as GRID's archives unpack
 --------------------------------
-The Sheffield site (and the Zenodo copy, record 3625687) offer per speaker::
+The Sheffield site (spandh.dcs.shef.ac.uk/gridcorpus/s1/...) and its Zenodo copy
+(record 3625687) offer, per speaker (here s1)::
 
-    s1.mpg_vcd.zip                 -> s1/<stem>.mpg                    360x288 MPEG-1, 25 fps
-    s1.mpg_6000.part1.tar (+part2) -> s1/video/mpg_6000/<stem>.mpg     720x576 MPEG-1, 25 fps
-    audio_25k/s1.tar               -> s1/<stem>.wav                    25 kHz
-    audio_50k/s1.tar               -> s1_50kHz/<stem>.wav              50 kHz
-    alignments/s1.tar              -> align/<stem>.align               (no speaker folder!)
-    Zenodo audio_25k.zip           -> audio_25k/s1/<stem>.wav
-    Zenodo alignments.zip          -> alignments/s1/<stem>.align
+    video/s1.mpg_vcd.zip                -> s1/<stem>.mpg                 360x288 MPEG-1, 25 fps
+    video/s1.mpg_6000.part1.tar (+part2) -> s1/video/mpg_6000/<stem>.mpg  720x576 MPEG-1, 25 fps
+    audio/s1.tar (25 kHz)               -> s1/<stem>.wav
+    the 50 kHz audio tar                -> s1_50kHz/<stem>.wav
+    align/s1.tar                        -> align/<stem>.align            (no speaker folder!)
+    Zenodo s1.zip                       -> s1/<stem>.mpg
+    Zenodo audio_25k.zip                -> audio_25k/s1/<stem>.wav
+    Zenodo alignments.zip               -> alignments/s1/<stem>.align
+
+(The inner layout of the audio tars is taken from users' scripts, not from GRID's own
+notes; the rules below do not depend on it, only on a speaker folder somewhere on the path.)
 
 Because the alignment tar carries a bare ``align/`` folder, extract each one into a folder
 named after its speaker, e.g. ``mkdir -p alignments/s1 && tar -xf s1.tar -C alignments/s1``
