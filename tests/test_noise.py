@@ -271,8 +271,8 @@ def test_each_class_has_its_character():
 
     jackhammer modulation 0.8-1.5 (others 0.001-0.22), pulse rate 10.4-19.5 Hz;
     engine low_fraction 0.99+ (others <= 0.86), centroid 68-176 Hz (others >= 434),
-    firing rate 23.8-65.1 Hz (within 0.4 % of the generator's); drilling tonal 24-82 dB and
-    flatness <= 0.034; air conditioner flatness 0.31-0.83 with tonal 15.8-24.6 dB
+    firing rate 23.8-65.1 Hz (within 0.4 % of the generator's); drilling tonal 27-93 dB and
+    flatness <= 0.037; air conditioner flatness 0.33-0.73 with tonal 15.7-23.8 dB
     (tone-free noise gives about 4 dB). Thresholds sit between with margin.
     """
     c = {k: _characters(k, "test") for k in NOISE_CLASSES}
@@ -297,6 +297,20 @@ def test_each_class_has_its_character():
     # Sanity of the measures themselves: white noise is flat, untonal, unmodulated.
     white = character(np.random.default_rng(0).standard_normal(2 * SR), SR)
     assert white["flatness"] > 0.9 and white["tonal_db"] < 8 and white["modulation"] < 0.5
+
+
+def test_drilling_pitch_sags_under_load():
+    """Load changes move the whine: the STFT peak's 90th/10th percentile ratio
+    was 1.13-1.33 over 20 six-second test draws (a steady motor gives 1.0)."""
+    from scipy import signal
+
+    src = ProceduralNoise("drilling", "test")
+    for seed in range(6):
+        x = src.sample(6 * SR, SR, np.random.default_rng(seed)).astype(np.float64)
+        f, _, z = signal.stft(x, SR, nperseg=4096, noverlap=3072)
+        sel = (f > 150) & (f < 3000)
+        peak = f[sel][np.argmax(np.abs(z[sel]), axis=0)]
+        assert np.percentile(peak, 90) / np.percentile(peak, 10) > 1.07, seed
 
 
 def test_classes_are_separable_from_train_to_test():

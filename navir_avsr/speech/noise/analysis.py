@@ -73,8 +73,8 @@ def _repetition_rate(env: np.ndarray, rate: float, f_lo: float, f_hi: float) -> 
     lags = np.arange(max(lo, 1), hi)
     vals = acf[lags]
     peaks = lags[(vals >= acf[lags - 1]) & (vals >= acf[lags + 1])]
-    if peaks.size == 0:
-        return float("nan")
+    if peaks.size == 0 or acf[peaks].max() <= 0:
+        return float("nan")  # nothing repeats
     best = acf[peaks].max()
     lag = peaks[acf[peaks] >= 0.8 * best][0]
     # Parabolic interpolation for a sub-sample lag.

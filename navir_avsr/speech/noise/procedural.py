@@ -21,6 +21,7 @@ numpy plus scipy.signal IIR filters (well over 100x real time).
 from __future__ import annotations
 
 import numpy as np
+from scipy import fft as sfft
 from scipy import signal
 
 from .base import NOISE_CLASSES, check_request, check_split, normalise, split_rng
@@ -31,10 +32,11 @@ __all__ = ["ProceduralNoise", "MachineryNoise", "generate"]
 # -- building blocks ----------------------------------------------------------
 def _coloured(n: int, alpha: float, sr: int, rng: np.random.Generator) -> np.ndarray:
     """Gaussian noise with a 1/f**alpha power spectrum (alpha 0 white, 1 pink)."""
-    spec = np.fft.rfft(rng.standard_normal(n))
-    f = np.fft.rfftfreq(n, 1.0 / sr)
-    f[0] = f[1] if n > 1 else 1.0
-    return np.fft.irfft(spec * f ** (-alpha / 2.0), n)
+    m = sfft.next_fast_len(n, real=True)  # FFT sizes with small factors only
+    spec = sfft.rfft(rng.standard_normal(m))
+    f = np.fft.rfftfreq(m, 1.0 / sr)
+    f[0] = f[1]
+    return sfft.irfft(spec * f ** (-alpha / 2.0), m)[:n]
 
 
 def _sos(kind: str, freq, sr: int, order: int = 2) -> np.ndarray:
@@ -64,17 +66,21 @@ def _slow(n: int, sr: int, rate_hz: float, rng: np.random.Generator, depth: floa
 
 
 def _harmonics(phase: np.ndarray, amps: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Sum of ``amps[k-1] * sin(k * phase + random phase)`` for k = 1..len(amps)."""
-    # exp(i*k*phase) by repeated complex multiplication: one exp instead of one sin per harmonic.
-    z = np.exp(1j * phase)
-    acc = z.copy()
-    coef = amps * np.exp(1j * rng.uniform(0, 2 * np.pi, amps.size))
-    out = np.zeros(phase.size)
-    for k, c in enumerate(coef):
-        if k:
-            acc *= z
-        out += c.real * acc.imag + c.imag * acc.real
-    return out
+    """Sum of ``amps[k-1] * sin(k * phase + random phase)`` for k = 1..len(amps).
+
+    Read from a one-period wavetable with linear interpolation: the cost no
+    longer grows with the number of harmonics, and with 4096 points the
+    interpolation error is below -90 dB for the harmonic counts used here.
+    """
+    size = 4096
+    grid = np.arange(size + 1) * (2 * np.pi / size)  # one extra point closes the period
+    k = np.arange(1, amps.size + 1)[:, None]
+    table = amps @ np.sin(k * grid[None, :] + rng.uniform(0, 2 * np.pi, (amps.size, 1)))
+    slope = np.diff(table)
+    pos = phase * (size / (2 * np.pi))
+    whole = np.floor(pos)
+    i = whole.astype(np.int64) & (size - 1)  # size is a power of two: wrap by masking
+    return table[i] + (pos - whole) * slope[i]
 
 
 def _pulse_train(n: int, sr: int, rate_hz: float, jitter: float, rng: np.random.Generator) -> tuple[np.ndarray, int]:
@@ -117,13 +123,16 @@ def _drilling(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
     seg_len = (rng.uniform(0.3, 1.5, int(n / sr / 0.3) + 2) * sr).astype(int)
     loaded = rng.random(seg_len.size) < 0.5
     sag = np.where(loaded, rng.uniform(0.75, 0.92, seg_len.size), 1.0)
-    load = np.repeat(loaded.astype(float), seg_len)[:n]
-    speed = np.repeat(sag, seg_len)[:n]
-    # The motor cannot change speed instantly: smooth over ~60 ms.
-    smooth = signal.butter(1, 1.0 / (0.06 * sr / 2), output="sos")
-    speed = signal.sosfiltfilt(smooth, speed) if n > 30 else speed
-    load = signal.sosfiltfilt(smooth, load) if n > 30 else load
-    freq = f0 * speed * (1.0 + 0.002 * rng.standard_normal(n).cumsum() / np.sqrt(sr))
+    # Built at a 1 kHz control rate: the motor cannot change speed instantly,
+    # so smooth over ~60 ms there, then interpolate up (cheaper than at audio rate).
+    ctrl_rate = 1000
+    m = int(np.ceil(n / sr * ctrl_rate)) + 1
+    ctrl = np.stack([np.repeat(sag, seg_len * ctrl_rate // sr + 1)[:m], np.repeat(loaded.astype(float), seg_len * ctrl_rate // sr + 1)[:m]])
+    ctrl = signal.sosfiltfilt(signal.butter(1, 1.0 / (0.06 * ctrl_rate / 2), output="sos"), ctrl, axis=1)
+    t_ctrl = np.arange(n) * (ctrl_rate / sr)
+    speed = np.interp(t_ctrl, np.arange(m), ctrl[0])
+    load = np.interp(t_ctrl, np.arange(m), ctrl[1])
+    freq = f0 * speed * _slow(n, sr, 2.0, rng, 0.003)  # slight speed drift
     phase = 2 * np.pi * np.cumsum(freq) / sr
     n_h = max(1, min(int(rng.integers(6, 14)), int(0.45 * sr / (f0 * 1.02))))
     amps = np.arange(1, n_h + 1) ** -rng.uniform(0.6, 1.4) * rng.uniform(0.5, 1.0, n_h)
