@@ -437,10 +437,11 @@ def test_noise_source_resolves_names_and_paths(us8k, wav_folder):
     assert isinstance(noise_source(str(wav_folder)), FileNoise)
     single = noise_source(str(wav_folder / "a.wav"))
     assert isinstance(single, FileNoise) and single.name == "a"
+    assert isinstance(noise_source(wav_folder / "a.wav"), FileNoise)  # a Path works too
 
 
 def test_noise_source_rejects_bad_specs(tmp_path):
-    for spec in ("hammer", "", str(tmp_path / "missing.wav")):
+    for spec in ("hammer", "", "Drilling", str(tmp_path / "missing.wav")):
         with pytest.raises(ValueError, match=r"air_conditioner.*machinery") as err:
             noise_source(spec)
         assert repr(spec) in str(err.value)

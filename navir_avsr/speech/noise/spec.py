@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from .base import NOISE_CLASSES, NoiseSource, check_split
@@ -19,7 +20,7 @@ def _choices() -> str:
     return f"expected one of {', '.join(NOISE_NAMES)}, a WAV file, a folder of WAVs, or an UrbanSound8K folder"
 
 
-def noise_source(spec: str, split: str = "train") -> NoiseSource:
+def noise_source(spec: str | os.PathLike, split: str = "train") -> NoiseSource:
     """The noise source a spec names.
 
     Args:
@@ -36,6 +37,8 @@ def noise_source(spec: str, split: str = "train") -> NoiseSource:
             the choices. Raised before any audio is decoded.
     """
     check_split(split)
+    if isinstance(spec, os.PathLike):
+        spec = os.fspath(spec)
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"noise spec {spec!r}: {_choices()}")
     if spec in NOISE_CLASSES:
