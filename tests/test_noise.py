@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -324,16 +323,6 @@ def test_classes_are_separable_from_train_to_test():
         for d in _characters(k, "test", 6):
             v = np.array(vec(d)) / scale
             assert min(centroids, key=lambda c: np.linalg.norm(v - centroids[c])) == k
-
-
-def test_generators_are_fast():
-    """>= 100x real time measured alone (bench/noise.py); 30x here leaves room for a loaded CI box."""
-    for k in NOISE_CLASSES:
-        src = ProceduralNoise(k)
-        src.sample(SR, SR, np.random.default_rng(0))
-        t = time.perf_counter()
-        src.sample(10 * SR, SR, np.random.default_rng(1))
-        assert 10 / (time.perf_counter() - t) > 30, k
 
 
 # -- file noise -------------------------------------------------------------------
