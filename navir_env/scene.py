@@ -187,12 +187,19 @@ def _add_container(world: mujoco.MjsBody, name: str, spec: ContainerSpec) -> Non
                       pos=[px, py, h / 2], **common)
 
 
-def build_spec() -> mujoco.MjSpec:
-    """The cell as an editable ``MjSpec`` (robot, table, objects, containers, cameras, lights)."""
+def build_spec(shadows: bool = False) -> mujoco.MjSpec:
+    """The cell as an editable ``MjSpec`` (robot, table, objects, containers, cameras, lights).
+
+    Args:
+        shadows: let the key light cast shadows. Off by default: on a CPU
+            (llvmpipe) shadow maps cut 480x480 rendering from ~40 to ~9 fps.
+    """
     spec = mujoco.MjSpec.from_file(str(asset_path("xarm6", "xarm6.xml")))
     spec.modelname = "navir_cell"
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 1280
+    spec.visual.quality.offsamples = 2
+    spec.visual.quality.shadowsize = 2048
     spec.visual.headlight.ambient = [0.25, 0.25, 0.25]
     spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
     spec.stat.center = [0.35, 0.0, 0.15]
@@ -201,9 +208,9 @@ def build_spec() -> mujoco.MjSpec:
     tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                            builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
                            rgb1=[0.32, 0.34, 0.36], rgb2=[0.28, 0.30, 0.32])
-    spec.add_material(name="floor", texrepeat=[6, 6], reflectance=0.05).textures[
+    spec.add_material(name="floor", texrepeat=[6, 6]).textures[
         mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
-    spec.add_material(name="table", rgba=[0.78, 0.72, 0.62, 1], reflectance=0.02)
+    spec.add_material(name="table", rgba=[0.78, 0.72, 0.62, 1], specular=0.1, shininess=0.1)
 
     world = spec.worldbody
     world.add_geom(name="floor", type=GEOM.mjGEOM_PLANE, size=[3, 3, 0.05], pos=[0, 0, -0.75],
@@ -228,20 +235,20 @@ def build_spec() -> mujoco.MjSpec:
         world.add_camera(name=name, pos=list(pos), quat=_look_at(pos, target, up).tolist(), fovy=50)
 
     world.add_light(name="key", pos=[0.6, -0.4, 1.6], dir=[-0.2, 0.25, -1.0], diffuse=[0.6, 0.6, 0.6],
-                    specular=[0.1, 0.1, 0.1], castshadow=True)
+                    specular=[0.1, 0.1, 0.1], castshadow=shadows)
     world.add_light(name="fill", pos=[1.2, 0.5, 1.2], dir=[-0.6, -0.3, -0.7], diffuse=[0.3, 0.3, 0.3],
                     specular=[0, 0, 0], castshadow=False)
     return spec
 
 
-@lru_cache(maxsize=1)
-def _compiled_xml() -> str:
-    return build_spec().to_xml()
+@lru_cache(maxsize=2)
+def _compiled_xml(shadows: bool) -> str:
+    return build_spec(shadows).to_xml()
 
 
-def build_model() -> mujoco.MjModel:
+def build_model(shadows: bool = False) -> mujoco.MjModel:
     """A fresh compiled cell model (the XML is composed once per process and cached)."""
-    return mujoco.MjModel.from_xml_string(_compiled_xml())
+    return mujoco.MjModel.from_xml_string(_compiled_xml(bool(shadows)))
 
 
 @dataclass(frozen=True)

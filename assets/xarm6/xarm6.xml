@@ -16,7 +16,10 @@
 -->
 <mujoco model="xarm6">
   <compiler angle="radian" autolimits="true" inertiafromgeom="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10">
+    <!-- resting objects sleep until touched: ~3x cheaper physics in the cell -->
+    <flag sleep="enable"/>
+  </option>
 
   <default>
     <default class="xarm6">
