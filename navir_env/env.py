@@ -1,0 +1,314 @@
+"""``NavirCellEnv``: the xArm 6 cell as a Gymnasium environment (draft, not yet registered).
+
+Each reset draws a command (or takes ``options={"command": ...}`` /
+``options={"sentence": ...}``), picks one of its phrasings, lays the cell out,
+sets up the verb's task and asks a *clip source* for the spoken clip of the
+sentence. The clip goes into ``obs["command"]``; the true command only reaches
+``info`` and the task's success check.
+
+A clip source is any callable ``(sentence, rng) -> (audio, frames)`` or
+``(sentence, rng) -> (audio, frames, meta)``:
+
+- ``audio``: float32, 1-D, 16 kHz, at most ``max_audio_samples`` long;
+- ``frames``: uint8 ``(T, 44, 88)`` lip frames at 25 fps, ``T <= max_video_frames``;
+- ``meta``: optional dict merged into ``info`` (speaker, noise, snr_db, ...).
+
+It must draw all its randomness (speaker, noise, SNR) from ``rng`` so a seed
+fixes the clip. The default, :func:`placeholder_clip`, is a faint noise floor
+and blank frames, for running the robot side before the speech layer exists.
+
+Observation (``Dict``, fixed shapes, no ground truth):
+
+- ``robot`` (20,): joint angles (6), joint velocities (6), gripper opening,
+  TCP position (3), TCP quaternion (w, x, y, z);
+- ``objects`` (8, 7): position and quaternion of every object
+  (:data:`~navir_avsr.grammar.OBJECTS` order) then the box and the bin;
+- ``command``: ``audio`` (max_audio_samples,) float32 zero-padded,
+  ``audio_length`` (1,), ``video`` (max_video_frames, 44, 88) uint8
+  zero-padded, ``video_length`` (1,).
+
+Action: ``control="ee"``: Box(-1, 1, (5,)) = (dx, dy, dz, dyaw, gripper),
+scaled by :class:`~navir_env.robot.EELimits` (2 cm and 0.1 rad per step at
+20 Hz; gripper -1 closed .. +1 open) and mapped to joints by mink IK;
+``control="joint"``: (7,) joint position targets and gripper opening (m).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from typing import Any, Callable, Mapping
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from navir_avsr.grammar import COMMANDS, CONTAINERS, OBJECTS, VERBS, Command, parse, sentences_for
+
+from .rendering import make_renderer
+from .robot import MAX_OPENING, Arm, EEController, EELimits
+from .scene import CAMERAS, Cell, build_model, sample_layout
+from .tasks import Task, make_task
+
+__all__ = ["NavirCellEnv", "ClipSource", "placeholder_clip", "SAMPLE_RATE", "LIP_SHAPE"]
+
+SAMPLE_RATE = 16000
+LIP_SHAPE = (44, 88)
+ClipSource = Callable[[str, np.random.Generator], tuple]
+
+_BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                       mujoco.mjtWarning.mjWARN_BADQACC)
+_MAX_PENETRATION = 0.05  # m; deeper contacts mean the solver has lost the plot (an arm slammed into the table at full torque sinks ~3 cm)
+
+
+def placeholder_clip(sentence: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A stand-in clip: 0.3 s per word of a faint noise floor and mid-grey lip frames."""
+    seconds = 0.3 * len(sentence.split())
+    audio = (1e-3 * rng.standard_normal(int(seconds * SAMPLE_RATE))).astype(np.float32)
+    frames = np.full((int(seconds * 25),) + LIP_SHAPE, 128, np.uint8)
+    return audio, frames
+
+
+class NavirCellEnv(gym.Env):
+    """Spoken-command manipulation with the xArm 6 (see the module docstring).
+
+    Args:
+        clip_source: produces the spoken clip of a sentence (see the module docstring).
+        control: ``"ee"`` (end-effector deltas through mink IK) or ``"joint"``.
+        control_hz: control rate; physics runs at 500 Hz underneath.
+        reward_type: ``"sparse"`` or ``"dense"`` (see :mod:`navir_env.tasks`).
+        verbs: restrict the commands drawn at reset to these verbs.
+        terminate_on_success: end the episode once the task succeeds.
+        render_mode: ``"rgb_array"``, ``"human"`` (needs a display) or None.
+        camera: camera for ``render()``, one of :data:`~navir_env.scene.CAMERAS`.
+        width, height: render size.
+        max_audio_samples, max_video_frames: padded lengths of ``obs["command"]``.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+
+    def __init__(
+        self,
+        clip_source: ClipSource | None = None,
+        control: str = "ee",
+        control_hz: float = 20.0,
+        reward_type: str = "sparse",
+        verbs: tuple[str, ...] = VERBS,
+        terminate_on_success: bool = True,
+        render_mode: str | None = None,
+        camera: str = "front",
+        width: int = 480,
+        height: int = 480,
+        max_audio_samples: int = 6 * SAMPLE_RATE,
+        max_video_frames: int = 150,
+        ee_limits: EELimits = EELimits(),
+    ):
+        if control not in ("ee", "joint"):
+            raise ValueError(f"unknown control {control!r}; expected 'ee' or 'joint'")
+        if reward_type not in ("sparse", "dense"):
+            raise ValueError(f"unknown reward_type {reward_type!r}; expected 'sparse' or 'dense'")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; expected one of {self.metadata['render_modes']}")
+        if render_mode == "human" and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+            raise ValueError("render_mode='human' needs a display (DISPLAY is not set); use 'rgb_array'")
+        if camera not in CAMERAS:
+            raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+        unknown = [v for v in verbs if v not in VERBS]
+        if unknown or not verbs:
+            raise ValueError(f"unknown verbs {unknown}; expected a non-empty subset of {VERBS}")
+        if not 1.0 <= control_hz <= 100.0:
+            raise ValueError(f"control_hz={control_hz} outside [1, 100]")
+
+        self.clip_source: ClipSource = clip_source or placeholder_clip
+        self.control = control
+        self.reward_type = reward_type
+        self.terminate_on_success = terminate_on_success
+        self.render_mode = render_mode
+        self.camera = camera
+        self.width, self.height = int(width), int(height)
+        self.max_audio_samples = int(max_audio_samples)
+        self.max_video_frames = int(max_video_frames)
+        self.commands = tuple(c for c in COMMANDS if c.verb in verbs)
+
+        self.model = build_model()
+        self.data = mujoco.MjData(self.model)
+        self.cell = Cell(self.model)
+        self.arm = Arm(self.model)
+        self.n_substeps = max(1, round(1.0 / (control_hz * self.model.opt.timestep)))
+        self.control_dt = self.n_substeps * self.model.opt.timestep
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_dt))}
+        self.controller = EEController(self.arm, self.control_dt, ee_limits)
+        self.object_names: tuple[str, ...] = OBJECTS + CONTAINERS
+
+        if control == "ee":
+            self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
+        else:
+            lo = np.concatenate([self.arm.lower, [0.0]]).astype(np.float32)
+            hi = np.concatenate([self.arm.upper, [MAX_OPENING]]).astype(np.float32)
+            self.action_space = spaces.Box(lo, hi, dtype=np.float32)
+        self.observation_space = spaces.Dict({
+            "robot": spaces.Box(-np.inf, np.inf, (20,), np.float32),
+            "objects": spaces.Box(-np.inf, np.inf, (len(self.object_names), 7), np.float32),
+            "command": spaces.Dict({
+                "audio": spaces.Box(-np.inf, np.inf, (self.max_audio_samples,), np.float32),
+                "audio_length": spaces.Box(0, self.max_audio_samples, (1,), np.int64),
+                "video": spaces.Box(0, 255, (self.max_video_frames,) + LIP_SHAPE, np.uint8),
+                "video_length": spaces.Box(0, self.max_video_frames, (1,), np.int64),
+            }),
+        })
+
+        self.task: Task | None = None
+        self.sentence = ""
+        self._command_obs: dict[str, np.ndarray] = {}
+        self._clip_meta: dict[str, Any] = {}
+        self._renderer = None
+        self.render_backend: str | None = None
+        self._viewer = None
+
+    # -- episode -----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"command", "sentence"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; expected 'command' or 'sentence'")
+        rng = self.np_random
+        command, sentence = self._choose_command(options, rng)
+        # The clip gets its own stream so changing the speech layer never shifts layouts.
+        clip_rng = np.random.default_rng(int(rng.integers(2**63)))
+        layout = sample_layout(rng)
+        self.task = make_task(command, self.cell, self.arm)
+        self.task.setup(self.data, rng, layout)
+        self.controller.reset(self.data)
+        self.sentence = sentence
+        self._command_obs, self._clip_meta = self._make_clip(sentence, clip_rng)
+        return self._obs(), self._info(self.task.evaluate(self.data))
+
+    def step(self, action):
+        if self.task is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action has shape {a.shape}, expected {self.action_space.shape} ({self.control} control)")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action contains NaN or infinity: {a}")
+        if self.control == "ee":
+            self.controller.step(self.data, a)
+        else:
+            a = np.clip(a, self.action_space.low, self.action_space.high)
+            self.data.ctrl[self.arm.actuator_ids] = a[:6]
+            self.data.ctrl[self.arm.gripper_actuator] = a[6]
+
+        before = [self.data.warning[w].number for w in _BAD_STATE_WARNINGS]
+        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+        fault = self._physics_fault(before)
+        if fault:
+            info = self._info(None)
+            info.update(is_success=False, reason=fault, physics_fault=True)
+            return self._obs(), 0.0, False, True, info
+
+        self.task.update(self.data)
+        outcome = self.task.evaluate(self.data)
+        reward = self.task.reward(self.data, dense=self.reward_type == "dense")
+        terminated = bool(outcome.success and self.terminate_on_success)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), float(reward), terminated, False, self._info(outcome)
+
+    # -- pieces ------------------------------------------------------------------
+    def _choose_command(self, options: dict, rng: np.random.Generator) -> tuple[Command, str]:
+        if "sentence" in options and "command" in options:
+            raise ValueError("give either options['sentence'] or options['command'], not both")
+        if "sentence" in options:
+            sentence = " ".join(str(options["sentence"]).lower().split())
+            return parse(sentence), sentence  # GrammarError (a ValueError) names the bad word
+        if "command" in options:
+            c = options["command"]
+            command = Command.from_dict(c) if isinstance(c, Mapping) else c
+            if not isinstance(command, Command):
+                raise ValueError(f"options['command'] must be a Command or a dict, got {type(c).__name__}")
+        else:
+            command = self.commands[int(rng.integers(len(self.commands)))]
+        phrasings = sentences_for(command)  # GrammarError for a command no sentence expresses
+        return command, phrasings[int(rng.integers(len(phrasings)))]
+
+    def _make_clip(self, sentence: str, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], dict]:
+        out = self.clip_source(sentence, rng)
+        audio, frames = np.asarray(out[0]), np.asarray(out[1])
+        meta = dict(out[2]) if len(out) > 2 and out[2] is not None else {}
+        if audio.ndim != 1 or not np.issubdtype(audio.dtype, np.floating):
+            raise ValueError(f"clip audio must be 1-D float, got {audio.dtype} {audio.shape}")
+        if frames.ndim != 3 or frames.shape[1:] != LIP_SHAPE or frames.dtype != np.uint8:
+            raise ValueError(f"clip frames must be uint8 (T, {LIP_SHAPE[0]}, {LIP_SHAPE[1]}), "
+                             f"got {frames.dtype} {frames.shape}")
+        if len(audio) > self.max_audio_samples or len(frames) > self.max_video_frames:
+            raise ValueError(f"clip of {sentence!r} is {len(audio)} samples / {len(frames)} frames, over the "
+                             f"limits {self.max_audio_samples} / {self.max_video_frames}; raise max_audio_samples "
+                             f"or max_video_frames")
+        padded_audio = np.zeros(self.max_audio_samples, np.float32)
+        padded_audio[:len(audio)] = audio
+        padded_video = np.zeros((self.max_video_frames,) + LIP_SHAPE, np.uint8)
+        padded_video[:len(frames)] = frames
+        obs = {
+            "audio": padded_audio,
+            "audio_length": np.array([len(audio)], np.int64),
+            "video": padded_video,
+            "video_length": np.array([len(frames)], np.int64),
+        }
+        return obs, meta
+
+    def _physics_fault(self, warnings_before: list[int]) -> str:
+        d = self.data
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            return "physics blow-up: non-finite state"
+        for w, n in zip(_BAD_STATE_WARNINGS, warnings_before):
+            if d.warning[w].number > n:
+                return f"physics blow-up: MuJoCo warning {mujoco.mjtWarning(w).name}"
+        if d.ncon and float(np.min(d.contact.dist[:d.ncon])) < -_MAX_PENETRATION:
+            return f"physics blow-up: penetration {-float(np.min(d.contact.dist[:d.ncon])):.3f} m"
+        return ""
+
+    def _obs(self) -> dict[str, Any]:
+        arm, d = self.arm, self.data
+        robot = np.concatenate([arm.q(d), arm.qd(d), [arm.opening(d)], arm.tcp_pos(d), arm.tcp_quat(d)])
+        robot = np.nan_to_num(robot.astype(np.float32), posinf=0.0, neginf=0.0)
+        objects = np.nan_to_num(self.cell.poses(d).astype(np.float32), posinf=0.0, neginf=0.0)
+        command = {k: v.copy() for k, v in self._command_obs.items()}
+        return {"robot": robot, "objects": objects, "command": command}
+
+    def _info(self, outcome) -> dict[str, Any]:
+        assert self.task is not None
+        info: dict[str, Any] = {
+            "sentence": self.sentence,
+            "command": self.task.command,
+            "is_success": bool(outcome.success) if outcome is not None else False,
+            "reason": (outcome.reason if outcome is not None else ""),
+            "disturbed": self.task.disturbed(self.data),
+        }
+        info.update(self._clip_meta)
+        return info
+
+    # -- rendering -----------------------------------------------------------
+    def render(self):
+        if self.render_mode == "rgb_array":
+            if self._renderer is None:
+                self._renderer, self.render_backend = make_renderer(self.model, self.height, self.width)
+            self._renderer.update_scene(self.data, camera=self.camera)
+            return self._renderer.render()
+        if self.render_mode == "human":
+            if self._viewer is None:
+                import mujoco.viewer
+
+                self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
+            self._viewer.sync()
+        return None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
