@@ -1,0 +1,122 @@
+"""espeak-ng through ctypes: engine timings, word spans, every word, the letter 'a', missing library."""
+
+import numpy as np
+import pytest
+
+from navir_avsr.grammar import GRID, VOCABULARY
+from navir_avsr.speech import tts
+from navir_avsr.speech.tts import EspeakError, synthesize, speakable
+
+
+def test_timings_match_audio_length():
+    u = synthesize("relocate the yellow cube into the battery", "en-gb-scotland+m3", rate=170, pitch=50)
+    assert u.sample_rate == 22050 and u.audio.dtype == np.float32
+    assert u.phonemes[-1].end == pytest.approx(u.duration, abs=1e-9)  # last event = end of audio
+    # phones tile the speech: ordered, non-overlapping, non-empty
+    for a, b in zip(u.phonemes, u.phonemes[1:]):
+        assert a.start < a.end <= b.start + 1e-12
+    assert [w.word for w in u.words] == "relocate the yellow cube into the battery".split()
+    for a, b in zip(u.words, u.words[1:]):
+        assert a.start <= a.end <= b.start
+    assert 0.0 <= u.words[0].start < 0.05
+    assert u.duration - 0.06 < u.words[-1].end <= u.duration
+    # speech is there: the loudest 100 ms is far above the quietest
+    frames = u.audio[: u.audio.size // 2205 * 2205].reshape(-1, 2205)
+    level = np.sqrt((frames**2).mean(1))
+    assert level.max() > 0.05 and level.min() < 0.5 * level.max()
+
+
+def rms(x):
+    return float(np.sqrt(np.mean(x.astype(np.float64) ** 2) + 1e-12))
+
+
+def test_voiceless_stop_starts_at_its_closure():
+    # "go to": the event of voiceless /t/ marks the burst after ~40 ms of closure
+    # silence; the phone must start at the closure, so the mouth shuts in time.
+    u = synthesize("go to the box", "en-us", rate=175, pitch=50)
+    sr = u.sample_rate
+    k = next(i for i, p in enumerate(u.phonemes) if p.symbol == "t")
+    p = u.phonemes[k]
+    burst = p.start + tts.STOP_CLOSURE_S
+    assert u.phonemes[k - 1].end == p.start
+    closure = u.audio[int(p.start * sr) + 50: int(burst * sr) - 50]
+    before = u.audio[int((p.start - 0.03) * sr): int(p.start * sr)]
+    assert rms(closure) < 0.1 * rms(before)  # silent closure, after the vowel
+    assert rms(u.audio[int(burst * sr): int((burst + 0.03) * sr)]) > 3 * rms(closure)  # the burst
+
+
+def test_voiced_stop_event_is_its_closure():
+    # /b/ of "box": espeak's event is already the closure onset (a quiet voice bar follows).
+    u = synthesize("go to the box", "en-us", rate=175, pitch=50)
+    sr = u.sample_rate
+    b = next(p for p in u.phonemes if p.symbol == "b")
+    assert b.start == pytest.approx(u.words[-1].start, abs=0.005)
+    bar = u.audio[int(b.start * sr) + 100: int((b.start + 0.035) * sr)]
+    before = u.audio[int((b.start - 0.03) * sr): int(b.start * sr)]
+    assert rms(bar) < 0.5 * rms(before)
+
+
+def test_same_input_same_samples():
+    # espeak keeps generator state between calls; tts restores it so output is repeatable.
+    first = synthesize("spin the battery clockwise", "en-us+m3", rate=190, pitch=54).audio
+    synthesize("go home", "en-gb+f2", rate=150, pitch=20)
+    again = synthesize("spin the battery clockwise", "en-us+m3", rate=190, pitch=54).audio
+    assert tts.open_engine().deterministic
+    assert np.array_equal(first, again)
+
+
+def test_merged_words_are_split():
+    # espeak speaks "in the" as one dictionary word with a single word event.
+    u = synthesize("put the blue cube in the box", "en-us", rate=175, pitch=50)
+    assert len(u.words) == 7
+    assert u.words[4].word == "in" and u.words[5].word == "the"
+    assert u.words[4].end > u.words[4].start and u.words[5].end > u.words[5].start
+
+
+@pytest.mark.parametrize("voice", ["en-us+f2", "en-gb-x-rp+m1"])
+def test_every_navir_word_synthesises(voice):
+    for word in VOCABULARY:
+        u = synthesize(word, voice, rate=175, pitch=50)
+        assert len(u.words) == 1 and u.words[0].word == word
+        assert u.words[0].end - u.words[0].start > 0.05, word
+        assert any(not tts.is_pause(p.symbol) for p in u.phonemes), word
+
+
+def test_grid_letters_are_letter_names():
+    assert speakable("set blue at a one now") != "set blue at a one now"
+    u = synthesize(speakable("set blue at a one now"), "en-us", rate=175, pitch=50)
+    assert len(u.words) == 6
+    a = u.words[3]
+    phones = [p.symbol for p in u.phonemes if a.start <= p.start < a.end]
+    assert any("eI" in s for s in phones), phones  # the letter name, not schwa
+    for letter in GRID._slots[3]:
+        w = synthesize(speakable(f"bin red by {letter} two please"), "en-gb", rate=175, pitch=50).words
+        assert len(w) == 6 and w[3].end > w[3].start, letter
+
+
+def test_unknown_voice_is_a_clear_error():
+    with pytest.raises(EspeakError, match="no voice"):
+        synthesize("go home", "xx-nowhere", rate=175, pitch=50)
+
+
+def test_missing_library_gives_espeak_error(monkeypatch, tmp_path):
+    import espeakng_loader
+
+    monkeypatch.setattr(espeakng_loader, "get_library_path", lambda: str(tmp_path / "libespeak-ng.so"))
+    with pytest.raises(EspeakError, match="library not found"):
+        tts.open_engine(cached=False)
+
+
+def test_missing_data_gives_espeak_error(monkeypatch, tmp_path):
+    import espeakng_loader
+
+    monkeypatch.setattr(espeakng_loader, "get_data_path", lambda: str(tmp_path))
+    with pytest.raises(EspeakError, match="data folder"):
+        tts.open_engine(cached=False)
+
+
+def test_event_struct_layout():
+    # espeak_EVENT of 1.52 on 64-bit: user_data at 24, the id union at 32, 40 bytes.
+    assert tts._Event.user_data.offset == 24
+    assert tts._Event.id.offset == 32
+    assert __import__("ctypes").sizeof(tts._Event) == 40
