@@ -73,7 +73,9 @@ def speak_with_timeline(
     offset = lead / sample_rate
     phonemes = tuple(Phoneme(p.symbol, p.start + offset, p.end + offset) for p in utt.phonemes)
     # Word labels are the grammar's words (the spoken text may spell them differently).
-    spans = tuple(WordSpan(w, s.start + offset, s.end + offset) for w, s in zip(words, utt.words))
+    # Rounded to 10 us, the precision of the clip's JSON record, so a saved and
+    # reloaded clip has exactly these spans.
+    spans = tuple(WordSpan(w, round(s.start + offset, 5), round(s.end + offset, 5)) for w, s in zip(words, utt.words))
     duration = audio.size / sample_rate
     n_frames = int(math.ceil(duration * fps - 1e-9))
     frames = render_lips(phonemes, n_frames, speaker.face, lip_rng, fps=fps, size=size)
