@@ -10,12 +10,22 @@ A clip source is any callable ``(sentence, rng) -> (audio, frames)`` or
 ``(sentence, rng) -> (audio, frames, meta)``:
 
 - ``audio``: float32, 1-D, 16 kHz, at most ``max_audio_samples`` long;
-- ``frames``: uint8 ``(T, 44, 88)`` lip frames at 25 fps, ``T <= max_video_frames``;
+- ``frames``: uint8 ``(T, H, W)`` lip frames at 25 fps, ``T <= max_video_frames``,
+  ``(H, W) = lip_shape`` (default 44 x 88);
 - ``meta``: optional dict merged into ``info`` (speaker, noise, snr_db, ...).
 
 It must draw all its randomness (speaker, noise, SNR) from ``rng`` so a seed
 fixes the clip. The default, :func:`placeholder_clip`, is a faint noise floor
 and blank frames, for running the robot side before the speech layer exists.
+Wiring the speech layer is a closure over whatever synthesises clips, e.g.::
+
+    def speak(sentence, rng):
+        u = operator.say(sentence, rng)          # cached clean clip + seeded noise
+        return u.clip.audio, u.clip.frames, {"speaker": u.speaker, "noise": u.noise, "snr_db": u.snr_db}
+
+    NavirCellEnv(clip_source=speak, max_audio_samples=..., max_video_frames=..., lip_shape=...)
+
+A closure is fine for vector envs: Gymnasium cloudpickles env factories.
 
 Observation (``Dict``, fixed shapes, no ground truth):
 
@@ -65,7 +75,7 @@ _MAX_PENETRATION = 0.05  # m; deeper contacts mean the solver has lost the plot 
 
 def placeholder_clip(sentence: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """A stand-in clip: 0.3 s per word of a faint noise floor and mid-grey lip frames."""
-    seconds = 0.3 * len(sentence.split())
+    seconds = 0.3 * len(sentence.split())  # shape matches the default lip_shape
     audio = (1e-3 * rng.standard_normal(int(seconds * SAMPLE_RATE))).astype(np.float32)
     frames = np.full((int(seconds * 25),) + LIP_SHAPE, 128, np.uint8)
     return audio, frames
@@ -85,6 +95,8 @@ class NavirCellEnv(gym.Env):
         camera: camera for ``render()``, one of :data:`~navir_env.scene.CAMERAS`.
         width, height: render size.
         max_audio_samples, max_video_frames: padded lengths of ``obs["command"]``.
+        lip_shape: (height, width) of the lip frames the clip source produces.
+        ee_limits: action scale and TCP workspace of ``ee`` control.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
@@ -103,6 +115,7 @@ class NavirCellEnv(gym.Env):
         height: int = 480,
         max_audio_samples: int = 6 * SAMPLE_RATE,
         max_video_frames: int = 150,
+        lip_shape: tuple[int, int] = LIP_SHAPE,
         ee_limits: EELimits = EELimits(),
     ):
         if control not in ("ee", "joint"):
@@ -130,6 +143,7 @@ class NavirCellEnv(gym.Env):
         self.width, self.height = int(width), int(height)
         self.max_audio_samples = int(max_audio_samples)
         self.max_video_frames = int(max_video_frames)
+        self.lip_shape = (int(lip_shape[0]), int(lip_shape[1]))
         self.commands = tuple(c for c in COMMANDS if c.verb in verbs)
 
         self.model = build_model()
@@ -154,7 +168,7 @@ class NavirCellEnv(gym.Env):
             "command": spaces.Dict({
                 "audio": spaces.Box(-np.inf, np.inf, (self.max_audio_samples,), np.float32),
                 "audio_length": spaces.Box(0, self.max_audio_samples, (1,), np.int64),
-                "video": spaces.Box(0, 255, (self.max_video_frames,) + LIP_SHAPE, np.uint8),
+                "video": spaces.Box(0, 255, (self.max_video_frames,) + self.lip_shape, np.uint8),
                 "video_length": spaces.Box(0, self.max_video_frames, (1,), np.int64),
             }),
         })
@@ -240,8 +254,8 @@ class NavirCellEnv(gym.Env):
         meta = dict(out[2]) if len(out) > 2 and out[2] is not None else {}
         if audio.ndim != 1 or not np.issubdtype(audio.dtype, np.floating):
             raise ValueError(f"clip audio must be 1-D float, got {audio.dtype} {audio.shape}")
-        if frames.ndim != 3 or frames.shape[1:] != LIP_SHAPE or frames.dtype != np.uint8:
-            raise ValueError(f"clip frames must be uint8 (T, {LIP_SHAPE[0]}, {LIP_SHAPE[1]}), "
+        if frames.ndim != 3 or frames.shape[1:] != self.lip_shape or frames.dtype != np.uint8:
+            raise ValueError(f"clip frames must be uint8 (T, {self.lip_shape[0]}, {self.lip_shape[1]}), "
                              f"got {frames.dtype} {frames.shape}")
         if len(audio) > self.max_audio_samples or len(frames) > self.max_video_frames:
             raise ValueError(f"clip of {sentence!r} is {len(audio)} samples / {len(frames)} frames, over the "
@@ -249,7 +263,7 @@ class NavirCellEnv(gym.Env):
                              f"or max_video_frames")
         padded_audio = np.zeros(self.max_audio_samples, np.float32)
         padded_audio[:len(audio)] = audio
-        padded_video = np.zeros((self.max_video_frames,) + LIP_SHAPE, np.uint8)
+        padded_video = np.zeros((self.max_video_frames,) + self.lip_shape, np.uint8)
         padded_video[:len(frames)] = frames
         obs = {
             "audio": padded_audio,
