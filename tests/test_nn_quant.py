@@ -162,12 +162,14 @@ def test_integer_path_agrees_layer_by_layer(qmodel):
     assert checked == len(imodel.layers()) - 1
 
 
-def test_integer_path_agrees_end_to_end(qmodel):
+@pytest.mark.parametrize("training_path", [False, True])
+def test_integer_path_agrees_end_to_end(qmodel, training_path):
+    """Both torch paths: the QAT training forward (autograd on) and the cached inference one."""
     gen = torch.Generator().manual_seed(8)
     imodel = IntegerNavir.from_model(qmodel)
     frames, idx, spec = _batch(gen)
-    with torch.no_grad():
-        fake = qmodel(frames, idx, spec).numpy()
+    with torch.set_grad_enabled(training_path):
+        fake = qmodel(frames, idx, spec).detach().numpy()
     ints = imodel(frames.numpy().astype(np.uint8), idx.numpy(), spec.numpy().astype(np.uint8))
     assert ints.shape == fake.shape == (N, V)
     assert (ints.argmax(1) == fake.argmax(1)).mean() >= 0.95

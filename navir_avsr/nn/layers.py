@@ -158,13 +158,57 @@ class AkidaBlock(nn.Module):
         if self.act == "none":
             return z
         if self.qconfig is not None:
+            if self._inference():  # weights pre-scaled by effective(): z is already z/step - 1/2
+                return z.ceil_().clamp_(0, 2**self.qconfig.a_bits - 1).mul_(self._step())
             return fake_quant_act(z, self.act_max, self.qconfig.a_bits)
-        return F.relu(z) if self.act == "relu" else F.relu6(z)
+        inplace = not torch.is_grad_enabled()  # z is a fresh conv output nobody else holds
+        return F.relu(z, inplace=inplace) if self.act == "relu" else F.relu6(z, inplace=inplace)
 
 
     def folded(self) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:  # pragma: no cover - abstract
         """Weights with BN folded in and the folded bias (float)."""
         raise NotImplementedError
+
+    def _quantize(self, ws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+        return tuple(fake_quant_weight(w, self.qconfig.w_bits) for w in ws)
+
+    def effective(self) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
+        """The weights the forward pass uses: BN folded, fake-quantized in QAT mode.
+
+        At inference (eval mode, no autograd) they are cached and rebuilt only
+        when a parameter or buffer changes (tensor version counters), which
+        takes the BN and weight-quantization ops out of every call.
+        """
+        inference = self._inference()
+        if inference:
+            q = self.qconfig
+            key = (tuple(t._version for t in self.parameters()), tuple(t._version for t in self.buffers()),
+                   None if q is None else (q.w_bits, q.a_bits))
+            cache = self.__dict__.get("_cache")
+            if cache is not None and cache[0] == key:
+                return cache[1]
+        ws, b = self.folded()
+        if self.qconfig is not None:
+            ws = self._quantize(ws)
+            if inference and self.act != "none":
+                # Pre-scale by 1/step and fold the -1/2 into the bias, so that
+                # _activate only needs ceil, clip and one multiply, in place.
+                inv = 1.0 / self._step()
+                ws = ws[:-1] + (ws[-1] * inv,)
+                b = b * inv - 0.5
+        if inference:
+            self.__dict__["_cache"] = (key, (tuple(w.detach() for w in ws), b.detach()))
+        return ws, b
+
+    def _inference(self) -> bool:
+        return not self.training and not torch.is_grad_enabled()
+
+    def _step(self) -> torch.Tensor:
+        return self.act_max / (2**self.qconfig.a_bits - 1)
+
+    def _float_train(self) -> bool:
+        """Float mode with autograd or batch statistics: run BN as a layer, unfolded."""
+        return self.qconfig is None and (self.training or torch.is_grad_enabled())
 
 
 def _bn_fold(bn: nn.Module | None, out: int, bias: torch.Tensor | None, ref: torch.Tensor):
@@ -197,14 +241,19 @@ class AkidaConv(AkidaBlock):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x, p = self._pad(x)
-        if self.qconfig is None:
+        if self._float_train():
             z = F.conv2d(x, self.conv.weight, self.conv.bias, self.stride, p)
             if self.bn is not None:
                 z = self.bn(z)
         else:
-            (w,), b = self.folded()
-            z = F.conv2d(x, fake_quant_weight(w, self.qconfig.w_bits), b, self.stride, p)
+            (w,), b = self.effective()
+            z = F.conv2d(x, w, b, self.stride, p)
         return self._activate(z)
+
+
+def _pointwise(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
+    """1x1 convolution as a matrix product over channels-last pixels (2x faster than conv2d here)."""
+    return F.linear(y.permute(0, 2, 3, 1), w.flatten(1), b).permute(0, 3, 1, 2)
 
 
 class AkidaSeparable(AkidaBlock):
@@ -226,14 +275,18 @@ class AkidaSeparable(AkidaBlock):
             x, p = x, self.kernel // 2
         else:
             x, p = same_pad(x, self.kernel, self.stride), 0
-        if self.qconfig is None:
-            z = self.bn(self.pw(F.conv2d(x, self.dw.weight, None, self.stride, p, 1, self.dw.groups)))
+        if self._float_train():
+            y = F.conv2d(x, self.dw.weight, None, self.stride, p, 1, self.dw.groups)
+            z = self.bn(_pointwise(y, self.pw.weight, None))
         else:
-            (dw, pw), b = self.folded()
-            bits = self.qconfig.w_bits
-            y = F.conv2d(x, fake_quant_weight(dw, bits, per_channel=False), None, self.stride, p, 1, self.dw.groups)
-            z = F.conv2d(y, fake_quant_weight(pw, bits), b)
+            (dw, pw), b = self.effective()
+            z = _pointwise(F.conv2d(x, dw, None, self.stride, p, 1, self.dw.groups), pw, b)
         return self._activate(z)
+
+    def _quantize(self, ws):
+        bits = self.qconfig.w_bits
+        # One scale for the depthwise part: it must factor out of the pointwise sum.
+        return fake_quant_weight(ws[0], bits, per_channel=False), fake_quant_weight(ws[1], bits)
 
 
 class AkidaDense(AkidaBlock):
@@ -262,11 +315,11 @@ class AkidaDense(AkidaBlock):
             x = x.mean(dim=(2, 3))
         if self.dropout is not None:
             x = self.dropout(x)
-        if self.qconfig is None:
+        if self._float_train():
             z = self.fc(x)
             if self.bn is not None:
                 z = self.bn(z)
         else:
-            (w,), b = self.folded()
-            z = F.linear(x, fake_quant_weight(w, self.qconfig.w_bits), b)
+            (w,), b = self.effective()
+            z = F.linear(x, w, b)
         return self._activate(z)
