@@ -1,0 +1,106 @@
+"""``DecodeCommand``: what a policy sees: the *decoded* command instead of the clip (draft).
+
+At reset the wrapper runs a recognizer on ``obs["command"]`` (the noisy clip)
+and replaces it by fixed-size one-hot vectors of the decoded
+:class:`~navir_avsr.grammar.Command`; the decoded sentence, its command and
+whether it matches the spoken one go into ``info``. Recognition errors
+therefore cost task success, as in the paper's pipeline.
+
+The recognizer is any callable ``(audio float32 1-D, frames uint8 (T, H, W)) -> sentence``.
+Until the shipped model is wired in (``navir_avsr.recognizer``), pass one
+explicitly.
+
+``obs["command"]`` becomes one flat float32 vector (SB3's ``MultiInputPolicy``
+takes it as is), the concatenation of
+verb (len(VERBS)) | object (len(OBJECTS) + 1, last = none) | location (len(LOCATIONS) + 1, last = none).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from navir_avsr.grammar import LOCATIONS, OBJECTS, VERBS, Command, GrammarError, parse
+
+__all__ = ["DecodeCommand", "Recognize", "COMMAND_SIZE", "command_one_hot", "command_from_one_hot"]
+
+Recognize = Callable[[np.ndarray, np.ndarray], str]
+_SIZES = (len(VERBS), len(OBJECTS) + 1, len(LOCATIONS) + 1)
+COMMAND_SIZE = sum(_SIZES)
+
+
+def command_one_hot(command: Command | None) -> np.ndarray:
+    """Verb | object-or-none | location-or-none one-hots; all zeros for ``None`` (nothing decoded)."""
+    out = np.zeros(COMMAND_SIZE, np.float32)
+    if command is None:
+        return out
+    out[VERBS.index(command.verb)] = 1.0
+    o = OBJECTS.index(command.object) if command.object is not None else len(OBJECTS)
+    out[_SIZES[0] + o] = 1.0
+    loc = LOCATIONS.index(command.location) if command.location is not None else len(LOCATIONS)
+    out[_SIZES[0] + _SIZES[1] + loc] = 1.0
+    return out
+
+
+def command_from_one_hot(vec: np.ndarray) -> Command | None:
+    """Inverse of :func:`command_one_hot` (``None`` for the all-zero vector)."""
+    vec = np.asarray(vec)
+    if not vec.any():
+        return None
+    v, o, loc = np.split(vec, np.cumsum(_SIZES)[:-1])
+    obj = OBJECTS[int(o.argmax())] if int(o.argmax()) < len(OBJECTS) else None
+    location = LOCATIONS[int(loc.argmax())] if int(loc.argmax()) < len(LOCATIONS) else None
+    return Command(VERBS[int(v.argmax())], obj, location)
+
+
+class DecodeCommand(gym.Wrapper):
+    """Replace the spoken clip in the observation by the recognizer's decoded command.
+
+    Args:
+        env: a :class:`~navir_env.env.NavirCellEnv` (or a wrapper of one).
+        recognizer: ``(audio, frames) -> sentence``; called once per reset.
+    """
+
+    def __init__(self, env: gym.Env, recognizer: Recognize | None = None):
+        super().__init__(env)
+        if recognizer is None:
+            raise ValueError("DecodeCommand needs recognizer=(audio, frames) -> sentence until the shipped "
+                             "navir_avsr recognizer is wired in")
+        self.recognizer = recognizer
+        base = env.observation_space
+        if not isinstance(base, spaces.Dict) or "command" not in base.spaces:
+            raise ValueError("DecodeCommand wraps an env whose Dict observation has a 'command' clip")
+        self.observation_space = spaces.Dict({
+            **{k: v for k, v in base.spaces.items() if k != "command"},
+            "command": spaces.Box(0.0, 1.0, (COMMAND_SIZE,), np.float32),
+        })
+        self._decoded = command_one_hot(None)
+        self._decode_info: dict[str, Any] = {}
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        clip = obs["command"]
+        n = int(np.asarray(clip["audio_length"]).reshape(-1)[0])
+        t = int(np.asarray(clip["video_length"]).reshape(-1)[0])
+        sentence = self.recognizer(clip["audio"][:n], clip["video"][:t])
+        try:
+            decoded: Command | None = parse(sentence)
+        except GrammarError:
+            decoded = None  # an ungrammatical hypothesis decodes to "no command"
+        self._decoded = command_one_hot(decoded)
+        self._decode_info = {
+            "decoded_sentence": sentence,
+            "decoded_command": decoded,
+            "decoded_correct": decoded == info["command"],
+        }
+        return self._replace(obs), {**info, **self._decode_info}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._replace(obs), reward, terminated, truncated, {**info, **self._decode_info}
+
+    def _replace(self, obs: dict) -> dict:
+        return {**{k: v for k, v in obs.items() if k != "command"}, "command": self._decoded.copy()}
