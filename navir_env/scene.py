@@ -205,6 +205,9 @@ def build_spec(shadows: bool = False) -> mujoco.MjSpec:
     spec.stat.center = [0.35, 0.0, 0.15]
     spec.stat.extent = 1.0
 
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256,
+                     rgb1=[0.62, 0.70, 0.78], rgb2=[0.12, 0.13, 0.15])
     tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                            builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
                            rgb1=[0.32, 0.34, 0.36], rgb2=[0.28, 0.30, 0.32])
@@ -229,7 +232,7 @@ def build_spec(shadows: bool = False) -> mujoco.MjSpec:
 
     # front: where the operator stands, across the table facing the robot
     for name, pos, target, up in [
-        ("front", (1.25, 0.0, 0.62), (0.30, 0.0, 0.08), (0, 0, 1)),
+        ("front", (1.45, 0.0, 0.80), (0.28, 0.0, 0.16), (0, 0, 1)),
         ("overhead", (0.40, 0.0, 1.35), (0.40, 0.0, 0.0), (1, 0, 0)),
     ]:
         world.add_camera(name=name, pos=list(pos), quat=_look_at(pos, target, up).tolist(), fovy=50)
