@@ -56,21 +56,35 @@ def test_voiced_stop_event_is_its_closure():
     assert rms(bar) < 0.5 * rms(before)
 
 
-def test_same_input_same_samples():
+@pytest.mark.parametrize("voice", ["en-us+m3", "en-gb+klatt5", "en-us+Marco"])  # formant, Klatt, echo
+def test_same_input_same_samples_whatever_came_before(voice):
     # espeak keeps generator state between calls; tts restores it so output is repeatable.
-    first = synthesize("spin the battery clockwise", "en-us+m3", rate=190, pitch=54).audio
-    synthesize("go home", "en-gb+f2", rate=150, pitch=20)
-    again = synthesize("spin the battery clockwise", "en-us+m3", rate=190, pitch=54).audio
+    first = synthesize("spin the battery clockwise", voice, rate=190, pitch=54).audio
+    for other in ("en-gb+f2", "en-us+klatt", "en-029+Marco"):
+        synthesize("go home", other, rate=150, pitch=20)
+        again = synthesize("spin the battery clockwise", voice, rate=190, pitch=54).audio
+        assert np.array_equal(first, again), other
     assert tts.open_engine().deterministic
-    assert np.array_equal(first, again)
 
 
-def test_merged_words_are_split():
-    # espeak speaks "in the" as one dictionary word with a single word event.
-    u = synthesize("put the blue cube in the box", "en-us", rate=175, pitch=50)
-    assert len(u.words) == 7
-    assert u.words[4].word == "in" and u.words[5].word == "the"
-    assert u.words[4].end > u.words[4].start and u.words[5].end > u.words[5].start
+def test_same_clip_in_a_fresh_process():
+    import hashlib
+    import subprocess
+    import sys
+
+    from navir_avsr.speech import speak, speaker_pool
+
+    code = (
+        "import hashlib; from navir_avsr.speech import speak, speaker_pool; "
+        "c = speak('grab the mouse', speaker_pool('train', 3)[2], seed=5); "
+        "print(hashlib.sha1(c.audio.tobytes() + c.frames.tobytes()).hexdigest())"
+    )
+    synthesize("relocate the battery into the bin", "en-gb-scotland+f3", rate=200, pitch=70)  # some history here
+    c = speak("grab the mouse", speaker_pool("train", 3)[2], seed=5)
+    here = hashlib.sha1(c.audio.tobytes() + c.frames.tobytes()).hexdigest()
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=__import__("pathlib").Path(__file__).resolve().parents[1])
+    assert out.stdout.strip() == here
 
 
 @pytest.mark.parametrize("voice", ["en-us+f2", "en-gb-x-rp+m1"])

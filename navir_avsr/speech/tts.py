@@ -159,18 +159,27 @@ def library_paths() -> tuple[str, str]:
 # initialisation and write those back before every synthesis: the output then
 # depends only on (text, voice, parameters).  Voice-dependent settings are not
 # among them; espeak_SetVoiceByName sets those afterwards.
-_WAVEGEN_STATE = (
-    "Flutter_ix", "wavephase", "phaseinc", "cycle_samples", "samplecount", "samplecount_start", "cycle_count",
-    "agc", "h_switch_sign", "amplitude2", "maxh", "maxh2", "hswitch", "echo_buf", "echo_head", "echo_tail",
-    "echo_complete", "espeak_rand_state",
+_GENERATOR_STATE: tuple[tuple[str | None, str], ...] = tuple(
+    ("wavegen.c", n) for n in (
+        "Flutter_ix", "wavephase", "phaseinc", "cycle_samples", "samplecount", "samplecount_start", "cycle_count",
+        "agc", "h_switch_sign", "amplitude2", "maxh", "maxh2", "hswitch", "echo_complete",
+    )
+) + tuple((None, n) for n in ("echo_buf", "echo_head", "echo_tail", "espeak_rand_state")) + tuple(
+    # the Klatt generator (the +klatt* variants) keeps its own filter and noise memory
+    ("klatt.c", n) for n in (
+        "time_count", "nlast", "noise", "vwave", "vlast", "glotlast", "skew", "sample_count", "prev_fr",
+    )
 )
 
 
-def _elf_symbols(path: str, objects: set[str], functions: set[str]) -> dict[str, tuple[int, int]]:
-    """``name -> (value, size)`` of data objects and functions in an ELF64 little-endian .symtab.
+def _elf_symbols(path: str, objects: set[tuple[str | None, str]], functions: set[str]) -> dict[tuple[str | None, str], list[tuple[int, int]]]:
+    """Addresses and sizes of data objects and functions in an ELF64 little-endian .symtab.
 
-    Names are compared without gcc's ``.NNNN`` suffix of function-static variables.
-    Returns {} for anything else (other formats, stripped libraries).
+    ``objects`` holds (source file, name) pairs; the file is None where any will
+    do.  Names are compared without gcc's ``.NNNN`` suffix of function-static
+    variables, so one key may match several objects (e.g. two ``vwave`` in
+    klatt.c).  Functions come back under (None, name).  Returns {} for other
+    formats and for stripped libraries.
     """
     with open(path, "rb") as f:
         data = f.read()
@@ -179,38 +188,50 @@ def _elf_symbols(path: str, objects: set[str], functions: set[str]) -> dict[str,
     shoff, = struct.unpack_from("<Q", data, 0x28)
     shentsize, shnum = struct.unpack_from("<HH", data, 0x3A)
     sections = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
-    out: dict[str, tuple[int, int]] = {}
+    out: dict[tuple[str | None, str], list[tuple[int, int]]] = {}
     for sh_type, sh_offset, sh_size, sh_link in ((s[1], s[4], s[5], s[6]) for s in sections):
         if sh_type != 2:  # SHT_SYMTAB
             continue
         str_off = sections[sh_link][4]
+        source = None
         for k in range(sh_size // 24):
             st_name, st_info, _, st_shndx, st_value, st_size = struct.unpack_from("<IBBHQQ", data, sh_offset + k * 24)
-            kind = st_info & 0xF  # 1 = object, 2 = function
-            if st_shndx == 0 or kind not in (1, 2):
-                continue
+            kind = st_info & 0xF  # 1 object, 2 function, 4 file
             end = data.index(b"\0", str_off + st_name)
-            name = data[str_off + st_name:end].decode("ascii", "replace").split(".")[0]
-            if name not in out and ((kind == 1 and name in objects and st_size) or (kind == 2 and name in functions)):
-                out[name] = (st_value, st_size)
+            name = data[str_off + st_name:end].decode("ascii", "replace")
+            if kind == 4:  # the local symbols that follow belong to this source file
+                source = name
+                continue
+            if st_shndx == 0:
+                continue
+            base_name = name.split(".")[0]
+            if kind == 2 and name in functions:
+                out.setdefault((None, name), []).append((st_value, st_size))
+            elif kind == 1 and st_size:
+                for key in ((source, base_name), (None, base_name)):
+                    if key in objects:
+                        out.setdefault(key, []).append((st_value, st_size))
+                        break
     return out
 
 
 class _StateSnapshot:
-    """The wave generator's running state, saved once and restored before each synthesis."""
+    """The generators' running state, saved once and restored before each synthesis."""
 
     def __init__(self, lib: ctypes.CDLL, library_path: str):
         self.regions: list[tuple[int, bytes]] = []
         try:
-            syms = _elf_symbols(library_path, set(_WAVEGEN_STATE), {"espeak_Synth"})
+            syms = _elf_symbols(library_path, set(_GENERATOR_STATE), {"espeak_Synth"})
         except (OSError, ValueError, IndexError, struct.error):
             syms = {}
-        anchor = syms.pop("espeak_Synth", None)
-        if anchor is None or len(syms) != len(_WAVEGEN_STATE):
+        anchor = syms.pop((None, "espeak_Synth"), None)
+        if anchor is None or len(syms) != len(_GENERATOR_STATE):
             return  # stripped or unfamiliar build: synthesis works, repeatability is not guaranteed
         # Symbol values are offsets from the load address; espeak_Synth pins that down.
-        base = ctypes.cast(lib.espeak_Synth, ctypes.c_void_p).value - anchor[0]
-        self.regions = [(base + value, ctypes.string_at(base + value, size)) for value, size in syms.values()]
+        base = ctypes.cast(lib.espeak_Synth, ctypes.c_void_p).value - anchor[0][0]
+        self.regions = [
+            (base + value, ctypes.string_at(base + value, size)) for found in syms.values() for value, size in found
+        ]
 
     @property
     def active(self) -> bool:
