@@ -206,3 +206,17 @@ def test_calibration_sets_relu_ranges(qmodel):
             assert 0 < float(b.act_max) < 1e3, name
         elif b.act == "relu6":
             assert float(b.act_max) == 6.0, name
+
+
+def test_inference_cache_follows_weight_updates():
+    torch.manual_seed(4)
+    b = AkidaDense(6, 3, act="relu6").eval()
+    x = torch.rand(2, 6)
+    with torch.no_grad():
+        y0 = b(x).clone()
+        b.fc.bias.add_(1.0)  # in place, like an optimizer step
+        y1 = b(x).clone()
+        b.fc.weight.data = torch.zeros(3, 6)  # a replaced tensor
+        y2 = b(x).clone()
+    assert not torch.equal(y0, y1)
+    torch.testing.assert_close(y2, torch.nn.functional.relu6(b.fc.bias).expand(2, 3))

@@ -176,13 +176,16 @@ class AkidaBlock(nn.Module):
         """The weights the forward pass uses: BN folded, fake-quantized in QAT mode.
 
         At inference (eval mode, no autograd) they are cached and rebuilt only
-        when a parameter or buffer changes (tensor version counters), which
-        takes the BN and weight-quantization ops out of every call.
+        when a parameter or buffer changes, which takes the BN and
+        weight-quantization ops out of every call.
         """
         inference = self._inference()
         if inference:
             q = self.qconfig
-            key = (tuple(t._version for t in self.parameters()), tuple(t._version for t in self.buffers()),
+            # Version counters catch in-place updates (optimizer steps, load_state_dict),
+            # storage addresses catch replaced tensors (.to(), assigning .data).
+            key = (tuple((t._version, t.data_ptr()) for t in self.parameters()),
+                   tuple((t._version, t.data_ptr()) for t in self.buffers()),
                    None if q is None else (q.w_bits, q.a_bits))
             cache = self.__dict__.get("_cache")
             if cache is not None and cache[0] == key:
@@ -248,6 +251,11 @@ class AkidaConv(AkidaBlock):
         else:
             (w,), b = self.effective()
             z = F.conv2d(x, w, b, self.stride, p)
+        if x.shape[1] == 1:
+            # A 1-channel input is both NCHW- and NHWC-contiguous and torch then
+            # picks NCHW for the output; force channels-last so every later layer
+            # gets oneDNN's fast layout.
+            z = z.contiguous(memory_format=torch.channels_last)
         return self._activate(z)
 
 
@@ -313,7 +321,7 @@ class AkidaDense(AkidaBlock):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.pool:
             x = x.mean(dim=(2, 3))
-        if self.dropout is not None:
+        if self.dropout is not None and self.training:  # eval-mode dropout still copies
             x = self.dropout(x)
         if self._float_train():
             z = self.fc(x)
