@@ -131,11 +131,16 @@ def test_transitions_are_smooth():
 
 
 def test_two_speakers_look_different(clips):
-    a, _, _ = clips[(SPEAKERS[0].id, SENTS[0])]
-    b, _, _ = clips[(SPEAKERS[1].id, SENTS[0])]
-    n = min(len(a.frames), len(b.frames))
-    diff = np.abs(a.frames[:n].astype(float) - b.frames[:n].astype(float)).mean()
-    assert diff > 10.0, diff  # grey levels; camera noise alone is ~2-3
+    # Mean |difference| per pixel, same sentence and seed, frame by frame.
+    # Measured over 28 pairs of 8 speakers: min 16, median 59 grey levels;
+    # one speaker with another seed (head sway, camera noise): median 7.
+    diffs = []
+    for i, s in enumerate(SPEAKERS):
+        for t in SPEAKERS[i + 1:]:
+            a, b = clips[(s.id, SENTS[0])][0], clips[(t.id, SENTS[0])][0]
+            n = min(len(a.frames), len(b.frames))
+            diffs.append(np.abs(a.frames[:n].astype(float) - b.frames[:n].astype(float)).mean())
+    assert min(diffs) > 10.0, diffs
 
 
 def test_two_sentences_look_different():

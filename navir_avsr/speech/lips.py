@@ -112,7 +112,8 @@ def _contours(p: np.ndarray, face: Face, hs: int, ws: int) -> dict[str, np.ndarr
     xo, xi = x * hw, x * hw * ki
     # Teeth hang from the upper gum; the tongue rests on the floor of the mouth.
     teeth_h = np.minimum(0.10 * hs * s * (0.4 + te), np.maximum(il_y - iu_y, 0))
-    tt_y = np.minimum(iu_y + teeth_h * (1 - x * x) ** 0.3, il_y)
+    # the dental arch: the lower edge of the teeth curves up towards the corners
+    tt_y = np.minimum(iu_y + teeth_h * np.clip(1 - (x / 0.8) ** 2, 0, 1) ** 0.5, il_y)
     tongue_y = np.maximum(il_y - (0.05 + 0.10 * p[:, TONGUE:TONGUE + 1]) * hs * s * (1 - (x / 0.85) ** 2).clip(0), iu_y)
 
     def pts(xx, yy):
@@ -185,11 +186,11 @@ def render_lips(
     skin_g = luma(face.skin_rgb) * face.ambient
     col = {
         "interior": float(face.mouth_dark),
-        "teeth": float(face.teeth_grey) * face.ambient * 0.85,
+        "teeth": float(face.teeth_grey) * face.ambient * 0.72,  # in the mouth's shadow
         "tongue": lip * 0.7,
         "upper": lip * 0.86,
         "lower": lip * 1.0,
-        "highlight": min(255.0, lip + 0.22 * (255.0 - lip)),
+        "highlight": min(255.0, lip + 0.14 * (255.0 - lip)),
         "junction": min(lip * 0.55, face.mouth_dark + 25.0),
         "crease": skin_g * 0.86,
     }
