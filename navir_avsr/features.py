@@ -282,7 +282,7 @@ def _audio_windows(spec: np.ndarray, bin_start: np.ndarray, A: int) -> np.ndarra
 
 
 def extract(audio: np.ndarray | None = None, sample_rate: int = 16000, frames: np.ndarray | None = None,
-            cfg: FeatureConfig = FeatureConfig()) -> ClipFeatures:
+            cfg: FeatureConfig = FeatureConfig(), max_mismatch_s: float = 0.25) -> ClipFeatures:
     """Features and aligned windows of one clip; either stream may be absent.
 
     With both streams, the video frame count defines the windows and the
@@ -291,13 +291,20 @@ def extract(audio: np.ndarray | None = None, sample_rate: int = 16000, frames: n
     ``ceil(duration * fps)``.
 
     Raises:
-        FeatureError: both streams absent, or bad audio/frames (see
+        FeatureError: both streams absent, streams whose durations differ by
+            more than ``max_mismatch_s``, or bad audio/frames (see
             :func:`log_mel`, :func:`normalise_frames`).
     """
     if audio is None and frames is None:
         raise FeatureError("give audio, lip frames, or both")
     spec = to_uint8(log_mel(audio, sample_rate, cfg)) if audio is not None else None
     vid = normalise_frames(frames, cfg) if frames is not None else None
+    if spec is not None and vid is not None:
+        a_s, v_s = spec.shape[1] * cfg.hop / cfg.sample_rate, vid.shape[0] / cfg.fps
+        if abs(a_s - v_s) > max_mismatch_s:
+            # Edge repetition would quietly pair words with the wrong lips.
+            raise FeatureError(f"audio lasts {a_s:.2f} s but the lip frames {v_s:.2f} s "
+                               f"({vid.shape[0]} at {cfg.fps:g} fps); they must cover the same clip")
     n_frames = vid.shape[0] if vid is not None else math.ceil(spec.shape[1] / cfg.bins_per_frame)
     frame_index, bin_start, centres = window_layout(n_frames, cfg)
     spec_windows = _audio_windows(spec, bin_start, cfg.audio_window) if spec is not None else None

@@ -128,3 +128,9 @@ def test_bad_frames():
         normalise_frames(np.zeros((0, 44, 88), np.uint8))
     with pytest.raises(ValueError, match="give audio"):
         extract()
+
+
+def test_streams_of_different_length_are_refused():
+    with pytest.raises(ValueError, match="same clip"):
+        extract(_noise(1.0), 16000, np.zeros((75, 44, 88), np.uint8))
+    extract(_noise(3.02), 16000, np.zeros((75, 44, 88), np.uint8))  # a frame's worth is fine

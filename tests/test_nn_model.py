@@ -90,3 +90,17 @@ def test_trains_one_step_with_ctc():
     assert torch.isfinite(loss)
     assert m.image_encoder.backbone.blocks.conv_0.conv.weight.grad.abs().sum() > 0
     assert m.spec_encoder.backbone.blocks.conv_0.conv.weight.grad.abs().sum() > 0
+
+
+def test_config_round_trip_and_predict():
+    torch.manual_seed(4)
+    m = NavirAVSR(V, "video", alpha_image=0.25, video_dim=64)
+    m2 = NavirAVSR.from_config(m.config)
+    m2.load_state_dict(m.state_dict())
+    clip = _clip(1.0, 7)
+    out = m.predict(clip)
+    assert m.training  # mode restored
+    assert out.shape == (clip.n_windows, V)
+    np.testing.assert_allclose(out, m2.predict(clip), rtol=1e-5, atol=1e-6)
+    audio_model = NavirAVSR(V, "audio")
+    assert audio_model.predict(clip).shape == (clip.n_windows, V)  # frames ignored

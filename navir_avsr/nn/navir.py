@@ -24,6 +24,8 @@ from .akidanet import AkidaNet
 from .layers import AkidaBlock, AkidaConv, AkidaDense
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from ..features import ClipFeatures
 
 __all__ = [
@@ -161,6 +163,27 @@ class NavirAVSR(nn.Module):
             self.spec_encoder = SpectrogramEncoder(alpha_spec, audio_dim)
             in_dim += audio_dim
         self.head = PredictorHead(in_dim, vocab_size, head_hidden)
+
+    @classmethod
+    def from_config(cls, config: dict) -> "NavirAVSR":
+        """Rebuild from :attr:`config` (a plain dict, safe to store as JSON beside the weights)."""
+        c = dict(config)
+        return cls(c.pop("vocab_size"), c.pop("modality"), **c)
+
+    @torch.no_grad()
+    def predict(self, clip: "ClipFeatures") -> "np.ndarray":
+        """(windows, V) float logits of one clip, in eval mode (restores the previous mode)."""
+        was = self.training
+        self.eval()
+        try:
+            x, _ = collate([clip])
+            if not self.uses_video:
+                x.pop("frames", None), x.pop("frame_index", None)
+            if not self.uses_audio:
+                x.pop("spec", None)
+            return self(**x).numpy()
+        finally:
+            self.train(was)
 
     @property
     def uses_video(self) -> bool:
