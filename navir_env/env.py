@@ -6,8 +6,13 @@ sets up the verb's task and asks a *clip source* for the spoken clip of the
 sentence. The clip goes into ``obs["command"]``; the true command only reaches
 ``info`` and the task's success check.
 
-A clip source is any callable ``(sentence, rng) -> (audio, frames)`` or
-``(sentence, rng) -> (audio, frames, meta)``:
+The spoken clip comes from an :class:`~navir_env.operator.Operator` built from
+``speakers``, ``noise`` and ``snr_db``: a speaker drawn from the chosen pool
+says the sentence (clean clips are cached on disk per sentence and speaker,
+so resets stay fast) and machinery noise is mixed in at the chosen SNR.
+
+Any other callable ``(sentence, rng) -> (audio, frames[, meta])`` can stand in
+as ``clip_source``:
 
 - ``audio``: float32, 1-D, 16 kHz, at most ``max_audio_samples`` long;
 - ``frames``: uint8 ``(T, H, W)`` lip frames at 25 fps, ``T <= max_video_frames``,
@@ -15,17 +20,7 @@ A clip source is any callable ``(sentence, rng) -> (audio, frames)`` or
 - ``meta``: optional dict merged into ``info`` (speaker, noise, snr_db, ...).
 
 It must draw all its randomness (speaker, noise, SNR) from ``rng`` so a seed
-fixes the clip. The default, :func:`placeholder_clip`, is a faint noise floor
-and blank frames, for running the robot side before the speech layer exists.
-Wiring the speech layer is a closure over whatever synthesises clips, e.g.::
-
-    def speak(sentence, rng):
-        u = operator.say(sentence, rng)          # cached clean clip + seeded noise
-        return u.clip.audio, u.clip.frames, {"speaker": u.speaker, "noise": u.noise, "snr_db": u.snr_db}
-
-    NavirCellEnv(clip_source=speak, max_audio_samples=..., max_video_frames=..., lip_shape=...)
-
-A closure is fine for vector envs: Gymnasium cloudpickles env factories.
+fixes the clip.
 
 Observation (``Dict``, fixed shapes, no ground truth):
 
@@ -57,12 +52,13 @@ from gymnasium import spaces
 
 from navir_avsr.grammar import COMMANDS, CONTAINERS, OBJECTS, VERBS, Command, parse, sentences_for
 
+from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
 from .rendering import make_renderer
 from .robot import MAX_OPENING, Arm, EEController, EELimits
 from .scene import CAMERAS, Cell, build_model, sample_layout
 from .tasks import Task, make_task
 
-__all__ = ["NavirCellEnv", "ClipSource", "placeholder_clip", "SAMPLE_RATE", "LIP_SHAPE"]
+__all__ = ["NavirCellEnv", "ClipSource", "SAMPLE_RATE", "LIP_SHAPE"]
 
 SAMPLE_RATE = 16000
 LIP_SHAPE = (44, 88)
@@ -73,19 +69,18 @@ _BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWAR
 _MAX_PENETRATION = 0.05  # m; deeper contacts mean the solver has lost the plot (an arm slammed into the table at full torque sinks ~3 cm)
 
 
-def placeholder_clip(sentence: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """A stand-in clip: 0.3 s per word of a faint noise floor and mid-grey lip frames."""
-    seconds = 0.3 * len(sentence.split())  # shape matches the default lip_shape
-    audio = (1e-3 * rng.standard_normal(int(seconds * SAMPLE_RATE))).astype(np.float32)
-    frames = np.full((int(seconds * 25),) + LIP_SHAPE, 128, np.uint8)
-    return audio, frames
-
-
 class NavirCellEnv(gym.Env):
     """Spoken-command manipulation with the xArm 6 (see the module docstring).
 
     Args:
-        clip_source: produces the spoken clip of a sentence (see the module docstring).
+        snr_db: machinery-noise SNR in dB: a number, a ``(low, high)`` range drawn per
+            episode, or None for clean speech.
+        noise: noise class (``air_conditioner``, ``drilling``, ``engine_idling``,
+            ``jackhammer``), ``machinery`` for a mix, or a path to a WAV file, a folder
+            of WAVs or an UrbanSound8K folder.
+        speakers: ``unseen`` (held-out accents and voices) or ``seen`` (training speakers).
+        cache_dir: root of the clip cache (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
+        clip_source: replaces the operator (see the module docstring).
         control: ``"ee"`` (end-effector deltas through mink IK) or ``"joint"``.
         control_hz: control rate; physics runs at 500 Hz underneath.
         reward_type: ``"sparse"`` or ``"dense"`` (see :mod:`navir_env.tasks`).
@@ -103,6 +98,10 @@ class NavirCellEnv(gym.Env):
 
     def __init__(
         self,
+        snr_db: SnrSpec = None,
+        noise: str = "machinery",
+        speakers: str = "unseen",
+        cache_dir: str | None = None,
         clip_source: ClipSource | None = None,
         control: str = "ee",
         control_hz: float = 20.0,
@@ -113,8 +112,8 @@ class NavirCellEnv(gym.Env):
         camera: str = "front",
         width: int = 480,
         height: int = 480,
-        max_audio_samples: int = 6 * SAMPLE_RATE,
-        max_video_frames: int = 150,
+        max_audio_samples: int = MAX_AUDIO_SAMPLES,
+        max_video_frames: int = MAX_VIDEO_FRAMES,
         lip_shape: tuple[int, int] = LIP_SHAPE,
         ee_limits: EELimits = EELimits(),
     ):
@@ -134,7 +133,10 @@ class NavirCellEnv(gym.Env):
         if not 1.0 <= control_hz <= 100.0:
             raise ValueError(f"control_hz={control_hz} outside [1, 100]")
 
-        self.clip_source: ClipSource = clip_source or placeholder_clip
+        if clip_source is None:
+            # Built before the model so a bad noise path or speaker split fails first and fast.
+            clip_source = Operator(speakers=speakers, noise=noise, snr_db=snr_db, cache_dir=cache_dir)
+        self.clip_source: ClipSource = clip_source
         self.control = control
         self.reward_type = reward_type
         self.terminate_on_success = terminate_on_success

@@ -1,0 +1,151 @@
+"""The operator: speaks the episode's command as a noisy audio-visual clip.
+
+The clean clip of a (speaker, sentence) pair comes from a :class:`navir_avsr.corpus.Corpus`
+cache (synthesised once, on first use, then read back from disk and kept in
+memory), so resets stay fast.  Noise is mixed per episode from the episode's
+random generator, so the same seed gives the same clip.
+
+Speaker pools: ``seen`` is the corpus's training-speaker pool, ``unseen`` its
+held-out pool (whole accents and voice variants the recognizer never heard).
+Noise for ``unseen`` speakers comes from the test seed family by default.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from navir_avsr.corpus import Corpus, CorpusItem, CorpusSpec
+from navir_avsr.speech.clip import Clip
+
+__all__ = ["Operator", "Utterance", "SPEAKER_SPLITS", "MAX_AUDIO_SAMPLES", "MAX_VIDEO_FRAMES", "SnrSpec"]
+
+SPEAKER_SPLITS = ("seen", "unseen")
+SnrSpec = float | tuple[float, float] | None
+
+
+def _max_seconds() -> float:
+    from navir_avsr.speech import MAX_CLIP_SECONDS
+
+    return float(MAX_CLIP_SECONDS)
+
+
+SAMPLE_RATE = 16000
+FPS = 25.0
+MAX_AUDIO_SAMPLES = int(round(_max_seconds() * SAMPLE_RATE))
+MAX_VIDEO_FRAMES = int(math.ceil(_max_seconds() * FPS))
+
+
+@dataclass(frozen=True)
+class Utterance:
+    """What the operator said this episode: the noisy clip and where it came from."""
+
+    clip: Clip
+    speaker: str
+    noise: str | None
+    snr_db: float | None
+
+
+class Operator:
+    """Speaks commands for the environment.
+
+    Args:
+        speakers: ``seen`` or ``unseen``.
+        noise: a noise class, ``machinery`` for a mix, or a path (WAV file, folder, UrbanSound8K root).
+        snr_db: a fixed SNR in dB, a ``(low, high)`` range drawn uniformly per episode, or None for clean.
+        noise_split: noise seed family (``train``/``test``); default ``test`` for unseen speakers.
+        corpus_spec: the corpus whose speakers and cache are used.
+        cache_dir: corpus cache root (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
+        memory_clips: clean clips kept in memory per process.
+
+    Raises:
+        ValueError: an unknown speaker split, noise spec or malformed SNR, before any synthesis.
+    """
+
+    def __init__(
+        self,
+        speakers: str = "unseen",
+        noise: str = "machinery",
+        snr_db: SnrSpec = None,
+        *,
+        noise_split: str | None = None,
+        corpus_spec: CorpusSpec | None = None,
+        cache_dir: str | None = None,
+        memory_clips: int = 512,
+    ):
+        from navir_avsr.speech.noise import noise_source
+
+        if speakers not in SPEAKER_SPLITS:
+            raise ValueError(f"unknown speakers {speakers!r}; expected one of {SPEAKER_SPLITS}")
+        self.snr_range = _check_snr(snr_db)
+        self.speakers = speakers
+        self.corpus = Corpus(corpus_spec, cache_dir=cache_dir)
+        if (self.corpus.spec.sample_rate, self.corpus.spec.fps) != (SAMPLE_RATE, FPS):
+            raise ValueError("the operator's observation sizes assume 16 kHz audio and 25 fps video")
+        self.noise_split = noise_split or ("test" if speakers == "unseen" else "train")
+        self.noise_name = noise
+        # Resolve the noise now, so a bad path fails at construction, not mid-episode.
+        self.noise = None if self.snr_range is None else noise_source(noise, split=self.noise_split)
+        self._pool = "unseen" if speakers == "unseen" else "train"
+        self._memory: OrderedDict[str, Clip] = OrderedDict()
+        self._memory_clips = memory_clips
+
+    @property
+    def n_speakers(self) -> int:
+        return len(self.corpus.speakers[self._pool])
+
+    def item(self, sentence: str, speaker_index: int) -> CorpusItem:
+        return self.corpus.item(self._pool, speaker_index, sentence)
+
+    def clean_clip(self, sentence: str, speaker_index: int) -> Clip:
+        """The clean clip of ``sentence`` by speaker ``speaker_index`` of the pool (cached)."""
+        item = self.item(sentence, speaker_index)
+        clip = self._memory.get(item.clip_id)
+        if clip is None:
+            clip = self.corpus.load(item)
+            self._memory[item.clip_id] = clip
+            if len(self._memory) > self._memory_clips:
+                self._memory.popitem(last=False)
+        else:
+            self._memory.move_to_end(item.clip_id)
+        return clip
+
+    def say(self, sentence: str, rng: np.random.Generator) -> Utterance:
+        """Draw a speaker and an SNR from ``rng`` and return the noisy clip of ``sentence``."""
+        from navir_avsr.speech.noise import add_noise
+
+        speaker_index = int(rng.integers(self.n_speakers))
+        clip = self.clean_clip(sentence, speaker_index)
+        snr = None
+        if self.snr_range is not None:
+            lo, hi = self.snr_range
+            snr = lo if lo == hi else float(rng.uniform(lo, hi))
+            clip = add_noise(clip, self.noise, snr, rng)
+        return Utterance(clip, clip.speaker, clip.noise, snr)
+
+    def __call__(self, sentence: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict]:
+        """The env's clip-source interface: ``(audio, frames, info)`` for ``sentence``."""
+        u = self.say(sentence, rng)
+        return u.clip.audio, u.clip.frames, {"speaker": u.speaker, "noise": u.noise, "snr_db": u.snr_db}
+
+
+def _check_snr(snr_db: SnrSpec) -> tuple[float, float] | None:
+    if snr_db is None:
+        return None
+    if isinstance(snr_db, (int, float)):
+        lo = hi = float(snr_db)
+    elif isinstance(snr_db, Sequence) and len(snr_db) == 2:
+        lo, hi = float(snr_db[0]), float(snr_db[1])
+    else:
+        raise ValueError(f"snr_db must be None, a number or a (low, high) pair, got {snr_db!r}")
+    if math.isnan(lo) or math.isnan(hi) or lo > hi:
+        raise ValueError(f"bad SNR range {snr_db!r}")
+    if lo == math.inf:
+        return None  # infinitely loud speech: clean
+    if math.isinf(lo) or math.isinf(hi):
+        raise ValueError(f"SNR must be finite (or +inf for clean), got {snr_db!r}")
+    return lo, hi
