@@ -98,11 +98,11 @@ def test_killed_build_resumes_without_corrupt_entries(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
     clip_dir = Corpus(SPEC, cache_dir=cache).clip_dir
     deadline = time.time() + 60
-    while time.time() < deadline and len(list(clip_dir.glob("*.npz"))) < 4:
+    while time.time() < deadline and len(list(clip_dir.glob("[!.]*.npz"))) < 4:
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    done = sorted(clip_dir.glob("*.npz"))
+    done = sorted(clip_dir.glob("[!.]*.npz"))
     assert 4 <= len(done) < 60, "the build must be killed mid-way for this test to mean anything"
     for path in done:  # every file that bears a clip's name is complete
         with np.load(path, allow_pickle=False) as z:
