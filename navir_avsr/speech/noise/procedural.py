@@ -20,6 +20,8 @@ numpy plus scipy.signal IIR filters (well over 100x real time).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import fft as sfft
 from scipy import signal
@@ -39,15 +41,29 @@ def _coloured(n: int, alpha: float, sr: int, rng: np.random.Generator) -> np.nda
     return sfft.irfft(spec * f ** (-alpha / 2.0), m)[:n]
 
 
+#: Corner frequencies are rounded to 1/96 octave (0.7 % steps, inaudible) so
+#: designs repeat and can be cached: scipy's design costs more than filtering.
+_OCTAVE_STEPS = 96
+
+
 def _sos(kind: str, freq, sr: int, order: int = 2) -> np.ndarray:
     """A Butterworth filter, with corner frequencies kept safely inside (0, Nyquist)."""
     nyq = sr / 2.0
     f = np.clip(np.atleast_1d(np.asarray(freq, dtype=float)), 10.0, 0.45 * sr) / nyq
-    return signal.butter(order, f if f.size > 1 else f[0], btype=kind, output="sos")
+    steps = tuple(int(round(np.log2(x) * _OCTAVE_STEPS)) for x in f)
+    return _butter_cached(kind, steps, order)
+
+
+@functools.lru_cache(maxsize=8192)
+def _butter_cached(kind: str, steps: tuple[int, ...], order: int) -> np.ndarray:
+    f = [2.0 ** (k / _OCTAVE_STEPS) for k in steps]
+    sos = signal.butter(order, f if len(f) > 1 else f[0], btype=kind, output="sos")
+    return sos
 
 
 def _filt(kind: str, freq, x: np.ndarray, sr: int, order: int = 2) -> np.ndarray:
-    return signal.sosfilt(_sos(kind, freq, sr, order), x)
+    # sosfilt's Cython kernel wants a writable buffer; the cached design is shared, so copy it.
+    return signal.sosfilt(_sos(kind, freq, sr, order).copy(), x)
 
 
 def _resonator(x: np.ndarray, freq: float, q: float, sr: int) -> np.ndarray:
