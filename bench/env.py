@@ -1,11 +1,22 @@
 """Benchmark the NAVIR cell: env steps/s, IK cost, reset time, render fps. Prints JSON.
 
-    python bench/env.py [--steps 2000] [--renders 30]
+    python bench/env.py [--steps 2000] [--renders 30] [--fetch-python PYTHON]
 
-FetchPickAndPlace runs side by side only when gymnasium-robotics is installed
-(its Fetch envs break on mujoco >= 3.12; a failure is reported, not raised).
-The clip source is the placeholder (speech is not wired in yet), so reset
-time here is the robot side only.
+FetchPickAndPlace runs side by side in the same run when gymnasium-robotics is
+importable.  Its Fetch envs break on mujoco >= 3.12, so it usually lives in a
+venv of its own; ``--fetch-python`` runs the Fetch half under that
+interpreter::
+
+    python -m venv /tmp/fetchenv && /tmp/fetchenv/bin/pip install gymnasium-robotics "mujoco<3.12"
+    python bench/env.py --fetch-python /tmp/fetchenv/bin/python
+
+Both report ``sim_seconds_per_s`` (simulated time per wall second) besides
+steps/s, since the two envs step physics at different control rates
+(Fetch: 20 substeps of 2 ms; NavirCell: 25 substeps of 2 ms).
+
+Reset time is measured three ways: a fresh synthesis (empty clip cache), a
+clip read from the disk cache (new process-level memory), and a clip already
+in memory.
 """
 
 from __future__ import annotations
@@ -14,7 +25,9 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,7 +49,9 @@ def _steps_per_second(env, steps: int, seed: int = 0) -> dict:
             env.reset()
             resets += 1
     dt = time.perf_counter() - t
-    return {"steps_per_s": round(steps / dt, 1), "steps": steps, "resets_during": resets}
+    control_dt = env.unwrapped.dt if hasattr(env.unwrapped, "dt") else env.unwrapped.control_dt
+    return {"steps_per_s": round(steps / dt, 1), "sim_seconds_per_s": round(steps * control_dt / dt, 1),
+            "steps": steps, "resets_during": resets}
 
 
 def bench_navir(steps: int, renders: int) -> dict:
@@ -63,11 +78,7 @@ def bench_navir(steps: int, renders: int) -> dict:
     out["ik_ms_per_step"] = {"mean": round(1e3 * float(np.mean(ik)), 3), "p95": round(1e3 * float(np.percentile(ik, 95)), 3)}
     out["physics_ms_per_step"] = round(1e3 * float(np.mean(phys)), 3)
 
-    t = time.perf_counter()
-    n = 30
-    for i in range(n):
-        env.reset(seed=100 + i)
-    out["reset_ms_placeholder_clip"] = round(1e3 * (time.perf_counter() - t) / n, 2)
+    out.update(_reset_times())
     t = time.perf_counter()
     for i in range(10):
         env.reset(seed=200 + i, options={"command": {"verb": "place", "object": "white_ball", "location": "bin"}})
@@ -91,7 +102,36 @@ def bench_navir(steps: int, renders: int) -> dict:
     return out
 
 
-def bench_fetch(steps: int) -> dict:
+def _reset_times(n: int = 20) -> dict:
+    from navir_env.env import NavirCellEnv
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = NavirCellEnv(snr_db=-10.0, cache_dir=cache)
+        t = time.perf_counter()
+        for i in range(n):
+            env.reset(seed=100 + i)  # every episode a new (speaker, sentence): synthesis
+        fresh = (time.perf_counter() - t) / n
+        t = time.perf_counter()
+        for i in range(n):
+            env.reset(seed=100 + i)  # same clips, now in the operator's memory
+        memory = (time.perf_counter() - t) / n
+        env2 = NavirCellEnv(snr_db=-10.0, cache_dir=cache)
+        t = time.perf_counter()
+        for i in range(n):
+            env2.reset(seed=100 + i)  # a new env: clean clips come back from the disk cache
+        disk = (time.perf_counter() - t) / n
+    return {"reset_ms_fresh_synthesis": round(1e3 * fresh, 2), "reset_ms_disk_cached_clip": round(1e3 * disk, 2),
+            "reset_ms_memory_cached_clip": round(1e3 * memory, 2)}
+
+
+def bench_fetch(steps: int, python: str | None = None) -> dict:
+    if python:
+        code = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
+                f"import json, env as b; print(json.dumps(b.bench_fetch({steps})))")
+        proc = subprocess.run([python, "-c", code], capture_output=True, text=True)
+        if proc.returncode != 0:
+            return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"}
+        return json.loads(proc.stdout.strip().splitlines()[-1])
     try:
         import gymnasium as gym
         import gymnasium_robotics  # noqa: F401
@@ -99,8 +139,11 @@ def bench_fetch(steps: int) -> dict:
         return {"skipped": "gymnasium-robotics is not installed"}
     try:
         gym.register_envs(gymnasium_robotics)
+        import mujoco as fetch_mujoco
+
         env = gym.make("FetchPickAndPlace-v4")
-        return _steps_per_second(env, steps)
+        return {**_steps_per_second(env, steps), "mujoco": fetch_mujoco.__version__,
+                "physics_substeps": int(env.unwrapped.n_substeps)}
     except Exception as err:  # noqa: BLE001 - report, do not fail the benchmark
         return {"error": f"{type(err).__name__}: {err}"}
 
@@ -109,12 +152,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--renders", type=int, default=30)
+    ap.add_argument("--fetch-python", default=None, help="interpreter of a venv with gymnasium-robotics")
     args = ap.parse_args()
     result = {
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "mujoco": mujoco.__version__,
                     "MUJOCO_GL": os.environ.get("MUJOCO_GL", "")},
         "navir_cell": bench_navir(args.steps, args.renders),
-        "fetch_pick_and_place": bench_fetch(args.steps),
+        "fetch_pick_and_place": bench_fetch(args.steps, args.fetch_python),
     }
     print(json.dumps(result, indent=2))
 
