@@ -158,12 +158,11 @@ class AkidaBlock(nn.Module):
         if self.act == "none":
             return z
         if self.qconfig is not None:
-            if self._inference():  # weights pre-scaled by effective(): z is already z/step - 1/2
+            if self._inference():  # weights pre-scaled by _forward_weights(): z is already z/step - 1/2
                 return z.ceil_().clamp_(0, 2**self.qconfig.a_bits - 1).mul_(self._step())
             return fake_quant_act(z, self.act_max, self.qconfig.a_bits)
         inplace = not torch.is_grad_enabled()  # z is a fresh conv output nobody else holds
         return F.relu(z, inplace=inplace) if self.act == "relu" else F.relu6(z, inplace=inplace)
-
 
     def folded(self) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:  # pragma: no cover - abstract
         """Weights with BN folded in and the folded bias (float)."""
@@ -172,7 +171,7 @@ class AkidaBlock(nn.Module):
     def _quantize(self, ws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
         return tuple(fake_quant_weight(w, self.qconfig.w_bits) for w in ws)
 
-    def effective(self) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
+    def _forward_weights(self) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
         """The weights the forward pass uses: BN folded, fake-quantized in QAT mode.
 
         At inference (eval mode, no autograd) they are cached and rebuilt only
@@ -249,7 +248,7 @@ class AkidaConv(AkidaBlock):
             if self.bn is not None:
                 z = self.bn(z)
         else:
-            (w,), b = self.effective()
+            (w,), b = self._forward_weights()
             z = F.conv2d(x, w, b, self.stride, p)
         if x.shape[1] == 1:
             # A 1-channel input is both NCHW- and NHWC-contiguous and torch then
@@ -287,7 +286,7 @@ class AkidaSeparable(AkidaBlock):
             y = F.conv2d(x, self.dw.weight, None, self.stride, p, 1, self.dw.groups)
             z = self.bn(_pointwise(y, self.pw.weight, None))
         else:
-            (dw, pw), b = self.effective()
+            (dw, pw), b = self._forward_weights()
             z = _pointwise(F.conv2d(x, dw, None, self.stride, p, 1, self.dw.groups), pw, b)
         return self._activate(z)
 
@@ -328,6 +327,6 @@ class AkidaDense(AkidaBlock):
             if self.bn is not None:
                 z = self.bn(z)
         else:
-            (w,), b = self.effective()
+            (w,), b = self._forward_weights()
             z = F.linear(x, w, b)
         return self._activate(z)
