@@ -22,8 +22,9 @@ import torch
 from navir_avsr.decode import BeamDecoder
 from navir_avsr.features import FeatureConfig, extract
 from navir_avsr.grammar import NAVIR
+from navir_avsr.nn.layers import AkidaConv, AkidaDense, AkidaSeparable
 from navir_avsr.nn.navir import NavirAVSR, collate
-from navir_avsr.nn.quant import prepare_qat
+from navir_avsr.nn.quant import prepare_qat, qat_blocks
 
 
 def best_ms(fn, repeats: int) -> float:
@@ -34,6 +35,28 @@ def best_ms(fn, repeats: int) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best * 1e3
+
+
+def count_macs(model: NavirAVSR, inputs: dict) -> int:
+    """Multiply-accumulates of one forward pass, from the blocks' output shapes."""
+    total = [0]
+
+    def hook(b, inp, out):
+        x = inp[0]
+        if isinstance(b, AkidaConv):
+            total[0] += out.numel() * b.conv.in_channels * b.kernel**2
+        elif isinstance(b, AkidaSeparable):
+            n, o, h, w = out.shape
+            total[0] += n * h * w * b.dw.in_channels * (b.kernel**2 + o)
+        elif isinstance(b, AkidaDense):
+            total[0] += out.numel() * b.fc.in_features
+
+    hooks = [b.register_forward_hook(hook) for _, b in qat_blocks(model)]
+    with torch.inference_mode():
+        model(**inputs)
+    for h in hooks:
+        h.remove()
+    return total[0]
 
 
 def main() -> None:
@@ -74,7 +97,9 @@ def main() -> None:
             model = model.to(memory_format=torch.channels_last)
             inputs = {k: (v.contiguous(memory_format=torch.channels_last) if v.dim() == 4 else v)
                       for k, v in inputs.items()}
-        row = {"params": sum(p.numel() for p in model.parameters())}
+        macs = count_macs(model, inputs)
+        row = {"params": sum(p.numel() for p in model.parameters()), "macs_per_command": macs,
+               "macs_per_window": round(macs / feats.n_windows)}
         variants = [("float", model)]
         if not args.no_qat:
             qmodel = NavirAVSR(V, modality).eval()

@@ -24,8 +24,8 @@ shortened; at worst the grammar's shortest sentence is returned.  The output
 is always a sentence of the grammar.
 
 Speed: legal-next-id lists are memoised per prefix (lazily, so GRID's 64 000
-sentences are never enumerated) and scores are plain floats per window, so a
-3 s clip (25 windows, beam 8) decodes in well under a millisecond or two.
+sentences are never enumerated) and scores are plain floats per window: a
+3 s clip (25 windows, beam 8) decodes in about 0.5 ms (NAVIR), 1 ms (GRID).
 """
 
 from __future__ import annotations

@@ -7,7 +7,9 @@ filterbank, computed here with the formula of ``librosa.filters.mel``
 (``htk=False, norm='slaney'``; ``tests/test_features.py`` checks it against
 librosa when librosa is installed).  Why not call librosa: importing it costs
 about a second (numba), it is not a dependency of the package, and the two
-pieces we need are 30 lines of numpy; a 3 s clip takes about 1 ms this way.
+pieces we need are 30 lines of numpy; a 3 s clip takes about 2 ms this way
+(1.6 of them in the FFT), and the mel product is a sparse one (see
+``_sparse_filterbank``).
 
 Spectrogram bin ``j`` covers ``[j*hop, (j+1)*hop)``: the audio is padded by
 ``(win - hop)/2`` on both sides so frame ``j`` is centred at ``(j + 1/2)*hop``.
