@@ -14,17 +14,21 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from navir_avsr.decode import BeamDecoder
-from navir_avsr.features import FeatureConfig, extract
-from navir_avsr.grammar import NAVIR
-from navir_avsr.nn.layers import AkidaConv, AkidaDense, AkidaSeparable
-from navir_avsr.nn.navir import NavirAVSR, collate
-from navir_avsr.nn.quant import prepare_qat, qat_blocks
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from navir_avsr.decode import BeamDecoder  # noqa: E402
+from navir_avsr.features import FeatureConfig, extract  # noqa: E402
+from navir_avsr.grammar import NAVIR  # noqa: E402
+from navir_avsr.nn.layers import AkidaConv, AkidaDense, AkidaSeparable  # noqa: E402
+from navir_avsr.nn.navir import NavirAVSR, collate  # noqa: E402
+from navir_avsr.nn.quant import prepare_qat, qat_blocks  # noqa: E402
 
 
 def best_ms(fn, repeats: int) -> float:
