@@ -220,3 +220,21 @@ def test_inference_cache_follows_weight_updates():
         y2 = b(x).clone()
     assert not torch.equal(y0, y1)
     torch.testing.assert_close(y2, torch.nn.functional.relu6(b.fc.bias).expand(2, 3))
+
+
+def test_integer_model_file_round_trip(qmodel, tmp_path):
+    gen = torch.Generator().manual_seed(10)
+    imodel = IntegerNavir.from_model(qmodel)
+    path = tmp_path / "av.npz"
+    imodel.save(path)
+    again = IntegerNavir.load(path)
+    frames, idx, spec = _batch(gen)
+    args = (frames.numpy().astype(np.uint8), idx.numpy(), spec.numpy().astype(np.uint8))
+    np.testing.assert_array_equal(imodel(*args), again(*args))
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(ValueError, match="not a"):
+        IntegerNavir.load(bad)
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a NAVIR integer model"):
+        IntegerNavir.load(tmp_path / "other.npz")

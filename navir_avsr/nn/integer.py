@@ -16,7 +16,9 @@ gather, temporal video encoder, spectrogram encoder, concatenation, head.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 
 import numpy as np
 import torch
@@ -164,6 +166,63 @@ class IntegerNavir:
             parts.append(run_layers(self.spec, _as_uint8(spec, "spec"), rates))
         x = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
         return run_layers(self.head, x, rates)
+
+    _PARTS = ("image", "video", "spec", "head")
+    _FORMAT = "navir-integer-v1"
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write an ``.npz`` of plain arrays plus a JSON header (loadable without pickle)."""
+        arrays: dict[str, np.ndarray] = {}
+        meta = {"format": self._FORMAT, "modality": self.modality, "parts": {}}
+        for part in self._PARTS:
+            layers = getattr(self, part)
+            if layers is None:
+                continue
+            meta["parts"][part] = []
+            for i, layer in enumerate(layers):
+                key = f"{part}.{i}"
+                for j, w in enumerate(layer.weights):
+                    arrays[f"{key}.w{j}"] = w
+                for field_ in ("threshold", "act_step", "out_scale", "out_bias"):
+                    v = getattr(layer, field_)
+                    if v is not None:
+                        arrays[f"{key}.{field_}"] = np.asarray(v, np.float64)
+                meta["parts"][part].append({
+                    "name": layer.name, "kind": layer.kind, "n_weights": len(layer.weights), "stride": layer.stride,
+                    "kernel": layer.kernel, "pool": layer.pool, "a_bits": layer.a_bits, "in_scale": layer.in_scale,
+                    "out_unit": layer.out_unit, "w_bits": layer.w_bits, "is_input_layer": layer.is_input_layer})
+        arrays["__meta__"] = np.array(json.dumps(meta))
+        np.savez(path, **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "IntegerNavir":
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            ValueError: not such a file (no header, another format, missing arrays).
+        """
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{path}: not a readable integer-model file ({e})") from None
+        try:
+            meta = json.loads(str(data.pop("__meta__")))
+            if meta.get("format") != cls._FORMAT:
+                raise ValueError(f"format {meta.get('format')!r}")
+            parts: dict[str, list[IntLayer] | None] = {p: None for p in cls._PARTS}
+            for part, specs in meta["parts"].items():
+                layers = []
+                for i, spec in enumerate(specs):
+                    key = f"{part}.{i}"
+                    n = spec.pop("n_weights")
+                    extra = {f: data[f"{key}.{f}"] for f in ("threshold", "act_step", "out_scale", "out_bias")
+                             if f"{key}.{f}" in data}
+                    layers.append(IntLayer(weights=tuple(data[f"{key}.w{j}"] for j in range(n)), **spec, **extra))
+                parts[part] = layers
+            return cls(parts["image"], parts["video"], parts["spec"], parts["head"], meta["modality"])
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
+            raise ValueError(f"{path}: not a NAVIR integer model ({e})") from None
 
     def firing_rates(self) -> dict[str, float]:
         """Per-layer fraction of non-zero activations over the calls made with ``record=True``."""
