@@ -7,7 +7,9 @@ activations otherwise) and integer weights, forms the integer accumulator
 (the logits).  Accumulators are computed with float64 matrix products over
 integer-valued arrays, which is exact: every partial sum is an integer far
 below 2**53 (at most ~3e7 here), so BLAS gives the same integer as int64
-arithmetic would, only faster.  ``_exact`` checks this bound.
+arithmetic would, only faster.  ``_exact`` checks this bound.  A separable
+layer is one Akida layer with one activation: its depthwise sums stay
+integer and unquantized on the way into the pointwise sum.
 
 :class:`IntegerNavir` wires the exported layers like
 :class:`navir_avsr.nn.NavirAVSR`: the image encoder once per frame, window
