@@ -80,7 +80,7 @@ def test_collate_batches_clips_in_order():
 def test_trains_one_step_with_ctc():
     torch.manual_seed(3)
     m = NavirAVSR(V, "av")
-    x, counts = collate([_clip(2.0, 5), _clip(2.0, 6)])
+    x, counts = collate([_clip(1.2, 5), _clip(1.2, 6)])  # 10 windows each, 7 tokens
     logp = m(**x).log_softmax(-1)
     target = torch.tensor([1, 2, 3, 4, 5, 2, 6])
     seqs = torch.split(logp, counts)
