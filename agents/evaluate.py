@@ -1,0 +1,410 @@
+"""Closed-loop evaluation: spoken command -> (decoded command) -> policy -> physical success.
+
+:func:`evaluate` runs seeded episodes of ``NavirCell-v0`` with a policy that
+sees the command through one *modality*:
+
+- ``oracle``: the true command (:class:`~agents.oracle.OracleCommand`), a
+  reference upper bound for the control side; command accuracy is 1.0 by
+  construction.
+- ``av``, ``audio``, ``video``: a recognizer decodes the noisy clip
+  (:class:`~navir_env.wrappers.DecodeCommand`); :func:`recognizer_factory`
+  builds it. The shipped models are not available yet, so these raise
+  :class:`ModelUnavailableError` before any work starts.
+
+Coverage: episode ``i`` uses seed ``seed + i`` and the command
+``commands[i % len(commands)]``, round-robin over
+:data:`navir_avsr.grammar.COMMANDS` (restricted to ``verbs``), passed as
+``options={"command": ...}``; the env then draws the phrasing, layout,
+speaker and noise from the seed. So every command (every sentence family) is
+covered once ``n_episodes >= len(commands)``, in the env's own proportions
+(uniform over commands).
+
+Episodes run in spawn-safe worker processes (``workers > 1``) or in-process
+(``workers == 1``). Each finished episode is appended to ``out_jsonl`` as one
+JSON line at once, so a crash loses nothing already computed. An episode that
+raises is recorded as a failed episode (``error`` holds the reason) and the run
+goes on; when a worker process dies, the episodes it took down are re-run one
+at a time, so only the episode that kills its worker is recorded as failed.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from navir_avsr.grammar import COMMANDS, VERBS, Command
+from navir_env.wrappers import DecodeCommand, Recognize
+
+from .oracle import OracleCommand
+from .scripted import ScriptedExpert
+
+__all__ = [
+    "MODALITIES",
+    "POLICIES",
+    "ModelUnavailableError",
+    "recognizer_factory",
+    "model_name",
+    "make_env",
+    "episode_commands",
+    "run_episode",
+    "evaluate",
+    "summarize",
+]
+
+MODALITIES: tuple[str, ...] = ("oracle", "av", "audio", "video")
+#: Policy name -> zero-argument factory of an object with ``reset()`` and ``act(obs)``.
+POLICIES: dict[str, Callable[[], Any]] = {"scripted": ScriptedExpert}
+ORACLE_NOTE = "oracle: the policy is given the true command, so command_accuracy is 1.0 by construction"
+
+PolicySpec = str | Callable[[], Any]
+
+
+class ModelUnavailableError(RuntimeError):
+    """A modality whose recognizer model cannot be loaded (not shipped yet, or missing)."""
+
+
+def recognizer_factory(modality: str) -> Recognize | None:
+    """The recognizer ``(audio, frames) -> sentence`` of a modality; ``None`` for ``oracle``.
+
+    This is the one place where decoded modalities plug in: once the shipped
+    models exist, load them here (e.g. from ``navir_avsr.recognizer``).
+
+    Raises:
+        ValueError: an unknown modality.
+        ModelUnavailableError: the modality's shipped model is not available.
+    """
+    _check_modality(modality)
+    if modality == "oracle":
+        return None
+    raise ModelUnavailableError(f"the shipped {modality} model is not available yet")
+
+
+def model_name(modality: str) -> str:
+    """Name and version of the model behind a modality, for the summary."""
+    _check_modality(modality)
+    if modality == "oracle":
+        return "oracle"
+    raise ModelUnavailableError(f"the shipped {modality} model is not available yet")
+
+
+def make_env(env_kwargs: Mapping[str, Any], modality: str = "oracle",
+             recognizer: Recognize | None = None) -> gym.Env:
+    """``gym.make("NavirCell-v0", **env_kwargs)`` seen through the modality's command wrapper."""
+    import navir_env  # noqa: F401  (registers NavirCell-v0)
+
+    env = gym.make("NavirCell-v0", **dict(env_kwargs))
+    if modality == "oracle":
+        return OracleCommand(env)
+    if recognizer is None:
+        recognizer = recognizer_factory(modality)
+    return DecodeCommand(env, recognizer=recognizer)
+
+
+def episode_commands(verbs: Sequence[str] | None = None) -> tuple[Command, ...]:
+    """The round-robin command list: :data:`COMMANDS` of the given verbs, in grammar order."""
+    verbs = tuple(VERBS if verbs is None else verbs)
+    unknown = [v for v in verbs if v not in VERBS]
+    if unknown or not verbs:
+        raise ValueError(f"unknown verbs {unknown}; expected a non-empty subset of {VERBS}")
+    return tuple(c for c in COMMANDS if c.verb in verbs)
+
+
+# -- one episode ---------------------------------------------------------------------
+# Each process keeps its env (model compile, clip cache, recognizer) across episodes.
+_ENV_CACHE: dict[str, gym.Env] = {}
+
+
+def _env_key(env_kwargs: Mapping[str, Any], modality: str) -> str:
+    return repr((modality, sorted((k, repr(v)) for k, v in env_kwargs.items())))
+
+
+def _cached_env(env_kwargs: Mapping[str, Any], modality: str) -> gym.Env:
+    key = _env_key(env_kwargs, modality)
+    env = _ENV_CACHE.get(key)
+    if env is None:
+        env = _ENV_CACHE[key] = make_env(env_kwargs, modality)
+    return env
+
+
+def _drop_env(env_kwargs: Mapping[str, Any], modality: str) -> None:
+    env = _ENV_CACHE.pop(_env_key(env_kwargs, modality), None)
+    if env is not None:
+        try:
+            env.close()
+        except Exception:  # noqa: BLE001 - a broken env is being thrown away anyway
+            pass
+
+
+def _resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
+    if isinstance(policy, str):
+        if policy not in POLICIES:
+            raise ValueError(f"unknown policy {policy!r}; expected one of {tuple(POLICIES)}")
+        return POLICIES[policy]
+    if callable(policy):
+        return policy
+    raise ValueError(f"policy must be a name in {tuple(POLICIES)} or a zero-argument factory, got {policy!r}")
+
+
+def _command_dict(c: Command | None) -> dict | None:
+    return c.to_dict() if c is not None else None
+
+
+def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: PolicySpec = "scripted", *,
+                command: Command | None = None, modality: str = "oracle", index: int | None = None) -> dict:
+    """Run one seeded episode to its end and return its record (never raises for an episode fault).
+
+    Args:
+        env_factory_kwargs: keyword arguments of ``gym.make("NavirCell-v0", ...)``.
+        seed: the reset seed (layout, phrasing, speaker, noise).
+        policy: a name in :data:`POLICIES` or a zero-argument factory of a policy
+            with ``reset()`` and ``act(obs)`` (a plain ``obs -> action`` callable also works).
+        command: the spoken command (``options={"command": ...}``); None lets the env draw one.
+        modality: see :data:`MODALITIES`.
+        index: the episode's position in a run, copied into the record.
+
+    Returns:
+        A JSON-serialisable dict: ``index``, ``seed``, ``command``, ``verb``,
+        ``sentence``, ``decoded_sentence``, ``decoded_command``,
+        ``decoded_correct``, ``success``, ``steps``, ``terminated``, ``truncated``,
+        ``reason``, ``physics_fault``, ``disturbed``, ``speaker``, ``noise``,
+        ``snr_db``, ``wall_s`` (reset + decoding + control, without ``env_build_s``, the
+        one-off env construction of a fresh process) and ``error`` (None, or ``"Type: message"`` when the
+        episode raised; it then counts as failed).
+    """
+    t0 = time.perf_counter()
+    record: dict[str, Any] = {"index": index, "seed": int(seed), "command": _command_dict(command),
+                              "verb": command.verb if command is not None else None,
+                              "success": False, "decoded_correct": None, "error": None, "env_build_s": 0.0}
+    try:
+        factory = _resolve_policy(policy)
+        env = _cached_env(env_factory_kwargs, modality)
+        # A worker's first episode builds its env (model compile, imports): timed apart, so
+        # wall_s is the episode itself (reset with the clip, decoding, control).
+        record["env_build_s"] = round(time.perf_counter() - t0, 4)
+        t0 = time.perf_counter()
+        agent = factory()
+        act = getattr(agent, "act", agent)
+        if hasattr(agent, "reset"):
+            agent.reset()
+        options = {"command": command} if command is not None else None
+        obs, info = env.reset(seed=int(seed), options=options)
+        spoken: Command = info["command"]
+        record.update(command=_command_dict(spoken), verb=spoken.verb, sentence=info.get("sentence"),
+                      decoded_sentence=info.get("decoded_sentence"),
+                      decoded_command=_command_dict(info.get("decoded_command")),
+                      decoded_correct=bool(info.get("decoded_correct")),
+                      speaker=info.get("speaker"), noise=info.get("noise"), snr_db=info.get("snr_db"))
+        steps, terminated, truncated = 0, False, False
+        while not (terminated or truncated):
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            steps += 1
+        record.update(success=bool(info.get("is_success")) and bool(terminated), steps=steps,
+                      terminated=bool(terminated), truncated=bool(truncated), reason=info.get("reason", ""),
+                      physics_fault=bool(info.get("physics_fault", False)),
+                      disturbed=list(info.get("disturbed", ())))
+    except Exception as exc:  # noqa: BLE001 - an episode fault is data, not a reason to stop the run
+        record.update(success=False, error=f"{type(exc).__name__}: {exc}",
+                      reason=f"crashed: {type(exc).__name__}: {exc}",
+                      traceback=traceback.format_exc(limit=6))
+        _drop_env(env_factory_kwargs, modality)  # its state may be half-stepped
+    record["wall_s"] = round(time.perf_counter() - t0, 4)
+    return record
+
+
+def _run_job(job: tuple) -> dict:
+    env_kwargs, seed, policy, command, modality, index = job
+    return run_episode(env_kwargs, seed, policy, command=command, modality=modality, index=index)
+
+
+# -- a run ------------------------------------------------------------------------------
+def _check_modality(modality: str) -> None:
+    if modality not in MODALITIES:
+        raise ValueError(f"unknown modality {modality!r}; expected one of {MODALITIES}")
+
+
+def _check_count(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple[float, float] | None = None,
+             noise: str = "machinery", speakers: str = "unseen", verbs: Sequence[str] | None = None,
+             workers: int = 1, seed: int = 0, progress: bool = True, out_jsonl: str | os.PathLike | None = None,
+             policy: PolicySpec = "scripted", env_kwargs: Mapping[str, Any] | None = None) -> dict:
+    """Run ``n_episodes`` seeded episodes and summarise them (see the module docstring).
+
+    Args:
+        n_episodes: number of episodes (>= 1).
+        modality: ``oracle`` (reference upper bound), ``av``, ``audio`` or ``video``.
+        snr_db, noise, speakers: the operator's noise and speaker pool (see ``NavirCellEnv``).
+        verbs: restrict the round-robin commands to these verbs (default: all).
+        workers: worker processes (1 = in this process).
+        seed: episode ``i`` uses ``seed + i``.
+        progress: show a tqdm progress bar.
+        out_jsonl: append each episode record as a JSON line as it completes (the file is truncated first).
+        policy: a name in :data:`POLICIES` or a picklable zero-argument policy factory.
+        env_kwargs: extra ``gym.make`` keyword arguments (must be picklable for ``workers > 1``).
+
+    Returns:
+        The summary of :func:`summarize` plus the run's settings.
+
+    Raises:
+        ValueError: bad names, counts, verbs, noise or speakers, before any episode runs.
+        ModelUnavailableError: the modality's model cannot be loaded, before any episode runs.
+    """
+    n = _check_count("n_episodes", n_episodes)
+    workers = _check_count("workers", workers)
+    _check_modality(modality)
+    _resolve_policy(policy)
+    commands = episode_commands(verbs)
+    recognizer_factory(modality)  # a missing model fails here, not in every worker
+    model = model_name(modality)
+    kwargs = {"snr_db": snr_db, "noise": noise, "speakers": speakers, **dict(env_kwargs or {})}
+    # Building the env here checks the noise path, speakers and SNR before any work;
+    # with one worker this env is the one the episodes use.
+    _cached_env(kwargs, modality)
+    if workers > 1:
+        _drop_env(kwargs, modality)
+
+    jobs = [(kwargs, seed + i, policy, commands[i % len(commands)], modality, i) for i in range(n)]
+    sink = None
+    if out_jsonl is not None:
+        path = Path(out_jsonl)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        sink = path.open("w", encoding="utf-8")
+
+    from tqdm import tqdm
+
+    records: list[dict] = []
+    bar = tqdm(total=n, desc=f"eval {modality}", unit="ep", disable=not progress, dynamic_ncols=True)
+    t0 = time.perf_counter()
+
+    def done(rec: dict) -> None:
+        records.append(rec)
+        if sink is not None:
+            sink.write(json.dumps(rec, default=str) + "\n")
+            sink.flush()
+        bar.update(1)
+        bar.set_postfix(success=f"{sum(r['success'] for r in records) / len(records):.3f}", refresh=False)
+
+    try:
+        if workers == 1:
+            for job in jobs:
+                done(_run_job(job))
+        else:
+            _run_pool(jobs, workers, done)
+    finally:
+        bar.close()
+        if sink is not None:
+            sink.close()
+
+    summary = summarize(records)
+    summary.update(
+        policy=policy if isinstance(policy, str) else getattr(policy, "__qualname__", repr(policy)),
+        modality=modality, model=model, snr_db=snr_db, noise=noise, speakers=speakers,
+        verbs=sorted({c.verb for c in commands}, key=VERBS.index), seed=seed, workers=workers,
+        coverage=f"round-robin over {len(commands)} commands (COMMANDS order), phrasing drawn by the env",
+        total_wall_s=round(time.perf_counter() - t0, 3), mujoco_version=mujoco.__version__,
+        jsonl=str(out_jsonl) if out_jsonl is not None else None,
+    )
+    if modality == "oracle":
+        summary["command_accuracy_note"] = ORACLE_NOTE
+    return summary
+
+
+def _run_pool(jobs: list[tuple], workers: int, done: Callable[[dict], None]) -> None:
+    """Run jobs on a spawn pool; jobs lost to a dying worker are re-run one at a time on fresh pools.
+
+    A worker that dies (a segfault in native code, ``os._exit``) breaks the whole
+    pool and every job in flight with it; re-running those jobs one by one
+    pins the death on the job that causes it, which is recorded as failed, and
+    the others still run.
+    """
+    ctx = multiprocessing.get_context("spawn")  # fork would copy MuJoCo / GL state into the workers
+    lost: list[tuple] = []
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+        futures = {pool.submit(_run_job, job): job for job in jobs}
+        for fut in as_completed(futures):
+            try:
+                done(fut.result())
+            except BrokenProcessPool:
+                lost.append(futures[fut])
+            except Exception as exc:  # noqa: BLE001 - e.g. a result that failed to unpickle
+                done(_failed(futures[fut], exc))
+    queue = sorted(lost, key=lambda job: job[-1])
+    while queue:
+        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+            while queue:
+                job = queue.pop(0)
+                try:
+                    done(pool.submit(_run_job, job).result())
+                except BrokenProcessPool as exc:
+                    done(_failed(job, exc, "worker process died"))
+                    break  # this pool is gone; the rest go to a fresh one
+                except Exception as exc:  # noqa: BLE001
+                    done(_failed(job, exc))
+
+
+def _failed(job: tuple, exc: BaseException, why: str = "") -> dict:
+    _, seed, _, command, _, index = job
+    reason = f"{why + ': ' if why else ''}{type(exc).__name__}: {exc}"
+    return {"index": index, "seed": seed, "command": _command_dict(command), "verb": command.verb,
+            "success": False, "decoded_correct": None, "error": reason, "reason": f"crashed: {reason}",
+            "wall_s": None}
+
+
+# -- summary ------------------------------------------------------------------------------
+def _rate(num: int, den: int) -> float | None:
+    return round(num / den, 6) if den else None
+
+
+def _rates(records: Sequence[dict]) -> dict:
+    decoded = [r for r in records if r.get("decoded_correct") is not None]
+    correct = [r for r in decoded if r["decoded_correct"]]
+    wrong = [r for r in decoded if not r["decoded_correct"]]
+    return {
+        "episodes": len(records),
+        "successes": sum(bool(r["success"]) for r in records),
+        "success_rate": _rate(sum(bool(r["success"]) for r in records), len(records)),
+        "command_accuracy": _rate(len(correct), len(decoded)),
+        "success_given_correct_decode": _rate(sum(bool(r["success"]) for r in correct), len(correct)),
+        "success_given_wrong_decode": _rate(sum(bool(r["success"]) for r in wrong), len(wrong)),
+    }
+
+
+def summarize(records: Iterable[dict]) -> dict:
+    """Aggregate episode records (from :func:`run_episode`) into the run summary.
+
+    Definitions: ``success_rate`` = successes / all episodes (a crashed episode
+    is a failure); ``command_accuracy`` = decoded command == spoken command over
+    episodes that got as far as decoding; ``success_given_correct_decode`` =
+    successes among correctly decoded episodes (None when there are none).
+    Per-verb figures group by the spoken verb.
+    """
+    records = sorted(records, key=lambda r: (r.get("index") is None, r.get("index") or 0, r["seed"]))
+    walls = [r["wall_s"] for r in records if r.get("wall_s") is not None and not r.get("error")]
+    out: dict[str, Any] = _rates(records)
+    out["errors"] = sum(bool(r.get("error")) for r in records)
+    out["per_verb"] = {v: _rates([r for r in records if r.get("verb") == v])
+                       for v in VERBS if any(r.get("verb") == v for r in records)}
+    out["failures"] = [{k: r.get(k) for k in ("index", "seed", "command", "sentence", "decoded_command",
+                                                "reason", "error", "steps")}
+                       for r in records if not r["success"]]
+    out["mean_episode_wall_s"] = round(float(np.mean(walls)), 4) if walls else None
+    out["p95_episode_wall_s"] = round(float(np.percentile(walls, 95)), 4) if walls else None
+    out["max_episode_wall_s"] = round(float(np.max(walls)), 4) if walls else None
+    steps = [r["steps"] for r in records if r.get("steps") is not None]
+    out["mean_steps"] = round(float(np.mean(steps)), 2) if steps else None
+    return out
