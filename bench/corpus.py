@@ -56,14 +56,15 @@ def main() -> None:
     ap.add_argument("--speakers", type=int, default=20)
     ap.add_argument("--workers", type=int, default=os.cpu_count())
     args = ap.parse_args()
-    import espeakng_loader
+    from importlib.metadata import version
 
     from navir_avsr import __version__
 
     out = {
         "bench": "corpus",
         "navir_avsr": __version__,
-        "espeakng_loader": getattr(espeakng_loader, "__version__", "?"),
+        "espeakng_loader": version("espeakng-loader"),
+        "load_average_at_start": round(os.getloadavg()[0], 2),
         "cpu_count": os.cpu_count(),
         "machine": platform.machine(),
         "single_core": clips_per_second(args.clips),
