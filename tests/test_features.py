@@ -100,6 +100,18 @@ def test_frames_normalised_and_resized():
     assert abs(float(out.mean()) - 128) < 2 and 20 < float(out.std()) < 40
     colour = rng.integers(0, 256, (5, 44, 88, 3), dtype=np.uint8)
     assert normalise_frames(colour).shape == (5,) + CFG.frame_size
+    small = rng.integers(0, 256, (3, 20, 30), dtype=np.uint8)  # upscaled, frame by frame
+    assert normalise_frames(small).shape == (3,) + CFG.frame_size
+
+
+def test_stacked_resize_equals_per_frame():
+    import cv2
+
+    from navir_avsr.features import to_uint8
+    f = np.random.default_rng(3).integers(0, 256, (9, 44, 88), dtype=np.uint8)
+    h, w = CFG.frame_size
+    ref = np.stack([cv2.resize(x.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) for x in f])
+    np.testing.assert_array_equal(normalise_frames(f), to_uint8(ref))
 
 
 def test_wrong_sample_rate_is_resampled():
