@@ -40,7 +40,8 @@ def _positive_int(text: str) -> int:
 
 def _add_spec_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("corpus")
-    g.add_argument("--seed", type=int, default=0, help="corpus seed: speakers, held-out sentences, clip randomness (default 0)")
+    g.add_argument("--corpus-seed", type=int, default=0,
+                   help="corpus seed: speakers, held-out sentences, clip randomness (default 0)")
     g.add_argument("--train-speakers", type=_positive_int, default=20, help="training-speaker pool size (default 20)")
     g.add_argument("--unseen-speakers", type=_positive_int, default=8, help="unseen-speaker pool size (default 8)")
     g.add_argument("--cache", type=Path, default=None, help="cache root (default $NAVIR_CACHE or ~/.cache/navir)")
@@ -49,7 +50,7 @@ def _add_spec_args(p: argparse.ArgumentParser) -> None:
 def _corpus(args: argparse.Namespace):
     from .corpus import Corpus, CorpusSpec
 
-    spec = CorpusSpec(seed=args.seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers)
+    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers)
     return Corpus(spec, cache_dir=args.cache)
 
 
@@ -81,7 +82,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="noise class (air_conditioner, drilling, engine_idling, jackhammer), 'machinery' for a mix, "
         "or a path to a WAV file, a folder of WAVs or an UrbanSound8K folder (default machinery)",
     )
-    export.add_argument("--export-seed", type=int, default=0, help="which clips and which noise (default 0)")
+    export.add_argument("--seed", type=int, default=0, help="which clips, and which noise realisations (default 0)")
     export.set_defaults(func=_cmd_export)
 
 
@@ -133,7 +134,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
             raise UserError(str(exc)) from exc
     manifest = export_split(
         corpus, args.split, args.count, args.out, protocol=args.protocol,
-        snr_db=args.snr_db, noise=args.noise, seed=args.export_seed,
+        snr_db=args.snr_db, noise=args.noise, seed=args.seed,
     )
     print(json.dumps({"manifest": str(manifest), "clips": args.count, "contact_sheet": str(args.out / "contact_sheet.png")}))
     return 0

@@ -157,11 +157,16 @@ def test_export_rejects_bad_requests(corpus, tmp_path):
 def test_cli_export_and_errors(tmp_path, capsys):
     from agents.cli import main
 
-    args = ["corpus", "export", "--train-speakers", "3", "--unseen-speakers", "2", "--seed", "3",
+    args = ["corpus", "export", "--train-speakers", "3", "--unseen-speakers", "2", "--corpus-seed", "3",
             "--cache", str(tmp_path / "cache"), "--count", "2", "--out", str(tmp_path / "o"), "--snr-db", "-10"]
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert Path(out["manifest"]).is_file() and Path(out["contact_sheet"]).is_file()
+    ids = lambda d: [json.loads(l)["id"] for l in (d / "manifest.jsonl").read_text().splitlines()]
+    first = ids(tmp_path / "o")
+    assert main(args[:-4] + ["--out", str(tmp_path / "o2"), "--seed", "9"]) == 0
+    capsys.readouterr()
+    assert ids(tmp_path / "o2") != first  # --seed picks other clips
     assert main(args[:-2] + ["--snr-db", "0", "--noise", str(tmp_path / "missing-folder")]) == 2
     assert "missing-folder" in capsys.readouterr().err
     with pytest.raises(SystemExit):
