@@ -219,6 +219,7 @@ def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: Policy
                       traceback=traceback.format_exc(limit=6))
         _drop_env(env_factory_kwargs, modality)  # its state may be half-stepped
     record["wall_s"] = round(time.perf_counter() - t0, 4)
+    record["finished_unix"] = round(time.time(), 3)  # lets a reader measure a run's steady throughput
     return record
 
 

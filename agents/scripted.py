@@ -397,11 +397,10 @@ class ScriptedExpert:
             yield from self._go(lambda v: np.r_[here, gz + cfg.pregrasp_height], self._model.yaw, OPEN, 0.02, 20)
 
         self.phase = "approach"
-        yaw = self._grip_yaw(name, lo, hi)
-        ok = yield from self._go(lambda v: np.r_[v.pos(name)[:2], gz + cfg.pregrasp_height],
+        yield from self._go(lambda v: np.r_[v.pos(name)[:2], gz + cfg.pregrasp_height],
                                  lambda v: self._grip_yaw(name, lo, hi), OPEN, cfg.pos_tol, 60,
                                  yaw_tol=2 * cfg.yaw_tol)
-        yaw = self._grip_yaw(name, lo, hi)
+        yaw = self._grip_yaw(name, lo, hi)  # frozen for the descent, so a nudged object cannot make the wrist hunt
         self.phase = "descend"
         yield from self._go(lambda v: np.r_[v.pos(name)[:2], gz], yaw, OPEN, cfg.fine_tol, 40, settle=2)
         self.phase = "close"
