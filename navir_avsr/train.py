@@ -1,0 +1,418 @@
+"""CTC training of the NAVIR recognizer on a corpus, float then quantization-aware (QAT).
+
+Recipe (paper Sections III and V, DESIGN.md sections 4-5):
+
+* CTC over the window sequence of each clip (``torch.nn.functional.ctc_loss``,
+  blank 0), AdamW with decoupled weight decay, linear warm-up then cosine decay.
+* Noise augmentation (``noise_train="noisy"``): with probability 0.8 a clip
+  gets machinery noise from the *train* seed family at an SNR drawn from
+  {-15, -10, -5, 0} dB.  Noise draws are precomputed once into a bank (the
+  procedural generators cost ~70 ms per 3 s clip, a quarter of a training
+  step on this CPU) and each use takes a random bank entry at a random
+  offset, so the bank is not a small fixed set of noises.
+* Horizontal flip of the lip frames with p=0.5 (the clip as a whole), and
+  temporal jitter: each frame is replaced by a neighbour with p=0.05.
+* Validation on a held-out sample of training-speaker clips (disjoint from
+  the training clips), at -10 dB for noisy training, beam-decoded.
+* ``qat=True`` fine-tunes a float checkpoint (``init``) with the hybrid
+  8/4/4 + 4/4/4 scheme: activation ranges calibrated on training batches,
+  then fake quantization (:func:`navir_avsr.nn.quant.prepare_qat`).
+
+Everything is resumable: a checkpoint (atomic write) after every epoch and
+every ``save_every`` steps holds the model, optimizer and step; the clip order
+and all randomness derive from ``(seed, epoch, step)``, so a resumed run
+continues the same sequence.  A JSONL log gets one line per ``log_every``
+steps and per validation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+__all__ = ["TrainConfig", "Trainer", "train", "augment_clip", "ctc_batch_loss", "NoiseBank", "model_config"]
+
+TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
+
+
+@dataclass
+class TrainConfig:
+    """What one training run does (all of it is written to the checkpoint and the card).
+
+    Attributes:
+        modality: ``audio``, ``video`` or ``av``.
+        noise_train: ``clean`` or ``noisy`` (machinery augmentation).
+        qat: quantization-aware fine-tuning of ``init`` (a float checkpoint).
+        out: run folder (checkpoints ``last.pt``, ``best.pt``, log ``log.jsonl``).
+        epochs: passes over the training clips (``epoch_clips`` caps one pass).
+        epoch_clips: clips per epoch (0: all); smaller epochs mean more checkpoints.
+        batch: clips per step.
+        lr, weight_decay, warmup: optimizer.
+        val_count: held-out training-speaker clips used for validation.
+        max_clips: use at most this many training clips (0: all), for smoke runs.
+        seed: order and augmentation randomness.
+        corpus_seed, train_speakers, unseen_speakers: the corpus.
+        noise: noise spec for augmentation and validation (class, ``machinery`` or path).
+        aug_ratio, snrs_db, flip_p, jitter_p: augmentation.
+        val_snr_db: SNR of the validation clips for noisy training (None: clean).
+        save_every: steps between mid-epoch checkpoints (0: epoch ends only).
+        threads: torch threads.
+        model_kwargs: overrides for :class:`NavirAVSR` (alphas, dims).
+    """
+
+    modality: str = "av"
+    noise_train: str = "noisy"
+    qat: bool = False
+    init: str | None = None
+    out: str = "runs/av"
+    epochs: int = 4
+    epoch_clips: int = 0
+    batch: int = 8
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    val_count: int = 96
+    max_clips: int = 0
+    seed: int = 0
+    corpus_seed: int = 0
+    train_speakers: int = 20
+    unseen_speakers: int = 8
+    noise: str = "machinery"
+    aug_ratio: float = 0.8
+    snrs_db: tuple[float, ...] = TRAIN_SNRS
+    flip_p: float = 0.5
+    jitter_p: float = 0.05
+    val_snr_db: float | None = -10.0
+    noise_bank: int = 256
+    save_every: int = 200
+    log_every: int = 10
+    threads: int = 2
+    model_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.modality not in ("audio", "video", "av"):
+            raise ValueError(f"modality must be audio, video or av, got {self.modality!r}")
+        if self.noise_train not in ("clean", "noisy"):
+            raise ValueError(f"noise_train must be clean or noisy, got {self.noise_train!r}")
+        if self.qat and not self.init:
+            raise ValueError("QAT fine-tunes a float model: give init=<float checkpoint>")
+        if self.batch < 1 or self.epochs < 1:
+            raise ValueError("batch and epochs must be at least 1")
+        self.snrs_db = tuple(float(s) for s in self.snrs_db)
+
+
+# --- data ----------------------------------------------------------------------
+
+class NoiseBank:
+    """Precomputed noise draws of one source and split; ``segment`` crops one at random.
+
+    Args:
+        spec: noise spec for :func:`navir_avsr.speech.noise.noise_source`.
+        split: ``train`` (augmentation) or ``test``.
+        count, seconds: bank size.
+        seed: which draws.
+    """
+
+    def __init__(self, spec: str, split: str = "train", count: int = 256, seconds: float = 6.0,
+                 sample_rate: int = 16000, seed: int = 0):
+        from .speech.noise import noise_source
+
+        source = noise_source(spec, split)
+        self.name = source.name
+        self.sample_rate = sample_rate
+        n = int(seconds * sample_rate)
+        rng = np.random.default_rng([seed, 0x4E01])
+        self.bank = np.stack([source.sample(n, sample_rate, rng).astype(np.float32) for _ in range(count)])
+
+    def segment(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        row = self.bank[rng.integers(len(self.bank))]
+        if n >= row.size:
+            return np.resize(row, n)
+        start = int(rng.integers(0, row.size - n + 1))
+        return row[start:start + n]
+
+
+def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg: TrainConfig, rng: np.random.Generator,
+                 bank: NoiseBank | None) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """One augmented copy of a clean clip: (audio, frames, snr_db or None when clean)."""
+    from .speech.noise import mix
+
+    snr = None
+    if bank is not None and cfg.noise_train == "noisy" and rng.random() < cfg.aug_ratio:
+        snr = float(rng.choice(cfg.snrs_db))
+        audio = mix(audio, bank.segment(audio.size, rng), snr)
+    if rng.random() < cfg.flip_p:
+        frames = frames[:, :, ::-1]
+    if cfg.jitter_p > 0:
+        T = frames.shape[0]
+        idx = np.arange(T)
+        hit = rng.random(T) < cfg.jitter_p
+        idx[hit] = np.clip(idx[hit] + rng.choice([-1, 1], size=int(hit.sum())), 0, T - 1)
+        frames = frames[idx]
+    return audio, np.ascontiguousarray(frames), snr
+
+
+def _features(model_modality: str, audio: np.ndarray, sample_rate: int, frames: np.ndarray, fcfg):
+    from .features import extract
+
+    use_a = model_modality in ("audio", "av")
+    use_v = model_modality in ("video", "av")
+    return extract(audio if use_a else None, sample_rate, frames if (use_v or not use_a) else None, fcfg)
+
+
+def model_inputs(model, feats: Sequence) -> tuple[dict[str, torch.Tensor], list[int]]:
+    """``collate`` the clips and keep only the streams ``model`` reads."""
+    from .nn.navir import collate
+
+    x, counts = collate(list(feats))
+    if not model.uses_video:
+        x.pop("frames", None), x.pop("frame_index", None)
+    if not model.uses_audio:
+        x.pop("spec", None)
+    return x, counts
+
+
+def ctc_batch_loss(logits: torch.Tensor, counts: Sequence[int], targets: Sequence[Sequence[int]]) -> torch.Tensor:
+    """Mean CTC loss (per target token, as torch's ``reduction='mean'``) of flat (sum windows, V) logits."""
+    T = max(counts)
+    B = len(counts)
+    logp = F.log_softmax(logits, dim=-1)
+    padded = logp.new_zeros((T, B, logits.shape[1]))
+    o = 0
+    for b, n in enumerate(counts):
+        padded[:n, b] = logp[o:o + n]
+        o += n
+    flat = torch.tensor([t for seq in targets for t in seq], dtype=torch.long)
+    return F.ctc_loss(padded, flat, torch.tensor(list(counts)), torch.tensor([len(t) for t in targets]),
+                      blank=0, reduction="mean", zero_infinity=True)
+
+
+def model_config(model, fcfg, quant: str | None) -> dict:
+    """The JSON config stored in every checkpoint and model file."""
+    return {"model": dict(model.config), "features": fcfg.to_dict(), "quant": quant, "grammar": "navir"}
+
+
+def _lr_at(step: int, total: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    p = min(1.0, (step - cfg.warmup) / max(1, total - cfg.warmup))
+    return cfg.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * p)))
+
+
+# --- trainer -------------------------------------------------------------------------
+
+class Trainer:
+    """One run: data split, model, optimizer, loop, checkpoints, log (see the module docstring)."""
+
+    def __init__(self, cfg: TrainConfig, *, corpus=None, progress: bool = True, resume: bool = False):
+        from .corpus import Corpus, CorpusSpec
+        from .decode import BeamDecoder
+        from .features import FeatureConfig
+        from .modelio import build_model, load_model_file
+        from .nn.navir import NavirAVSR
+
+        self.cfg = cfg
+        self.progress = progress
+        torch.set_num_threads(cfg.threads)
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.log_path = self.out / "log.jsonl"
+        self.corpus = corpus or Corpus(CorpusSpec(seed=cfg.corpus_seed, train_speakers=cfg.train_speakers,
+                                                  unseen_speakers=cfg.unseen_speakers))
+        self.fcfg = FeatureConfig()
+        self.decoder = BeamDecoder(self.corpus.grammar, beam=8)
+        self.vocab = self.decoder.vocab
+        items = self.corpus.items("train", "unseen")
+        order = np.random.default_rng([cfg.corpus_seed, 0x5A1]).permutation(len(items))
+        n_val = min(cfg.val_count, max(0, len(items) - 1))
+        self.val_items = [items[i] for i in order[:n_val]]
+        self.train_items = [items[i] for i in order[n_val:]]
+        if cfg.max_clips:
+            self.train_items = self.train_items[:cfg.max_clips]
+        self.bank = (NoiseBank(cfg.noise, "train", cfg.noise_bank, seed=cfg.seed)
+                     if cfg.noise_train == "noisy" and cfg.modality != "video" else None)
+        self.quant = "hybrid" if cfg.qat else None
+        self.step = 0
+        self.epoch = 0
+        self.best = math.inf
+        resumed = None
+        last = self.out / "last.pt"
+        if resume and last.is_file():
+            resumed = load_model_file(last)
+            if resumed["extra"].get("train_config", {}).get("modality") != cfg.modality:
+                raise ValueError(f"{last} was trained for another modality; not resuming from it")
+            self.model = build_model(resumed, source=str(last))
+        elif cfg.qat:
+            init = load_model_file(cfg.init)
+            if init["config"].get("quant"):
+                raise ValueError(f"{cfg.init} is already quantized; QAT starts from a float checkpoint")
+            self.model = build_model(init, source=str(cfg.init))
+            from .nn.quant import prepare_qat
+
+            # Calibrate on augmented training batches: the ranges must cover noisy inputs too.
+            rng = np.random.default_rng([cfg.seed, 0xCA1])
+            calib = [self._batch(self.train_items[i:i + cfg.batch], rng)[0] for i in
+                     range(0, min(len(self.train_items), 8 * cfg.batch), cfg.batch)]
+            prepare_qat(self.model, calib, self.quant)
+        else:
+            self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
+        self.model.train()
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        if resumed is not None:
+            ex = resumed["extra"]
+            self.opt.load_state_dict(ex["optimizer"])
+            self.step, self.epoch, self.best = int(ex["step"]), int(ex["epoch"]), float(ex.get("best", math.inf))
+        self.per_epoch = math.ceil(self.epoch_size / cfg.batch)
+        self.total_steps = self.per_epoch * cfg.epochs
+
+    @property
+    def epoch_size(self) -> int:
+        n = len(self.train_items)
+        return min(n, self.cfg.epoch_clips) if self.cfg.epoch_clips else n
+
+    # -- data ------------------------------------------------------------------------
+    def _batch(self, items, rng: np.random.Generator):
+        feats, targets = [], []
+        for it in items:
+            clip = self.corpus.load(it)
+            audio, frames, _ = augment_clip(clip.audio, clip.frames, self.cfg, rng, self.bank)
+            feats.append(_features(self.cfg.modality, audio, clip.sample_rate, frames, self.fcfg))
+            targets.append(self.vocab.encode(it.sentence))
+        x, counts = model_inputs(self.model, feats)
+        return x, counts, targets
+
+    def _epoch_order(self, epoch: int) -> np.ndarray:
+        # Epochs with epoch_clips < all walk on through one long permutation stream.
+        rng = np.random.default_rng([self.cfg.seed, epoch, 0xE0])
+        return rng.permutation(len(self.train_items))[: self.epoch_size]
+
+    # -- checkpoints and log --------------------------------------------------------
+    def _log(self, **row) -> None:
+        row = {"time": round(time.time(), 1), **row}
+        with open(self.log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def save(self, name: str = "last.pt") -> Path:
+        from .modelio import save_model_file
+
+        extra = {"optimizer": self.opt.state_dict(), "step": self.step, "epoch": self.epoch, "best": self.best,
+                 "train_config": json.loads(json.dumps(asdict(self.cfg)))}
+        return save_model_file(self.out / name, self.model, model_config(self.model, self.fcfg, self.quant), extra=extra)
+
+    # -- validation -----------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """Loss, WER and command accuracy on the held-out training-speaker clips (beam search)."""
+        import jiwer
+
+        from .speech.noise import mix
+
+        if not self.val_items:
+            return {}
+        was = self.model.training
+        self.model.eval()
+        rng = np.random.default_rng([self.cfg.corpus_seed, 0x7A1])
+        snr = self.cfg.val_snr_db if (self.bank is not None) else None
+        losses, refs, hyps, correct = [], [], [], 0
+        try:
+            for i in range(0, len(self.val_items), self.cfg.batch):
+                chunk = self.val_items[i:i + self.cfg.batch]
+                feats, targets = [], []
+                for it in chunk:
+                    clip = self.corpus.load(it)
+                    audio = clip.audio if snr is None else mix(clip.audio, self.bank.segment(clip.audio.size, rng), snr)
+                    feats.append(_features(self.cfg.modality, audio, clip.sample_rate, clip.frames, self.fcfg))
+                    targets.append(self.vocab.encode(it.sentence))
+                x, counts = model_inputs(self.model, feats)
+                logits = self.model(**x)
+                losses.append(float(ctc_batch_loss(logits, counts, targets)) * len(chunk))
+                o = 0
+                for it, n in zip(chunk, counts):
+                    d = self.decoder(logits[o:o + n].numpy())
+                    o += n
+                    refs.append(it.sentence)
+                    hyps.append(d.sentence)
+                    from .grammar import parse
+
+                    correct += int(d.command == parse(it.sentence))
+        finally:
+            self.model.train(was)
+        return {"val_loss": sum(losses) / len(self.val_items), "val_wer": float(jiwer.wer(refs, hyps)),
+                "val_command_accuracy": correct / len(self.val_items), "val_snr_db": snr, "val_n": len(refs)}
+
+    # -- loop -------------------------------------------------------------------------
+    def steps(self) -> Iterator[float]:
+        """Run to the end, yielding each step's loss (for tests and progress)."""
+        from tqdm.auto import tqdm
+
+        cfg = self.cfg
+        bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {cfg.modality}{' qat' if cfg.qat else ''}",
+                   unit="step", disable=not self.progress)
+        t_last, n_last, losses = time.perf_counter(), 0, []
+        t0 = time.perf_counter()
+        try:
+            while self.step < self.total_steps:
+                epoch = self.step // self.per_epoch
+                self.epoch = epoch
+                pos = self.step - epoch * self.per_epoch
+                order = self._epoch_order(epoch)
+                idx = order[pos * cfg.batch:(pos + 1) * cfg.batch]
+                rng = np.random.default_rng([cfg.seed, self.step, 0xB47])
+                x, counts, targets = self._batch([self.train_items[i] for i in idx], rng)
+                for g in self.opt.param_groups:
+                    g["lr"] = _lr_at(self.step, self.total_steps, cfg)
+                loss = ctc_batch_loss(self.model(**x), counts, targets)
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), 5.0)
+                self.opt.step()
+                self.step += 1
+                lv = loss.detach().item()
+                losses.append(lv)
+                n_last += len(idx)
+                bar.update()
+                bar.set_postfix(loss=f"{lv:.3f}")
+                if self.step % cfg.log_every == 0:
+                    dt = time.perf_counter() - t_last
+                    self._log(step=self.step, epoch=epoch, loss=float(np.mean(losses)), lr=self.opt.param_groups[0]["lr"],
+                              clips_per_s=round(n_last / max(dt, 1e-9), 3), elapsed_s=round(time.perf_counter() - t0, 1))
+                    t_last, n_last, losses = time.perf_counter(), 0, []
+                epoch_end = self.step % self.per_epoch == 0
+                if epoch_end:
+                    self.epoch = epoch + 1
+                    val = self.validate()
+                    self._log(step=self.step, epoch=epoch + 1, **val)
+                    if val and val["val_loss"] < self.best:
+                        self.best = val["val_loss"]
+                        self.save("best.pt")
+                    self.save()
+                elif cfg.save_every and self.step % cfg.save_every == 0:
+                    self.save()
+                yield lv
+        finally:
+            bar.close()
+
+    def run(self) -> dict:
+        """Train to the end; returns the last validation figures and the wall time."""
+        t0 = time.perf_counter()
+        self._log(event="start", step=self.step, config=json.loads(json.dumps(asdict(self.cfg))),
+                  train_clips=len(self.train_items), val_clips=len(self.val_items), total_steps=self.total_steps)
+        for _ in self.steps():
+            pass
+        wall = time.perf_counter() - t0
+        self._log(event="done", step=self.step, wall_s=round(wall, 1))
+        return {"steps": self.step, "wall_s": wall, "out": str(self.out)}
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, corpus=None) -> dict:
+    """Run :class:`Trainer` for ``cfg`` (resuming from ``cfg.out/last.pt`` if asked and present)."""
+    return Trainer(cfg, corpus=corpus, progress=progress, resume=resume).run()

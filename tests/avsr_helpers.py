@@ -1,0 +1,43 @@
+"""Shared helpers for the navir_avsr training / recognizer tests: a tiny corpus and tiny models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from navir_avsr.corpus import Corpus, CorpusSpec
+from navir_avsr.decode import Vocab
+from navir_avsr.features import FeatureConfig
+from navir_avsr.modelio import save_model_file
+from navir_avsr.nn.navir import NavirAVSR
+from navir_avsr.train import model_config
+
+#: Small enough that a few CPU training steps take a second or two.
+TINY = dict(alpha_image=0.125, alpha_spec=0.125, alpha_video=0.25, video_dim=32, audio_dim=64, head_hidden=(32,))
+SPEC = CorpusSpec(name="avsr-test", seed=5, train_speakers=1, unseen_speakers=1)
+
+
+def tiny_corpus(root: Path) -> Corpus:
+    return Corpus(SPEC, cache_dir=root)
+
+
+def tiny_model_file(path: Path, modality: str = "av", seed: int = 0, quant: str | None = None) -> Path:
+    import torch
+
+    torch.manual_seed(seed)
+    m = NavirAVSR(len(Vocab()), modality, **TINY)
+    return save_model_file(path, m, model_config(m, FeatureConfig(), quant))
+
+
+def speechlike(seconds: float = 1.5, sr: int = 16000, seed: int = 0) -> np.ndarray:
+    """A noisy harmonic tone with an envelope: not speech, but valid non-silent audio."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * sr)) / sr
+    env = np.sin(np.pi * t / seconds) ** 2
+    return (0.2 * env * np.sin(2 * np.pi * 180 * t) + 0.01 * rng.standard_normal(t.size)).astype(np.float32)
+
+
+def lips(seconds: float = 1.5, size=(44, 88), seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 256, (int(round(seconds * 25)), *size), dtype=np.uint8)

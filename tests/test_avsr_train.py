@@ -1,0 +1,117 @@
+"""A tiny CTC training run: the loss falls, checkpoints save and resume, the result recognises end to end."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from navir_avsr.grammar import SENTENCES
+from navir_avsr.recognizer import Recognizer
+from navir_avsr.train import NoiseBank, TrainConfig, Trainer, augment_clip, ctc_batch_loss
+
+from .avsr_helpers import TINY, tiny_corpus
+
+
+def _cfg(out, **kw):
+    base = dict(modality="av", noise_train="noisy", out=str(out), epochs=2, batch=2, max_clips=4, val_count=2,
+                lr=3e-3, warmup=1, noise_bank=4, save_every=0, log_every=1, threads=1, model_kwargs=TINY)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    corpus = tiny_corpus(root / "cache")
+    torch.manual_seed(0)
+    trainer = Trainer(_cfg(root / "run", epochs=6, noise_train="clean"), corpus=corpus, progress=False)
+    losses = list(trainer.steps())
+    return root, corpus, trainer, losses
+
+
+def test_loss_decreases_on_a_handful_of_clips(run):
+    _, _, trainer, losses = run
+    assert len(losses) == trainer.total_steps == 12
+    assert all(np.isfinite(losses))
+    assert np.mean(losses[-3:]) < 0.8 * np.mean(losses[:3])
+
+
+def test_checkpoints_and_log_are_written(run):
+    root, _, trainer, _ = run
+    assert (root / "run" / "last.pt").is_file() and (root / "run" / "best.pt").is_file()
+    rows = [json.loads(l) for l in (root / "run" / "log.jsonl").read_text().splitlines()]
+    assert any("val_wer" in r for r in rows) and any("loss" in r for r in rows)
+    assert not list((root / "run").glob(".*tmp*"))  # atomic writes leave no temporaries
+
+
+def test_resume_continues_from_the_checkpoint(run, tmp_path):
+    root, corpus, trainer, _ = run
+    # Stop a run after its first epoch, then resume it to the end.
+    cfg = _cfg(tmp_path / "r", epochs=2)
+    t1 = Trainer(cfg, corpus=corpus, progress=False)
+    it = t1.steps()
+    for _ in range(t1.per_epoch):
+        next(it)
+    it.close()
+    t2 = Trainer(cfg, corpus=corpus, progress=False, resume=True)
+    assert t2.step == t1.per_epoch and t2.epoch == 1
+    a = {k: v.clone() for k, v in t1.model.state_dict().items()}
+    for k, v in t2.model.state_dict().items():
+        assert torch.equal(a[k], v), k
+    assert len(list(t2.steps())) == t2.total_steps - t1.per_epoch
+
+
+def test_trained_model_loads_into_a_recognizer(run):
+    root, corpus, trainer, _ = run
+    rec = Recognizer.load(root / "run" / "last.pt")
+    clip = corpus.load(corpus.items("unseen")[0])
+    r = rec.recognize(clip.audio, clip.sample_rate, clip.frames)
+    assert r.sentence in SENTENCES and r.command is not None and np.isfinite(r.score)
+    assert rec(clip.audio, clip.frames) == r.sentence
+
+
+def test_qat_fine_tunes_a_float_checkpoint(run, tmp_path):
+    root, corpus, _, _ = run
+    cfg = _cfg(tmp_path / "q", qat=True, init=str(root / "run" / "last.pt"), epochs=1)
+    t = Trainer(cfg, corpus=corpus, progress=False)
+    losses = list(t.steps())
+    assert all(np.isfinite(losses))
+    rec = Recognizer.load(tmp_path / "q" / "last.pt")
+    assert rec.quantized and rec.info()["quant"] == "hybrid"
+    with pytest.raises(ValueError, match="already quantized"):
+        Trainer(_cfg(tmp_path / "q2", qat=True, init=str(tmp_path / "q" / "last.pt")), corpus=corpus, progress=False)
+
+
+def test_augmentation_mixes_noise_flips_and_jitters():
+    cfg = TrainConfig(aug_ratio=1.0, flip_p=1.0, jitter_p=1.0)
+    rng = np.random.default_rng(0)
+    bank = NoiseBank("machinery", "train", count=2, seconds=1.0)
+    audio = (0.1 * np.sin(np.arange(16000) / 5)).astype(np.float32)
+    frames = np.arange(10 * 4 * 6, dtype=np.uint8).reshape(10, 4, 6)
+    a, f, snr = augment_clip(audio, frames, cfg, rng, bank)
+    assert snr in cfg.snrs_db and not np.allclose(a, audio)
+    assert f.shape == frames.shape
+    # every frame is a horizontally flipped neighbour (or itself at the clip edges)
+    for t in range(10):
+        assert any(np.array_equal(f[t], frames[min(max(s, 0), 9), :, ::-1]) for s in (t - 1, t + 1))
+    clean = TrainConfig(noise_train="clean", flip_p=0.0, jitter_p=0.0)
+    a2, f2, snr2 = augment_clip(audio, frames, clean, rng, bank)
+    assert snr2 is None and np.array_equal(a2, audio) and np.array_equal(f2, frames)
+
+
+def test_ctc_loss_is_low_for_the_right_alignment_and_high_for_a_wrong_one():
+    V = 5
+    counts = [6]
+    good = torch.full((6, V), -10.0)
+    for t, tok in enumerate([1, 0, 2, 0, 3, 0]):
+        good[t, tok] = 10.0
+    assert float(ctc_batch_loss(good, counts, [[1, 2, 3]])) < 0.01
+    assert float(ctc_batch_loss(good, counts, [[4, 4, 4]])) > 5.0
+
+
+def test_bad_configs_are_refused():
+    with pytest.raises(ValueError, match="modality"):
+        TrainConfig(modality="lidar")
+    with pytest.raises(ValueError, match="init"):
+        TrainConfig(qat=True)
