@@ -1,0 +1,144 @@
+"""Recognizer: safe loading (foreign and corrupt files refused), input checks, the DecodeCommand callable."""
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from navir_avsr.grammar import SENTENCES
+from navir_avsr.modelio import ModelFileError, load_model_file
+from navir_avsr.recognizer import RecognitionError, Recognizer
+
+from .avsr_helpers import lips, speechlike, tiny_model_file
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    torch.set_num_threads(1)
+    d = tmp_path_factory.mktemp("models")
+    return {m: tiny_model_file(d / f"{m}.pt", m) for m in ("av", "audio", "video")}
+
+
+@pytest.fixture(scope="module")
+def av(files):
+    return Recognizer.load(files["av"])
+
+
+def test_recognizes_a_grammatical_sentence(av):
+    r = av.recognize(speechlike(), 16000, lips())
+    assert r.sentence in SENTENCES and r.command is not None
+    assert r.n_windows == 13 and r.modality == "av" and np.isfinite(r.score)
+    assert isinstance(r.reliable, bool) and set(r.to_dict()) >= {"sentence", "command", "score", "reliable"}
+    assert av(speechlike(), lips()) == r.sentence  # the (audio, frames) -> sentence callable
+
+
+def test_wrong_sample_rate_is_resampled(av):
+    a16 = speechlike(sr=16000)
+    a8 = a16[::2].copy()
+    r = av.recognize(a8, 8000, lips())
+    assert r.n_windows == av.recognize(a16, 16000, lips()).n_windows
+
+
+def test_wrong_frame_size_and_colour_are_converted(av):
+    big = np.repeat(lips(size=(60, 120))[..., None], 3, axis=-1)
+    assert av.recognize(speechlike(), 16000, big).sentence in SENTENCES
+
+
+@pytest.mark.parametrize("audio, match", [
+    (np.zeros(24000, np.float32), "silent"),
+    (np.array([], np.float32), "empty"),
+    (np.full(24000, np.nan, np.float32), "NaN"),
+])
+def test_bad_audio_is_refused(av, audio, match):
+    with pytest.raises(RecognitionError, match=match):
+        av.recognize(audio, 16000, lips())
+
+
+def test_bad_frames_and_rates_are_refused(av):
+    f = lips().astype(np.float32)
+    f[3, 2, 2] = np.nan
+    with pytest.raises(RecognitionError, match="NaN"):
+        av.recognize(speechlike(), 16000, f)
+    with pytest.raises(RecognitionError, match="shape"):
+        av.recognize(speechlike(), 16000, np.zeros((5, 5), np.uint8))
+    with pytest.raises(RecognitionError, match="sample_rate"):
+        av.recognize(speechlike(), 0, lips())
+    with pytest.raises(RecognitionError, match="same clip"):  # 1.5 s of audio against 3 s of lips
+        av.recognize(speechlike(1.5), 16000, lips(3.0))
+
+
+def test_missing_streams(files, av):
+    with pytest.raises(RecognitionError, match="needs lip frames"):
+        av.recognize(speechlike(), 16000, None)
+    with pytest.raises(RecognitionError, match="needs audio"):
+        av.recognize(None, 16000, lips())
+    audio = Recognizer.load(files["audio"])
+    video = Recognizer.load(files["video"])
+    assert audio.recognize(speechlike(), 16000).sentence in SENTENCES  # frames may be absent
+    assert video.recognize(frames=lips()).sentence in SENTENCES  # audio may be absent
+    assert video.recognize(np.zeros(100, np.float32), 16000, lips()).sentence in SENTENCES  # unused stream ignored
+    with pytest.raises(RecognitionError, match="needs audio"):
+        audio.recognize(frames=lips())
+
+
+def test_foreign_and_corrupt_files_are_refused(tmp_path, files):
+    plain = tmp_path / "plain.pt"
+    torch.save({"weights": torch.zeros(3)}, plain)
+    with pytest.raises(ModelFileError, match="not a navir model"):
+        Recognizer.load(plain)
+    text = tmp_path / "notes.pt"
+    text.write_text("hello")
+    with pytest.raises(ModelFileError, match="not a readable"):
+        Recognizer.load(text)
+    trunc = tmp_path / "trunc.pt"
+    trunc.write_bytes(files["av"].read_bytes()[:5000])
+    with pytest.raises(ModelFileError, match="not a readable"):
+        Recognizer.load(trunc)
+
+
+class _Boom:
+    def __reduce__(self):
+        return (print, ("pickled code ran",))
+
+
+def test_pickled_code_is_never_executed(tmp_path, capsys):
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "navir-avsr-model", "payload": _Boom()}, evil, pickle_module=pickle)
+    with pytest.raises(ModelFileError):
+        load_model_file(evil)
+    assert "pickled code ran" not in capsys.readouterr().out
+
+
+def test_weights_that_do_not_fit_the_config_are_refused(tmp_path, files):
+    blob = load_model_file(files["av"])
+    blob["config"]["model"]["audio_dim"] = 32
+    bad = tmp_path / "bad.pt"
+    torch.save(blob, bad)
+    with pytest.raises(ModelFileError, match="do not match"):
+        Recognizer.load(bad)
+    blob = load_model_file(files["av"])
+    k = next(k for k, v in blob["state_dict"].items() if v.is_floating_point())
+    blob["state_dict"][k][...] = float("nan")
+    torch.save(blob, bad)
+    with pytest.raises(ModelFileError, match="NaN"):
+        Recognizer.load(bad)
+
+
+def test_unknown_names_and_missing_paths(tmp_path):
+    with pytest.raises(ModelFileError, match="no model named"):
+        Recognizer.load("lidar")
+    with pytest.raises(ModelFileError, match="folder"):
+        Recognizer.load(tmp_path)
+
+
+def test_half_precision_files_load(tmp_path, files):
+    from navir_avsr.modelio import build_model, save_model_file
+
+    m = build_model(load_model_file(files["audio"]))
+    blob = load_model_file(files["audio"])
+    half = save_model_file(tmp_path / "h.pt", m, blob["config"], half=True)
+    assert half.stat().st_size < 0.6 * files["audio"].stat().st_size
+    r16, r32 = Recognizer.load(half), Recognizer.load(files["audio"])
+    a = speechlike()
+    np.testing.assert_allclose(r16.logits(a), r32.logits(a), atol=0.05)
