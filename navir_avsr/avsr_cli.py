@@ -1,0 +1,298 @@
+"""``navir avsr ...`` sub-commands: train, eval, report, recognize, energy.
+
+Heavy imports (torch, the model) happen inside the handlers so that
+``navir --help`` stays fast.  Bad input raises :class:`navir_avsr.cli.UserError`
+(printed without a traceback by the ``navir`` command).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .cli import UserError, _positive_int, _snr
+
+__all__ = ["add_commands", "UserError"]
+
+
+def _corpus_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("corpus")
+    g.add_argument("--corpus-seed", type=int, default=0, help="corpus seed (default 0)")
+    g.add_argument("--train-speakers", type=_positive_int, default=20)
+    g.add_argument("--unseen-speakers", type=_positive_int, default=8)
+    g.add_argument("--cache", type=Path, default=None, help="cache root (default $NAVIR_CACHE or ~/.cache/navir)")
+
+
+def _corpus(args):
+    from .corpus import Corpus, CorpusSpec
+
+    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers)
+    return Corpus(spec, cache_dir=args.cache)
+
+
+def _check_noise(spec: str) -> None:
+    from .speech.noise import noise_source
+
+    try:
+        noise_source(spec)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def _load(model: str, threads: int | None = None):
+    from .recognizer import ModelFileError, Recognizer
+
+    try:
+        return Recognizer.load(model, threads=threads)
+    except ModelFileError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Register ``avsr`` and its sub-commands on the top-level parser."""
+    avsr = sub.add_parser("avsr", help="train, evaluate and run the emulated-Akida audio-visual speech recognizer")
+    asub = avsr.add_subparsers(dest="avsr_command", metavar="ACTION", required=True)
+
+    t = asub.add_parser("train", help="CTC training (float, or QAT fine-tuning of a float checkpoint)")
+    t.add_argument("--modality", choices=("audio", "video", "av"), default="av")
+    t.add_argument("--noise-train", choices=("clean", "noisy"), default="noisy")
+    t.add_argument("--qat", action="store_true", help="quantization-aware fine-tuning (hybrid 8/4/4 + 4/4/4) of --init")
+    t.add_argument("--init", default=None, help="float checkpoint QAT starts from")
+    t.add_argument("--out", type=Path, required=True, help="run folder: last.pt, best.pt, log.jsonl")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
+    t.add_argument("--epochs", type=_positive_int, default=6)
+    t.add_argument("--epoch-clips", type=int, default=0, help="clips per epoch (default 0: all)")
+    t.add_argument("--batch", type=_positive_int, default=8)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--weight-decay", type=float, default=1e-4)
+    t.add_argument("--warmup", type=int, default=100)
+    t.add_argument("--val-count", type=int, default=96, help="held-out training-speaker clips for validation")
+    t.add_argument("--max-clips", type=int, default=0, help="train on at most this many clips (smoke runs)")
+    t.add_argument("--noise", default="machinery", help="augmentation noise spec (default machinery)")
+    t.add_argument("--seed", type=int, default=0, help="order/augmentation seed")
+    t.add_argument("--save-every", type=int, default=200, help="steps between mid-epoch checkpoints")
+    t.add_argument("--threads", type=_positive_int, default=2)
+    t.add_argument("--no-progress", action="store_true")
+    _corpus_args(t)
+    t.set_defaults(func=_cmd_train)
+
+    e = asub.add_parser("eval", help="WER and command accuracy on a corpus split under noise (JSON)")
+    e.add_argument("--model", default="av", help="shipped name (av, audio, video) or a .pt path")
+    e.add_argument("--split", default="unseen", help="train, test, unseen or overlapped (default unseen)")
+    e.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"))
+    e.add_argument("--snr-db", type=_snr, default=None, help="noise SNR in dB (default: clean)")
+    e.add_argument("--noise", default="machinery", help="noise class, 'machinery', or a WAV/folder/UrbanSound8K path")
+    e.add_argument("--count", type=_positive_int, default=None, help="clips (seeded sample; default all)")
+    e.add_argument("--seed", type=int, default=0, help="clip sample and noise draws")
+    e.add_argument("--threads", type=_positive_int, default=None)
+    e.add_argument("--json", action="store_true", help="print the full JSON (default: the same, indented)")
+    e.add_argument("--no-progress", action="store_true")
+    _corpus_args(e)
+    e.set_defaults(func=_cmd_eval)
+
+    r = asub.add_parser("report", help="the paper's NAVIR table (Markdown) and accuracy-vs-SNR plot (PNG)")
+    r.add_argument("--model", action="append", default=[], metavar="ROW/VARIANT=MODEL",
+                   help="a model for one slot, e.g. av_noisy/qat=av or av_noisy/float=runs/av/last.pt; rows: "
+                        "audio_clean audio_noisy video av_noisy av_clean; variants: float qat. Default: the shipped "
+                        "models in the slots their cards name")
+    r.add_argument("--out", type=Path, required=True, help="folder for report.md, results.json, snr_curves.png")
+    r.add_argument("--count", type=_positive_int, default=200, help="clips per cell (default 200)")
+    r.add_argument("--noise", default="machinery")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--snrs", default="-20,-15,-10,-5,0,5,10", help="SNRs of the plot, dB (write --snrs=-20,-10 so the minus is not read as an option)")
+    r.add_argument("--threads", type=_positive_int, default=None)
+    _corpus_args(r)
+    r.set_defaults(func=_cmd_report)
+
+    g = asub.add_parser("recognize", help="decode a spoken command from a WAV (and an MP4 of the lips)")
+    g.add_argument("wav", type=Path, nargs="?", default=None, help="audio file (as written by navir corpus export)")
+    g.add_argument("--video", type=Path, default=None, help="lip video (MP4)")
+    g.add_argument("--model", default=None, help="shipped name or .pt path (default: av with both files, else audio/video)")
+    g.add_argument("--json", action="store_true", help="print JSON")
+    g.add_argument("--threads", type=_positive_int, default=None)
+    g.set_defaults(func=_cmd_recognize)
+
+    n = asub.add_parser("energy", help="parameters, MACs, firing rate, E_ANN and E_SNN beside the paper's (Markdown)")
+    n.add_argument("--model", action="append", default=[], help="shipped name or .pt (repeatable; default all shipped)")
+    n.add_argument("--count", type=_positive_int, default=32, help="real clips for the firing rate (default 32)")
+    n.add_argument("--seconds", type=float, default=3.0, help="sentence length for the per-sentence counts (default 3)")
+    n.add_argument("--json", action="store_true")
+    _corpus_args(n)
+    n.set_defaults(func=_cmd_energy)
+
+
+# --- handlers -------------------------------------------------------------------------
+
+def _cmd_train(args) -> int:
+    from .train import TrainConfig, train
+
+    if args.qat and not args.init:
+        raise UserError("--qat fine-tunes a float model: give --init FLOAT_CHECKPOINT")
+    if args.init and not Path(args.init).is_file():
+        raise UserError(f"--init {args.init}: no such file")
+    _check_noise(args.noise)
+    try:
+        cfg = TrainConfig(modality=args.modality, noise_train=args.noise_train, qat=args.qat, init=args.init,
+                          out=str(args.out), epochs=args.epochs, epoch_clips=args.epoch_clips, batch=args.batch,
+                          lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
+                          max_clips=args.max_clips, noise=args.noise, seed=args.seed, save_every=args.save_every,
+                          threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
+                          unseen_speakers=args.unseen_speakers)
+        result = train(cfg, resume=args.resume, progress=not args.no_progress,
+                       corpus=_corpus(args))
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    print(json.dumps({**result, "wall_s": round(result["wall_s"], 1), "command": " ".join(sys.argv)}))
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from .evaluate import evaluate
+
+    if args.snr_db is not None:
+        _check_noise(args.noise)
+    rec = _load(args.model, args.threads)
+    corpus = _corpus(args)
+    try:
+        items = corpus.items(args.split, args.protocol)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    if args.count is not None and args.count > len(items):
+        raise UserError(f"split {args.split!r} holds {len(items)} clips; cannot evaluate {args.count}")
+    out = evaluate(rec, corpus, split=args.split, protocol=args.protocol, snr_db=args.snr_db, noise=args.noise,
+                   count=args.count, seed=args.seed, progress=not args.no_progress)
+    print(json.dumps(out) if args.json else json.dumps(out, indent=2))
+    return 0
+
+
+def _default_slots() -> dict[str, str]:
+    from .recognizer import models_dir, shipped_models
+    from .report import row_of_card
+
+    slots = {}
+    for name in shipped_models():
+        card_path = models_dir() / f"{name}.json"
+        try:
+            card = json.loads(card_path.read_text())
+            tc = card["train_config"]
+            slots[f"{row_of_card(tc['modality'], tc.get('noise_train'))}/{'qat' if tc.get('qat') else 'float'}"] = name
+        except (OSError, ValueError, KeyError):
+            continue
+    return slots
+
+
+def _cmd_report(args) -> int:
+    from .report import make_report
+
+    slots = {}
+    for s in args.model:
+        key, eq, model = s.partition("=")
+        if not eq or not model:
+            raise UserError(f"--model {s!r}: expected ROW/VARIANT=MODEL")
+        slots[key] = model
+    if not args.model:
+        slots = _default_slots()
+    for model in set(slots.values()):
+        _load(model)  # fail on a bad model before any evaluation
+    try:
+        snrs = [float(x) for x in args.snrs.split(",") if x.strip()]
+    except ValueError as exc:
+        raise UserError(f"--snrs {args.snrs!r}: {exc}") from exc
+    _check_noise(args.noise)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    try:
+        blob = make_report(slots, _corpus(args), args.out, count=args.count, snrs=snrs, noise=args.noise,
+                           seed=args.seed, log=lambda m: print(m, file=sys.stderr, flush=True))
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    print(json.dumps({"report": str(args.out / "report.md"), "plot": str(args.out / "snr_curves.png"),
+                      "slots": blob["models"]}))
+    return 0
+
+
+def _read_inputs(wav: Path | None, video: Path | None):
+    from .media import MediaError, read_audio, read_video
+
+    audio = frames = None
+    try:
+        if wav is not None:
+            audio = read_audio(wav, 16000)
+        if video is not None:
+            frames, fps = read_video(video, gray=True)
+            if abs(fps - 25.0) > 0.01:
+                import numpy as np
+
+                # The model reads 25 fps; take the nearest frame of the file for each 25 fps instant.
+                n = max(1, int(round(frames.shape[0] * 25.0 / fps)))
+                frames = frames[np.minimum((np.arange(n) * fps / 25.0).round().astype(int), frames.shape[0] - 1)]
+    except MediaError as exc:
+        raise UserError(str(exc)) from exc
+    return audio, frames
+
+
+def _cmd_recognize(args) -> int:
+    from .recognizer import RecognitionError
+
+    if args.wav is None and args.video is None:
+        raise UserError("give a WAV file, --video MP4, or both")
+    model = args.model or ("av" if args.wav is not None and args.video is not None else
+                           "audio" if args.wav is not None else "video")
+    rec = _load(model, args.threads)
+    if rec.needs_audio and args.wav is None:
+        raise UserError(f"model {rec.name!r} ({rec.modality}) needs a WAV file")
+    if rec.needs_video and args.video is None:
+        raise UserError(f"model {rec.name!r} ({rec.modality}) needs --video MP4 of the lips")
+    audio, frames = _read_inputs(args.wav if rec.needs_audio else None, args.video if rec.needs_video else None)
+    t0 = time.perf_counter()
+    try:
+        r = rec.recognize(audio, 16000, frames)
+    except RecognitionError as exc:
+        raise UserError(f"cannot recognise: {exc}") from exc
+    out = {**r.to_dict(), "model": rec.name, "seconds": round(time.perf_counter() - t0, 4),
+           "wav": None if args.wav is None else str(args.wav), "video": None if args.video is None else str(args.video)}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        flag = "" if r.reliable else f"  [unreliable: {'fallback ' + r.fallback if r.fallback else 'greedy reads ' + repr(r.greedy)}]"
+        print(f"{r.sentence}  ->  {r.command}{flag}")
+    return 0
+
+
+def _cmd_energy(args) -> int:
+    import numpy as np
+
+    from .energy import energy_table, estimate
+    from .evaluate import sample_items
+    from .features import extract
+    from .recognizer import shipped_models
+    from .train import model_inputs
+
+    names = args.model or shipped_models()
+    if not names:
+        raise UserError("no shipped models; give --model PATH")
+    corpus = _corpus(args)
+    items = sample_items(corpus.items("unseen"), args.count, 0)
+    rows = []
+    for name in names:
+        rec = _load(name)
+        m = rec.model
+        clips = [corpus.load(it) for it in items]
+        batches = [model_inputs(m, [rec.features_of(c.audio, c.sample_rate, c.frames)])[0] for c in clips]
+        rng = np.random.default_rng(0)
+        n_frames = int(round(args.seconds * rec.features.fps))
+        feats = extract((0.1 * rng.standard_normal(int(args.seconds * 16000))).astype(np.float32), 16000,
+                        rng.integers(0, 256, (n_frames, 44, 88), dtype=np.uint8), rec.features)
+        rows.append(estimate(m, feats, name=f"{rec.name} ({rec.modality}{', QAT' if rec.quantized else ''})",
+                             rate_batches=batches))
+    if args.json:
+        print(json.dumps([r.to_dict() for r in rows], indent=2))
+    else:
+        print(f"Per sentence = a {args.seconds:g} s clip; firing rate on {len(items)} unseen-speaker clips (clean).\n")
+        print(energy_table(rows))
+    return 0

@@ -1,0 +1,94 @@
+"""``navir avsr ...`` through a tiny argparse harness (the lead wires add_commands into ``navir``)."""
+
+import argparse
+import json
+
+import pytest
+import torch
+
+from navir_avsr import avsr_cli
+from navir_avsr.cli import UserError
+
+from .avsr_helpers import SPEC, tiny_corpus, tiny_model_file
+
+CORPUS = ["--train-speakers", "1", "--unseen-speakers", "1", "--corpus-seed", str(SPEC.seed)]
+
+
+def navir(*argv):
+    p = argparse.ArgumentParser(prog="navir")
+    avsr_cli.add_commands(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(list(argv))
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("cli")
+    # The CLI's corpus is CorpusSpec(seed, speakers) with the default name: build one that matches.
+    from navir_avsr.corpus import Corpus, CorpusSpec
+
+    corpus = Corpus(CorpusSpec(seed=SPEC.seed, train_speakers=1, unseen_speakers=1), cache_dir=root / "cache")
+    return root, corpus, tiny_model_file(root / "av.pt", "av"), tiny_model_file(root / "audio.pt", "audio")
+
+
+def test_eval_prints_json(env, capsys):
+    root, corpus, av, _ = env
+    assert navir("avsr", "eval", "--model", str(av), "--count", "2", "--snr-db", "-10", "--json", "--no-progress",
+                 "--cache", str(root / "cache"), *CORPUS) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["n"] == 2 and 0 <= out["wer"] and 0 <= out["command_accuracy"] <= 1 and out["snr_db"] == -10
+    assert out["model"]["params"] > 0 and "torch" in out["versions"]
+
+
+def test_recognize_exported_files(env, capsys):
+    from navir_avsr.export import export_split
+
+    root, corpus, av, audio = env
+    export_split(corpus, "unseen", 1, root / "export", snr_db=0.0, progress=False, sheet=False)
+    wav = next((root / "export").glob("*.wav"))
+    mp4 = wav.with_suffix(".mp4")
+    assert navir("avsr", "recognize", str(wav), "--video", str(mp4), "--model", str(av), "--json") == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["sentence"] and out["command"]["verb"] and "reliable" in out
+    assert navir("avsr", "recognize", str(wav), "--model", str(audio), "--json") == 0
+    capsys.readouterr()
+    with pytest.raises(UserError, match="needs --video"):
+        navir("avsr", "recognize", str(wav), "--model", str(av))
+    with pytest.raises(UserError, match="no model named|not shipped"):
+        navir("avsr", "recognize", str(wav), "--model", "lidar")
+    bad = root / "bad.wav"
+    bad.write_bytes(b"RIFF....WAVEfmt nonsense")
+    with pytest.raises(UserError):
+        navir("avsr", "recognize", str(bad), "--model", str(audio))
+
+
+def test_train_qat_without_init_and_bad_noise_are_user_errors(env):
+    root = env[0]
+    with pytest.raises(UserError, match="--init"):
+        navir("avsr", "train", "--qat", "--out", str(root / "x"))
+    with pytest.raises(UserError, match="unknown noise"):
+        navir("avsr", "train", "--noise", "lawnmower", "--out", str(root / "x"))
+
+
+def test_train_runs_a_step_and_writes_a_checkpoint(env, capsys):
+    root = env[0]
+    assert navir("avsr", "train", "--modality", "audio", "--out", str(root / "run"), "--epochs", "1", "--batch", "2",
+                 "--max-clips", "2", "--val-count", "1", "--threads", "1", "--no-progress",
+                 "--cache", str(root / "cache"), *CORPUS) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["steps"] == 1 and (root / "run" / "last.pt").is_file()
+
+
+def test_energy_and_report(env, capsys):
+    root, corpus, av, audio = env
+    assert navir("avsr", "energy", "--model", str(av), "--count", "1", "--cache", str(root / "cache"), *CORPUS) == 0
+    table = capsys.readouterr().out
+    assert "| av (av) |" in table and "video (GRID, paper)" in table
+    assert navir("avsr", "report", "--model", f"av_noisy/float={av}", "--model", f"audio_noisy/float={audio}",
+                 "--count", "1", "--snrs=-10,0", "--out", str(root / "rep"), "--cache", str(root / "cache"),
+                 *CORPUS) == 0
+    md = (root / "rep" / "report.md").read_text()
+    assert md.count("not trained") >= 2 * 5 and (root / "rep" / "results.json").is_file()
+    with pytest.raises(UserError, match="ROW/VARIANT"):
+        navir("avsr", "report", "--model", "nonsense", "--out", str(root / "rep2"))
