@@ -8,8 +8,10 @@ sees the command through one *modality*:
   construction.
 - ``av``, ``audio``, ``video``: a recognizer decodes the noisy clip
   (:class:`~navir_env.wrappers.DecodeCommand`); :func:`recognizer_factory`
-  builds it. The shipped models are not available yet, so these raise
-  :class:`ModelUnavailableError` before any work starts.
+  loads the shipped model of that name (``navir_avsr.Recognizer``) in every
+  process; while a model is not shipped it raises
+  :class:`ModelUnavailableError` ("the shipped <modality> model is not
+  available yet") before any work starts.
 
 Coverage: episode ``i`` uses seed ``seed + i`` and the command
 ``commands[i % len(commands)]``, round-robin over
@@ -29,6 +31,7 @@ at a time, so only the episode that kills its worker is recorded as failed.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing
 import os
@@ -77,25 +80,49 @@ class ModelUnavailableError(RuntimeError):
 def recognizer_factory(modality: str) -> Recognize | None:
     """The recognizer ``(audio, frames) -> sentence`` of a modality; ``None`` for ``oracle``.
 
-    This is the one place where decoded modalities plug in: once the shipped
-    models exist, load them here (e.g. from ``navir_avsr.recognizer``).
+    The one place decoded modalities plug in: ``av``, ``audio`` and ``video``
+    load the shipped model of that name (``navir_avsr.Recognizer.load``, one
+    torch thread per process, since evaluation parallelises over processes).
+    torch is imported only here, so ``oracle`` runs never pay for it.
 
     Raises:
         ValueError: an unknown modality.
-        ModelUnavailableError: the modality's shipped model is not available.
+        ModelUnavailableError: the modality's shipped model is missing or cannot be loaded.
     """
     _check_modality(modality)
     if modality == "oracle":
         return None
-    raise ModelUnavailableError(f"the shipped {modality} model is not available yet")
+    if not _shipped_model_file(modality).is_file():
+        raise ModelUnavailableError(f"the shipped {modality} model is not available yet "
+                                    f"({_shipped_model_file(modality)} is missing)")
+    from navir_avsr.recognizer import ModelFileError, Recognizer
+
+    try:
+        return Recognizer.load(modality, threads=1)
+    except ModelFileError as exc:
+        raise ModelUnavailableError(f"the shipped {modality} model cannot be loaded: {exc}") from None
 
 
-def model_name(modality: str) -> str:
-    """Name and version of the model behind a modality, for the summary."""
+def _shipped_model_file(modality: str) -> Path:
+    # navir_avsr.recognizer.models_dir() without importing torch
+    import navir_avsr
+
+    return Path(navir_avsr.__file__).resolve().parent / "models" / f"{modality}.pt"
+
+
+def model_name(modality: str, recognizer: Recognize | None = None) -> str:
+    """What produced the decoded commands, for the summary: ``oracle`` or the model's name, file and hash."""
     _check_modality(modality)
     if modality == "oracle":
         return "oracle"
-    raise ModelUnavailableError(f"the shipped {modality} model is not available yet")
+    info = getattr(recognizer, "info", None)
+    if not callable(info):
+        return f"{modality}: {type(recognizer).__name__}"
+    d = info()
+    path = d.get("path")
+    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12] if path and Path(path).is_file() else "?"
+    return f"{d.get('name', modality)} ({d.get('modality', modality)}, {Path(path).name if path else '-'}, " \
+           f"sha256 {digest}, quant {d.get('quant')})"
 
 
 def make_env(env_kwargs: Mapping[str, Any], modality: str = "oracle",
@@ -129,11 +156,11 @@ def _env_key(env_kwargs: Mapping[str, Any], modality: str) -> str:
     return repr((modality, sorted((k, repr(v)) for k, v in env_kwargs.items())))
 
 
-def _cached_env(env_kwargs: Mapping[str, Any], modality: str) -> gym.Env:
+def _cached_env(env_kwargs: Mapping[str, Any], modality: str, recognizer: Recognize | None = None) -> gym.Env:
     key = _env_key(env_kwargs, modality)
     env = _ENV_CACHE.get(key)
     if env is None:
-        env = _ENV_CACHE[key] = make_env(env_kwargs, modality)
+        env = _ENV_CACHE[key] = make_env(env_kwargs, modality, recognizer)
     return env
 
 
@@ -270,12 +297,12 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     _check_modality(modality)
     _resolve_policy(policy)
     commands = episode_commands(verbs)
-    recognizer_factory(modality)  # a missing model fails here, not in every worker
-    model = model_name(modality)
+    recognizer = recognizer_factory(modality)  # a missing model fails here, not in every worker
+    model = model_name(modality, recognizer)
     kwargs = {"snr_db": snr_db, "noise": noise, "speakers": speakers, **dict(env_kwargs or {})}
     # Building the env here checks the noise path, speakers and SNR before any work;
     # with one worker this env is the one the episodes use.
-    _cached_env(kwargs, modality)
+    _cached_env(kwargs, modality, recognizer)
     if workers > 1:
         _drop_env(kwargs, modality)
 

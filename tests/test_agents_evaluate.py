@@ -115,6 +115,8 @@ def test_bad_input_rejected_before_work(tmp_path, kwargs, match):
 
 @pytest.mark.parametrize("modality", ["av", "audio", "video"])
 def test_decoded_modalities_say_the_model_is_missing(tmp_path, modality):
+    if ev._shipped_model_file(modality).is_file():
+        pytest.skip(f"the {modality} model is shipped now")
     out = tmp_path / "never.jsonl"
     with pytest.raises(ev.ModelUnavailableError, match=f"the shipped {modality} model is not available yet"):
         ev.evaluate(3, modality=modality, progress=False, out_jsonl=out)
@@ -144,3 +146,28 @@ def test_a_dying_worker_costs_only_its_episode():
     assert dead["command"] == {"verb": "pick", "object": "battery", "location": None}
     assert "worker process died" in dead["reason"] and dead["seed"] == 5
     assert s["successes"] == 7
+
+
+def test_decoded_modality_plugs_in_through_recognizer_factory(monkeypatch, tmp_path):
+    """A recognizer that always hears 'go home': only the goto-home episode is decoded right."""
+    heard = []
+
+    def factory(modality):
+        assert modality == "audio"
+        return lambda audio, frames: heard.append(len(audio)) or "go home"
+
+    monkeypatch.setattr(ev, "recognizer_factory", factory)
+    ev._ENV_CACHE.clear()
+    goto = [c for c in COMMANDS if c.verb == "goto"]
+    s = ev.evaluate(len(goto), modality="audio", verbs=("goto",), workers=1, progress=False,
+                    out_jsonl=tmp_path / "e.jsonl")
+    ev._ENV_CACHE.clear()
+    assert len(heard) == len(goto) and min(heard) > 0  # the recognizer got each episode's clip
+    home = [r for r in map(json.loads, (tmp_path / "e.jsonl").read_text().splitlines())
+            if r["command"]["location"] == "home"]
+    assert len(home) == 1 and home[0]["decoded_correct"] and home[0]["success"]
+    assert s["command_accuracy"] == pytest.approx(1 / len(goto))
+    assert s["success_given_correct_decode"] == 1.0
+    assert s["success_rate"] == pytest.approx(s["successes"] / len(goto))
+    assert s["success_given_wrong_decode"] == pytest.approx((s["successes"] - 1) / (len(goto) - 1))
+    assert "command_accuracy_note" not in s and s["model"].startswith("audio")
