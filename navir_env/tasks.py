@@ -21,8 +21,8 @@ rotate    the named object has turned clockwise (seen from above, i.e. a
           negative turn about +z) by at least :data:`ROTATE_ANGLE` since the
           start, and is still on the table: resting height within 1.5 cm,
           upright within 20 degrees (not checked for the ball), not inside a
-          container. The turn is accumulated step by step, so turns past
-          180 degrees count.
+          container, and released (not touching the robot). The turn is
+          accumulated step by step, so turns past 180 degrees count.
 ========  ==================================================================
 
 Rewards: sparse by default, 1 on success and 0 otherwise. Dense shaping
@@ -426,6 +426,10 @@ class RotateTask(Task):
         if self.clockwise < ROTATE_ANGLE:
             return Outcome(False, f"{name} turned {math.degrees(self.clockwise):.0f} deg clockwise "
                                   f"(< {math.degrees(ROTATE_ANGLE):.0f})")
+        # Held a centimetre up, an object is within the on-table tolerance; it is
+        # left on the table only once the gripper has let go.
+        if self.touches_robot(data, name):
+            return Outcome(False, f"{name} turned but still touches the gripper")
         return Outcome(True)
 
     def _shaping(self, data: mujoco.MjData) -> float:

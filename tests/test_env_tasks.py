@@ -324,6 +324,18 @@ def test_rotate_must_leave_object_on_the_table(env):
     assert not out.success and "bin" in out.reason
 
 
+def test_rotate_fails_while_the_gripper_still_holds_the_object(env, monkeypatch):
+    model, data, cell, _, start = env
+    task = start(Command("rotate", "blue_cube"))
+    _turn(cell, data, "blue_cube", math.radians(-70))
+    _forward(model, data)
+    assert task.evaluate(data).success
+    # Contact detection itself is tested by the move/place cases; here only the rule.
+    monkeypatch.setattr(task, "touches_robot", lambda d, name: name == "blue_cube")
+    out = task.evaluate(data)
+    assert not out.success and "gripper" in out.reason
+
+
 def test_rotate_counts_only_the_vertical_turn_of_a_rolling_ball(env):
     model, data, cell, _, start = env
     task = start(Command("rotate", "white_ball"))
