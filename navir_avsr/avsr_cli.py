@@ -61,6 +61,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--noise-train", choices=("clean", "noisy"), default="noisy")
     t.add_argument("--qat", action="store_true", help="quantization-aware fine-tuning (hybrid 8/4/4 + 4/4/4) of --init")
     t.add_argument("--init", default=None, help="float checkpoint QAT starts from")
+    t.add_argument("--init-encoders", action="append", default=[], metavar="CHECKPOINT",
+                   help="start a float run from the encoders of these float checkpoints (repeatable), "
+                        "e.g. av from a video and an audio model")
     t.add_argument("--out", type=Path, required=True, help="run folder: last.pt, best.pt, log.jsonl")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
     t.add_argument("--epochs", type=_positive_int, default=6)
@@ -140,7 +143,7 @@ def _cmd_train(args) -> int:
                           lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
                           max_clips=args.max_clips, noise=args.noise, seed=args.seed, save_every=args.save_every,
                           threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
-                          unseen_speakers=args.unseen_speakers)
+                          unseen_speakers=args.unseen_speakers, init_encoders=tuple(args.init_encoders))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=_corpus(args))
     except ValueError as exc:

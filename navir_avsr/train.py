@@ -67,6 +67,10 @@ class TrainConfig:
         save_every: steps between mid-epoch checkpoints (0: epoch ends only).
         threads: torch threads.
         model_kwargs: overrides for :class:`NavirAVSR` (alphas, dims).
+        init_encoders: float checkpoints whose encoders (image, temporal video,
+            spectrogram; whichever they have and this model shares) start this
+            float run, e.g. an ``av`` model from trained ``video`` and ``audio``
+            models; the head always starts fresh.
     """
 
     modality: str = "av"
@@ -97,6 +101,7 @@ class TrainConfig:
     log_every: int = 10
     threads: int = 2
     model_kwargs: dict = field(default_factory=dict)
+    init_encoders: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.modality not in ("audio", "video", "av"):
@@ -108,6 +113,9 @@ class TrainConfig:
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
         self.snrs_db = tuple(float(s) for s in self.snrs_db)
+        self.init_encoders = tuple(str(p) for p in self.init_encoders)
+        if self.qat and self.init_encoders:
+            raise ValueError("init_encoders starts a float run; QAT starts from one whole float checkpoint (init)")
 
 
 # --- data ----------------------------------------------------------------------
@@ -201,6 +209,35 @@ def model_config(model, fcfg, quant: str | None) -> dict:
     return {"model": dict(model.config), "features": fcfg.to_dict(), "quant": quant, "grammar": "navir"}
 
 
+ENCODERS = ("image_encoder", "video_encoder", "spec_encoder")
+
+
+def load_encoders(model, path: str) -> list[str]:
+    """Copy the encoders a float checkpoint shares with ``model`` into it; returns the parts copied.
+
+    Raises:
+        ValueError: a quantized checkpoint, or one that shares no encoder with ``model``.
+    """
+    from .modelio import load_model_file
+
+    blob = load_model_file(path)
+    if blob["config"].get("quant"):
+        raise ValueError(f"{path} is quantized; encoders are taken from float checkpoints")
+    src = blob["state_dict"]
+    own = model.state_dict()
+    parts = []
+    for part in ENCODERS:
+        keys = [k for k in own if k.startswith(part + ".")]
+        if not keys or not all(k in src and src[k].shape == own[k].shape for k in keys):
+            continue
+        for k in keys:
+            own[k].copy_(src[k].to(own[k].dtype))
+        parts.append(part)
+    if not parts:
+        raise ValueError(f"{path} shares no encoder with this {model.modality!r} model")
+    return parts
+
+
 def _lr_at(step: int, total: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
@@ -265,6 +302,8 @@ class Trainer:
             prepare_qat(self.model, calib, self.quant)
         else:
             self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
+            for path in cfg.init_encoders:
+                self._log(event="init_encoders", path=path, parts=load_encoders(self.model, path))
         self.model.train()
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         if resumed is not None:

@@ -83,6 +83,21 @@ def test_qat_fine_tunes_a_float_checkpoint(run, tmp_path):
         Trainer(_cfg(tmp_path / "q2", qat=True, init=str(tmp_path / "q" / "last.pt")), corpus=corpus, progress=False)
 
 
+def test_init_encoders_copies_shared_encoders_only(run, tmp_path):
+    root, corpus, trainer, _ = run
+    src = trainer.model.state_dict()
+    t = Trainer(_cfg(tmp_path / "v", modality="video", init_encoders=(str(root / "run" / "last.pt"),)),
+                corpus=corpus, progress=False)
+    got = t.model.state_dict()
+    enc = [k for k in got if k.startswith(("image_encoder.", "video_encoder."))]
+    assert enc and all(torch.equal(got[k], src[k]) for k in enc)
+    assert not torch.equal(got["head.layers.0.fc.weight"][:, :1], src["head.layers.0.fc.weight"][:, :1])
+    rows = [json.loads(l) for l in (tmp_path / "v" / "log.jsonl").read_text().splitlines()]
+    assert rows[0]["parts"] == ["image_encoder", "video_encoder"]
+    with pytest.raises(ValueError, match="QAT"):
+        TrainConfig(qat=True, init="x.pt", init_encoders=("y.pt",))
+
+
 def test_augmentation_mixes_noise_flips_and_jitters():
     cfg = TrainConfig(aug_ratio=1.0, flip_p=1.0, jitter_p=1.0)
     rng = np.random.default_rng(0)
@@ -115,3 +130,17 @@ def test_bad_configs_are_refused():
         TrainConfig(modality="lidar")
     with pytest.raises(ValueError, match="init"):
         TrainConfig(qat=True)
+
+
+def test_ship_writes_a_half_precision_model_and_sums_wall_time(run, tmp_path):
+    from navir_avsr.ship import ship_model, wall_time_s
+
+    root, _, _, _ = run
+    log = tmp_path / "log.jsonl"
+    log.write_text("\n".join(json.dumps(r) for r in [
+        {"time": 100.0, "event": "start"}, {"time": 130.0, "step": 1},  # killed after 30 s
+        {"time": 500.0, "event": "start"}, {"time": 510.0, "step": 2}, {"time": 520.0, "event": "done"}]))
+    assert wall_time_s(log) == pytest.approx(50.0)
+    p = ship_model(root / "run" / "last.pt", "tiny", dest=tmp_path)
+    assert p.stat().st_size < 0.6 * (root / "run" / "last.pt").stat().st_size  # fp16, no optimizer state
+    assert Recognizer.load(p).modality == "av"

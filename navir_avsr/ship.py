@@ -1,0 +1,105 @@
+"""Turn a training checkpoint into a shipped model: ``models/<name>.pt`` (fp16 weights) + ``<name>.json`` card.
+
+The card records what a reader needs to trust or redo the model: the
+training commands, corpus seed and split, the training config, wall time
+(summed over the run logs, resumed segments included), the versions, the
+file size, and metrics measured by :func:`navir_avsr.evaluate.evaluate` *on
+the shipped file* (not on the fp32 checkpoint).
+
+    python -m navir_avsr.ship CHECKPOINT NAME --log RUN/log.jsonl [--log ...] --command "..." [--count N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+__all__ = ["wall_time_s", "ship_model", "measure", "main"]
+
+
+def wall_time_s(log: str | os.PathLike) -> float:
+    """Training wall time of a run log: per segment (start .. last line), summed over resumes."""
+    total, seg_start, last = 0.0, None, None
+    for line in Path(log).read_text().splitlines():
+        row = json.loads(line)
+        if row.get("event") == "start":
+            if seg_start is not None and last is not None:
+                total += last - seg_start
+            seg_start = row["time"]
+        last = row["time"]
+    if seg_start is not None and last is not None:
+        total += last - seg_start
+    return total
+
+
+def ship_model(checkpoint: str | os.PathLike, name: str, *, dest: str | os.PathLike | None = None) -> Path:
+    """Write the checkpoint's weights (fp16) and config as ``<dest>/<name>.pt``; returns the path."""
+    from .modelio import build_model, load_model_file, save_model_file
+    from .recognizer import models_dir
+
+    blob = load_model_file(checkpoint)
+    model = build_model(blob, source=str(checkpoint))
+    out = Path(dest or models_dir()) / f"{name}.pt"
+    return save_model_file(out, model, blob["config"], half=True)
+
+
+def measure(model_path: str | os.PathLike, corpus, conditions: Sequence[float | None], count: int | None,
+            seed: int = 0, noise: str = "machinery") -> list[dict]:
+    from .evaluate import evaluate
+    from .recognizer import Recognizer
+
+    rec = Recognizer.load(model_path)
+    out = []
+    for snr in conditions:
+        r = evaluate(rec, corpus, split="unseen", snr_db=snr, noise=noise, count=count, seed=seed)
+        out.append({k: r[k] for k in ("wer", "command_accuracy", "sentence_accuracy", "n", "rejected", "fallbacks",
+                                      "split", "snr_db", "noise", "seed", "seconds")})
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from .corpus import Corpus, CorpusSpec
+    from .evaluate import versions
+    from .modelio import load_model_file
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("name")
+    ap.add_argument("--log", action="append", default=[], help="run logs (float run, QAT run) for the wall time")
+    ap.add_argument("--command", action="append", default=[], help="the training commands, in order")
+    ap.add_argument("--count", type=int, default=None, help="unseen clips per condition (default all)")
+    ap.add_argument("--snrs", default="clean,-10,-15", help="conditions measured for the card")
+    ap.add_argument("--dest", default=None)
+    args = ap.parse_args(argv)
+    ck = load_model_file(args.checkpoint)
+    tc = ck["extra"].get("train_config", {})
+    path = ship_model(args.checkpoint, args.name, dest=args.dest)
+    corpus = Corpus(CorpusSpec(seed=tc.get("corpus_seed", 0), train_speakers=tc.get("train_speakers", 20),
+                               unseen_speakers=tc.get("unseen_speakers", 8)))
+    conds = [None if s.strip() == "clean" else float(s) for s in args.snrs.split(",")]
+    metrics = measure(path, corpus, conds, args.count)
+    walls = {str(p): round(wall_time_s(p), 1) for p in args.log}
+    card = {
+        "name": args.name, "file": path.name, "file_bytes": path.stat().st_size, "weights": "fp16 state dict",
+        "modality": ck["config"]["model"]["modality"], "quant": ck["config"].get("quant"),
+        "params": int(sum(v.numel() for k, v in ck["state_dict"].items() if "running" not in k and "act_max" not in k
+                          and "num_batches" not in k)),
+        "train_commands": args.command, "train_config": tc, "steps": ck["extra"].get("step"),
+        "train_wall_s": walls, "train_wall_s_total": round(sum(walls.values()), 1),
+        "corpus": {"seed": corpus.spec.seed, "fingerprint": corpus.spec.fingerprint,
+                   "train_speakers": corpus.spec.train_speakers, "unseen_speakers": corpus.spec.unseen_speakers,
+                   "train_split": "unseen/train minus the validation clips", "test_split": "unseen (unseen speakers)"},
+        "metrics": metrics, "metrics_measured_with": "navir_avsr.evaluate.evaluate on this shipped file",
+        "versions": versions(), "config": ck["config"],
+    }
+    card_path = path.with_suffix(".json")
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    print(json.dumps({"model": str(path), "card": str(card_path), "bytes": path.stat().st_size, "metrics": metrics}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
