@@ -42,11 +42,11 @@ def _check_noise(spec: str) -> None:
         raise UserError(str(exc)) from exc
 
 
-def _load(model: str, threads: int | None = None):
+def _load(model: str, threads: int | None = None, backend: str = "torch"):
     from .recognizer import ModelFileError, Recognizer
 
     try:
-        return Recognizer.load(model, threads=threads)
+        return Recognizer.load(model, threads=threads, backend=backend)
     except ModelFileError as exc:
         raise UserError(str(exc)) from exc
 
@@ -91,6 +91,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--count", type=_positive_int, default=None, help="clips (seeded sample; default all)")
     e.add_argument("--seed", type=int, default=0, help="clip sample and noise draws")
     e.add_argument("--threads", type=_positive_int, default=None)
+    e.add_argument("--backend", choices=("torch", "integer"), default="torch",
+                   help="torch (fake-quant forward) or integer (the exported Akida arithmetic; QAT models)")
     e.add_argument("--json", action="store_true", help="print the full JSON (default: the same, indented)")
     e.add_argument("--no-progress", action="store_true")
     _corpus_args(e)
@@ -116,6 +118,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--model", default=None, help="shipped name or .pt path (default: av with both files, else audio/video)")
     g.add_argument("--json", action="store_true", help="print JSON")
     g.add_argument("--threads", type=_positive_int, default=None)
+    g.add_argument("--backend", choices=("torch", "integer"), default="torch")
     g.set_defaults(func=_cmd_recognize)
 
     n = asub.add_parser("energy", help="parameters, MACs, firing rate, E_ANN and E_SNN beside the paper's (Markdown)")
@@ -157,7 +160,7 @@ def _cmd_eval(args) -> int:
 
     if args.snr_db is not None:
         _check_noise(args.noise)
-    rec = _load(args.model, args.threads)
+    rec = _load(args.model, args.threads, args.backend)
     corpus = _corpus(args)
     try:
         items = corpus.items(args.split, args.protocol)
@@ -246,7 +249,7 @@ def _cmd_recognize(args) -> int:
         raise UserError("give a WAV file, --video MP4, or both")
     model = args.model or ("av" if args.wav is not None and args.video is not None else
                            "audio" if args.wav is not None else "video")
-    rec = _load(model, args.threads)
+    rec = _load(model, args.threads, args.backend)
     if rec.needs_audio and args.wav is None:
         raise UserError(f"model {rec.name!r} ({rec.modality}) needs a WAV file")
     if rec.needs_video and args.video is None:

@@ -125,21 +125,36 @@ class Recognizer:
     path: Path | None = None
     card: dict = field(default_factory=dict)
     beam: int = 8
+    backend: str = "torch"
 
     def __post_init__(self) -> None:
         from .decode import BeamDecoder
 
         self.decoder = BeamDecoder(beam=self.beam)
+        self._integer = None
+        if self.backend == "integer":
+            from .nn.integer import IntegerNavir
+            from .nn.quant import is_quantized
+
+            if not is_quantized(self.model):
+                raise ModelFileError(f"{self.name}: the integer backend needs a QAT model; this one is float")
+            self._integer = IntegerNavir.from_model(self.model)
+        elif self.backend != "torch":
+            raise ValueError(f"backend must be 'torch' or 'integer', got {self.backend!r}")
         if self.model.vocab_size != len(self.decoder.vocab):
             raise ModelFileError(f"{self.name}: model emits {self.model.vocab_size} logits, the NAVIR vocabulary "
                                  f"needs {len(self.decoder.vocab)}")
 
     # -- loading -------------------------------------------------------------------
     @classmethod
-    def load(cls, name_or_path: str | os.PathLike = "av", *, beam: int = 8, threads: int | None = None) -> "Recognizer":
+    def load(cls, name_or_path: str | os.PathLike = "av", *, beam: int = 8, threads: int | None = None,
+             backend: str = "torch") -> "Recognizer":
         """A shipped model (``av``, ``audio``, ``video``) or a navir ``.pt`` file (checkpoints too).
 
         Args:
+            backend: ``torch`` (fake-quantized forward for QAT models) or ``integer``
+                (the exported integer layers of :mod:`navir_avsr.nn.integer`, the
+                Akida arithmetic; QAT models only, slower).
             threads: torch threads to use (None leaves torch's setting alone).
 
         Raises:
@@ -170,7 +185,7 @@ class Recognizer:
             except (OSError, ValueError):
                 card = {}  # the card is documentation; the .pt's own config is what we trust
         name = os.fspath(name_or_path) if os.fspath(name_or_path) in SHIPPED else path.stem
-        return cls(model, features, name, path, card, beam)
+        return cls(model, features, name, path, card, beam, backend)
 
     @property
     def modality(self) -> str:
@@ -211,7 +226,14 @@ class Recognizer:
     def logits(self, audio: np.ndarray | None = None, sample_rate: int = 16000,
                frames: np.ndarray | None = None) -> np.ndarray:
         """(windows, V) logits of one clip."""
-        out = self.model.predict(self.features_of(audio, sample_rate, frames))
+        feats = self.features_of(audio, sample_rate, frames)
+        if self._integer is not None:
+            from .train import model_inputs
+
+            x, _ = model_inputs(self.model, [feats])
+            out = self._integer(**{k: v.numpy() for k, v in x.items()})
+        else:
+            out = self.model.predict(feats)
         if not np.all(np.isfinite(out)):
             raise RecognitionError("the model produced non-finite logits on this input")
         return out
@@ -246,6 +268,6 @@ class Recognizer:
     def info(self) -> dict:
         """Name, modality, quantization, parameter count, file size (for reports)."""
         return {"name": self.name, "path": None if self.path is None else str(self.path), "modality": self.modality,
-                "quant": "hybrid" if self.quantized else None,
+                "quant": "hybrid" if self.quantized else None, "backend": self.backend,
                 "params": int(sum(p.numel() for p in self.model.parameters())),
                 "file_bytes": None if self.path is None else self.path.stat().st_size}

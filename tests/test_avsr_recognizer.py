@@ -142,3 +142,21 @@ def test_half_precision_files_load(tmp_path, files):
     r16, r32 = Recognizer.load(half), Recognizer.load(files["audio"])
     a = speechlike()
     np.testing.assert_allclose(r16.logits(a), r32.logits(a), atol=0.05)
+
+
+def test_integer_backend_agrees_with_fake_quant(tmp_path, files):
+    from navir_avsr.modelio import build_model, save_model_file
+    from navir_avsr.nn.quant import prepare_qat
+    from navir_avsr.train import model_inputs
+
+    blob = load_model_file(files["av"])
+    m = build_model(blob)
+    f = Recognizer.load(files["av"]).features_of(speechlike(), 16000, lips())
+    prepare_qat(m, [model_inputs(m, [f])[0]])
+    q = save_model_file(tmp_path / "q.pt", m, {**blob["config"], "quant": "hybrid"})
+    fq, it = Recognizer.load(q), Recognizer.load(q, backend="integer")
+    assert fq.quantized and it.info()["backend"] == "integer"
+    a, b = fq.logits(speechlike(), 16000, lips()), it.logits(speechlike(), 16000, lips())
+    np.testing.assert_allclose(a, b, atol=1e-3 * max(1.0, float(np.abs(a).max())))
+    with pytest.raises(ModelFileError, match="QAT"):
+        Recognizer.load(files["av"], backend="integer")
