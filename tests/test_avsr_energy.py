@@ -48,3 +48,18 @@ def test_estimate_counts_windows_and_shared_frames():
     assert e.macs_per_sentence_shared_frames == 75 * p["image_encoder_per_frame"] + 25 * (
         p["video_encoder_per_window"] + p["spec_encoder_per_window"] + p["head_per_window"])
     assert e.firing_rate is None and e.e_snn_j is None  # float model: no events to count
+
+
+def test_qat_model_gets_a_measured_firing_rate():
+    from navir_avsr.decode import Vocab
+    from navir_avsr.nn.quant import prepare_qat
+    from navir_avsr.train import model_inputs
+
+    torch.manual_seed(0)
+    m = NavirAVSR(len(Vocab()), "audio", **TINY)
+    f = extract(speechlike(2.0), 16000, None)
+    batch = model_inputs(m, [f])[0]
+    prepare_qat(m, [batch])
+    e = estimate(m, f, rate_batches=[batch])
+    assert 0.0 < e.firing_rate < 1.0
+    assert e.e_snn_j == pytest.approx(e.macs_per_sentence * e.firing_rate * 0.9e-12)
