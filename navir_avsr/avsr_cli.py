@@ -302,3 +302,20 @@ def _cmd_energy(args) -> int:
         print(f"Per sentence = a {args.seconds:g} s clip; firing rate on {len(items)} unseen-speaker clips (clean).\n")
         print(energy_table(rows))
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m navir_avsr.avsr_cli ACTION ...``: the same as ``navir avsr ACTION ...``."""
+    parser = argparse.ArgumentParser(prog="navir")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_commands(sub)
+    args = parser.parse_args(["avsr", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"navir: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
