@@ -1,7 +1,7 @@
 """The ``navir`` command.
 
-Each layer contributes its own sub-commands (``navir_avsr.cli`` for corpora
-and recognizers); this module only assembles them, so the top of the stack is
+Each layer contributes its own sub-commands (``navir_avsr.cli`` for corpora,
+``navir_avsr.avsr_cli`` for recognizers); this module only assembles them, so the top of the stack is
 the one place that knows every layer.
 """
 
@@ -12,7 +12,8 @@ import sys
 from typing import Sequence
 
 from navir_avsr import __version__
-from navir_avsr import cli as avsr_cli
+from navir_avsr import avsr_cli
+from navir_avsr import cli as corpus_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -22,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"navir {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    corpus_cli.add_commands(sub)
     avsr_cli.add_commands(sub)
     return parser
 
@@ -31,7 +33,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except avsr_cli.UserError as exc:
+    except corpus_cli.UserError as exc:
         print(f"navir: error: {exc}", file=sys.stderr)
         return 2
 
