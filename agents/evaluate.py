@@ -56,6 +56,8 @@ __all__ = [
     "MODALITIES",
     "POLICIES",
     "ModelUnavailableError",
+    "check_model",
+    "resolve_policy",
     "recognizer_factory",
     "model_name",
     "make_env",
@@ -101,6 +103,22 @@ def recognizer_factory(modality: str) -> Recognize | None:
         return Recognizer.load(modality, threads=1)
     except ModelFileError as exc:
         raise ModelUnavailableError(f"the shipped {modality} model cannot be loaded: {exc}") from None
+
+
+def check_model(modality: str) -> None:
+    """Fail fast, without loading torch, when a decoded modality's shipped model file is missing.
+
+    A cheap pre-flight check for command lines; :func:`recognizer_factory` still
+    decides whether the file loads.
+
+    Raises:
+        ValueError: an unknown modality.
+        ModelUnavailableError: the model file of ``av`` / ``audio`` / ``video`` does not exist.
+    """
+    _check_modality(modality)
+    if modality != "oracle" and not _shipped_model_file(modality).is_file():
+        raise ModelUnavailableError(f"the shipped {modality} model is not available yet "
+                                    f"({_shipped_model_file(modality)} is missing)")
 
 
 def _shipped_model_file(modality: str) -> Path:
@@ -181,6 +199,15 @@ def _resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
     if callable(policy):
         return policy
     raise ValueError(f"policy must be a name in {tuple(POLICIES)} or a zero-argument factory, got {policy!r}")
+
+
+def resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
+    """The zero-argument factory of a policy name in :data:`POLICIES` (or the factory itself).
+
+    Raises:
+        ValueError: an unknown name or a non-callable.
+    """
+    return _resolve_policy(policy)
 
 
 def _command_dict(c: Command | None) -> dict | None:
