@@ -76,6 +76,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--max-clips", type=int, default=0, help="train on at most this many clips (smoke runs)")
     t.add_argument("--noise", default="machinery", help="augmentation noise spec (default machinery)")
     t.add_argument("--seed", type=int, default=0, help="order/augmentation seed")
+    t.add_argument("--geom-p", type=float, default=0.0,
+                   help="probability of the lip-appearance augmentation (affine warp, gamma, noise; not in the paper)")
     t.add_argument("--save-every", type=int, default=200, help="steps between mid-epoch checkpoints")
     t.add_argument("--threads", type=_positive_int, default=2)
     t.add_argument("--no-progress", action="store_true")
@@ -144,7 +146,7 @@ def _cmd_train(args) -> int:
         cfg = TrainConfig(modality=args.modality, noise_train=args.noise_train, qat=args.qat, init=args.init,
                           out=str(args.out), epochs=args.epochs, epoch_clips=args.epoch_clips, batch=args.batch,
                           lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
-                          max_clips=args.max_clips, noise=args.noise, seed=args.seed, save_every=args.save_every,
+                          max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, seed=args.seed, save_every=args.save_every,
                           threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
                           unseen_speakers=args.unseen_speakers, init_encoders=tuple(args.init_encoders))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,

@@ -12,6 +12,13 @@ Recipe (paper Sections III and V, DESIGN.md sections 4-5):
   offset, so the bank is not a small fixed set of noises.
 * Horizontal flip of the lip frames with p=0.5 (the clip as a whole), and
   temporal jitter: each frame is replaced by a neighbour with p=0.05.
+* Beyond the paper, a per-clip lip-appearance augmentation (``geom_p``):
+  a random affine warp (scale 0.8-1.2 per axis, shift, rotation within 6
+  degrees), a gamma change and pixel noise.  With 20 training speakers a
+  video model trained on flip and jitter alone fits their lip shapes,
+  sizes and textures (100 % on held-out clips of training speakers, 66 % on
+  unseen speakers, measured here); the corpus renders speakers with exactly
+  such differences, so the model is shown more of them.
 * Validation on a held-out sample of training-speaker clips (disjoint from
   the training clips), at -10 dB for noisy training, beam-decoded.
 * ``qat=True`` fine-tunes a float checkpoint (``init``) with the hybrid
@@ -62,7 +69,8 @@ class TrainConfig:
         seed: order and augmentation randomness.
         corpus_seed, train_speakers, unseen_speakers: the corpus.
         noise: noise spec for augmentation and validation (class, ``machinery`` or path).
-        aug_ratio, snrs_db, flip_p, jitter_p: augmentation.
+        aug_ratio, snrs_db, flip_p, jitter_p: augmentation (the paper's).
+        geom_p: probability of the lip-appearance augmentation (not in the paper; 0 disables).
         val_snr_db: SNR of the validation clips for noisy training (None: clean).
         save_every: steps between mid-epoch checkpoints (0: epoch ends only).
         threads: torch threads.
@@ -95,6 +103,7 @@ class TrainConfig:
     snrs_db: tuple[float, ...] = TRAIN_SNRS
     flip_p: float = 0.5
     jitter_p: float = 0.05
+    geom_p: float = 0.0
     val_snr_db: float | None = -10.0
     noise_bank: int = 256
     save_every: int = 200
@@ -160,6 +169,8 @@ def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg: TrainConfig, rng: n
         audio = mix(audio, bank.segment(audio.size, rng), snr)
     if rng.random() < cfg.flip_p:
         frames = frames[:, :, ::-1]
+    if cfg.geom_p > 0 and rng.random() < cfg.geom_p:
+        frames = lip_appearance(frames, rng)
     if cfg.jitter_p > 0:
         T = frames.shape[0]
         idx = np.arange(T)
@@ -167,6 +178,25 @@ def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg: TrainConfig, rng: n
         idx[hit] = np.clip(idx[hit] + rng.choice([-1, 1], size=int(hit.sum())), 0, T - 1)
         frames = frames[idx]
     return audio, np.ascontiguousarray(frames), snr
+
+
+def lip_appearance(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One random affine warp, gamma and pixel noise applied to every frame of a clip (uint8 in, uint8 out)."""
+    import cv2
+
+    T, H, W = frames.shape
+    sx, sy = rng.uniform(0.8, 1.2, 2)
+    ang = np.deg2rad(rng.uniform(-6, 6))
+    tx, ty = rng.uniform(-0.08, 0.08) * W, rng.uniform(-0.1, 0.1) * H
+    c, s_ = np.cos(ang), np.sin(ang)
+    A = np.array([[sx * c, -sy * s_], [sx * s_, sy * c]])
+    centre = np.array([W / 2, H / 2])
+    M = np.hstack([A, (centre - A @ centre + [tx, ty])[:, None]]).astype(np.float32)
+    out = np.stack([cv2.warpAffine(np.ascontiguousarray(f), M, (W, H), flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REFLECT) for f in frames]).astype(np.float32)
+    out = 255.0 * (out / 255.0) ** rng.uniform(0.7, 1.4)
+    out += rng.normal(0, rng.uniform(0, 6), out.shape)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
 def _features(model_modality: str, audio: np.ndarray, sample_rate: int, frames: np.ndarray, fcfg):

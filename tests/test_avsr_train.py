@@ -144,3 +144,20 @@ def test_ship_writes_a_half_precision_model_and_sums_wall_time(run, tmp_path):
     p = ship_model(root / "run" / "last.pt", "tiny", dest=tmp_path)
     assert p.stat().st_size < 0.6 * (root / "run" / "last.pt").stat().st_size  # fp16, no optimizer state
     assert Recognizer.load(p).modality == "av"
+
+
+def test_lip_appearance_warps_every_frame_alike():
+    from navir_avsr.train import lip_appearance
+
+    frames = np.zeros((6, 44, 88), np.uint8)
+    frames[:, 15:30, 20:70] = 200  # a bright "mouth" block
+    a = lip_appearance(frames, np.random.default_rng(3))
+    b = lip_appearance(frames, np.random.default_rng(3))
+    assert a.dtype == np.uint8 and a.shape == frames.shape and np.array_equal(a, b)
+    assert not np.array_equal(a, frames)
+    # one warp per clip: the bright block's centroid sits at the same place in every frame
+    cy = [(np.nonzero(f > 120)[0]).mean() for f in a]
+    assert np.ptp(cy) < 0.5
+    cfg = TrainConfig(geom_p=1.0, flip_p=0.0, jitter_p=0.0, noise_train="clean")
+    _, f, _ = augment_clip(np.ones(100, np.float32), frames, cfg, np.random.default_rng(0), None)
+    assert not np.array_equal(f, frames)
