@@ -76,6 +76,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--workers", type=_positive_int, default=1, help="worker processes (default 1)")
     e.add_argument("--seed", type=int, default=0, help="episode i uses seed + i (default 0)")
     e.add_argument("--out", type=Path, default=None, help="write every episode record to this JSON-lines file")
+    e.add_argument("--video", nargs="?", const="", default=None, metavar="FILE.mp4",
+                   help="also record one episode of the run (the first failure, else the first episode) to an MP4 "
+                        "with sound (default name: episode.mp4, in --out-dir with --sweep)")
     e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
     s = e.add_argument_group("sweep")
@@ -186,6 +189,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     _check_noise(args.noise)
     _check_out_file(args.out, "--out")
     _check_model(ev, args.modality)
+    video = _video_path(args, Path("episode.mp4"))
     try:
         summary = ev.evaluate(args.episodes, modality=args.modality, snr_db=snr, noise=args.noise,
                               speakers=args.speakers, verbs=verbs, workers=args.workers, seed=args.seed,
@@ -195,6 +199,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     except ValueError as exc:  # evaluate validates everything before its first episode
         raise UserError(str(exc)) from None
     summary["versions"] = _versions(summary)
+    if video is not None:
+        summary["video"] = _record_one(video, summary, args.modality, snr, args)
     if args.json:
         print(json.dumps(summary, default=str))
     else:
@@ -243,6 +249,7 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
     out_dir = args.out_dir or Path("results")
     if out_dir.exists() and not out_dir.is_dir():
         raise UserError(f"--out-dir: {out_dir} is a file")
+    video = _video_path(args, out_dir / "episode.mp4")
 
     def log(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
@@ -255,12 +262,58 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
         raise UserError(str(exc)) from None
     for m, why in result["unavailable"].items():
         log(f"sweep: {m}: {why} (reported as 'not available')")
+    if video is not None:
+        result["video"] = _sweep_video(video, result, args)
+    del result["rows"]  # the full rows are in results.jsonl
     if args.json:
         print(json.dumps(result, default=str))
     else:
         print(Path(result["table"]).read_text(encoding="utf-8"))
         print(f"wrote {result['results']}, {result['table']}, {result['plot']}")
     return 0
+
+
+# -- one video of a run (--video) ------------------------------------------------------
+def _video_path(args: argparse.Namespace, default: Path) -> Path | None:
+    """The --video target, checked (with the GL backend) before the run starts."""
+    if args.video is None:
+        return None
+    path = Path(args.video) if args.video else default
+    _check_out_file(path, "--video", ".mp4")
+    _check_gl()
+    return path
+
+
+def _record_one(path: Path, summary: dict, modality: str, snr, args: argparse.Namespace) -> dict:
+    """Re-run one episode of a finished run on camera: its first failure, else its first episode.
+
+    The same seed, command and env settings replay the same episode (layout, phrasing, speaker, noise).
+    """
+    from navir_avsr.grammar import Command
+
+    from . import evaluate as ev
+    from .render import render_episode
+
+    failures = [f for f in summary.get("failures", []) if f.get("command")]
+    if failures:
+        seed, command, why = failures[0]["seed"], Command.from_dict(failures[0]["command"]), "first failure"
+    else:
+        seed, command, why = args.seed, ev.episode_commands(summary.get("verbs"))[0], "first episode"
+    facts = render_episode(path, seed=seed, snr_db=snr, noise=args.noise, speakers=args.speakers,
+                           modality=modality, policy=args.policy, command=command)
+    facts["chosen"] = why
+    return facts
+
+
+def _sweep_video(path: Path, result: dict, args: argparse.Namespace) -> dict | None:
+    """The video of a sweep: the first modality that ran, at the SNR nearest -10 dB (the headline condition)."""
+    rows = [r for r in result["rows"] if r.get("status") == "ok"]
+    if not rows:
+        print("sweep: no modality ran, so no video", file=sys.stderr)
+        return None
+    first = rows[0]["modality"]
+    row = min((r for r in rows if r["modality"] == first), key=lambda r: abs(r["snr_db"] + 10.0))
+    return _record_one(path, row, row["modality"], row["snr_db"], args)
 
 
 # -- navir render -----------------------------------------------------------------------

@@ -34,7 +34,7 @@ import numpy as np
 
 __all__ = ["run_sweep", "markdown_table", "plot_success", "wilson"]
 
-_KEY_FIELDS = ("modality", "snr_db", "episodes", "seed", "noise", "speakers", "verbs", "policy", "model")
+_KEY_FIELDS = ("modality", "snr_db", "episodes_requested", "seed", "noise", "speakers", "verbs", "policy", "model")
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -85,7 +85,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
 
     Returns:
-        ``{"out_dir", "results", "table", "plot", "versions", "cells": [...], "unavailable": {...}}``.
+        ``{"out_dir", "results", "table", "plot", "versions", "cells": [...], "unavailable": {...}, "rows": [...]}``:
+        ``cells`` the headline figures per cell, ``rows`` the full lines of this sweep's cells.
 
     Raises:
         ValueError: bad modalities, SNRs, counts, verbs, noise or policy, before any episode runs.
@@ -162,13 +163,13 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         publish()
 
     common = {"noise": noise, "speakers": speakers, "verbs": verbs_list, "seed": seed, "policy": policy,
-              "episodes": episodes}
+              "episodes_requested": episodes}
     try:
         for m in modalities:
             for snr in snrs:
                 base = {"modality": m, "snr_db": snr, "model": models[m], **common}
                 if m in unavailable:
-                    emit({**base, "status": "not available", "reason": unavailable[m]})
+                    emit({**base, "status": "not available", "episodes": 0, "reason": unavailable[m]})
                     continue
                 if _key(base) in previous:
                     emit({**previous[_key(base)], "reused": True}, new=False)
@@ -182,7 +183,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                                     verbs=verbs_list, workers=workers, seed=seed, progress=progress,
                                     out_jsonl=episodes_path, policy=policy)
                 except (ev.ModelUnavailableError, ValueError, OSError, RuntimeError) as exc:
-                    emit({**base, "status": "error", "error": f"{type(exc).__name__}: {exc}"})
+                    emit({**base, "status": "error", "episodes": 0, "error": f"{type(exc).__name__}: {exc}"})
                     continue
                 row = {**base, **s, "model": s.get("model", models[m]), "status": "ok",
                        "episodes_jsonl": str(episodes_path)}
@@ -198,7 +199,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
             "versions": versions, "unavailable": unavailable,
             "cells": [{k: c.get(k) for k in ("modality", "snr_db", "status", "episodes", "success_rate",
                                               "command_accuracy", "success_given_correct_decode", "reason",
-                                              "error")} for c in cells]}
+                                              "error")} for c in cells],
+            "rows": cells}
 
 
 def _key(row: Mapping[str, Any]) -> tuple:

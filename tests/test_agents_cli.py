@@ -162,3 +162,28 @@ def test_wilson_interval():
     assert hi == 1.0 and 0.65 < lo < 0.75
     lo, hi = sweep.wilson(0, 10)
     assert lo == 0.0 and 0.25 < hi < 0.35
+
+
+def test_decoded_modality_runs_once_a_model_is_shipped(tmp_path, monkeypatch, capsys):
+    """No code change when navir_avsr/models/av.pt appears: an (untrained, tiny) av model stands in for it."""
+    pytest.importorskip("torch")
+    import navir_avsr.recognizer as recognizer
+
+    from .avsr_helpers import tiny_model_file
+
+    models = tmp_path / "models"
+    models.mkdir()
+    tiny_model_file(models / "av.pt", "av")
+    monkeypatch.setattr(recognizer, "models_dir", lambda: models)
+    monkeypatch.setattr(ev, "_shipped_model_file", lambda m: models / f"{m}.pt")
+    assert navir("eval", "--modality", "av", "--episodes", "1", "--seed", "30", "--verbs", "goto", "--json",
+                 "--no-progress") == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["modality"] == "av" and "sha256" in s["model"] and s["versions"]["model"] == s["model"]
+    assert s["command_accuracy"] in (0.0, 1.0) and s["episodes"] == 1
+    # and the sweep reports it as available, with its file and hash, beside a missing one
+    assert navir("eval", "--sweep", "--snr-db", "0", "--modalities", "av,video", "--episodes", "1", "--verbs", "goto",
+                 "--out-dir", str(tmp_path / "r"), "--json", "--no-progress") == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [c["status"] for c in res["cells"]] == ["ok", "not available"]
+    assert "sha256" in res["versions"]["models"]["av"]

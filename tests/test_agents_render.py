@@ -201,3 +201,13 @@ def test_record_episode_leaves_nothing_when_interrupted(tmp_path):
             assert any(p.name.endswith(".tmp") for p in tmp_path.iterdir())  # being written, under a temp name
             raise RuntimeError("user code failed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_eval_video_records_an_episode_of_the_run(tmp_path, capsys):
+    video = tmp_path / "run.mp4"
+    assert navir("eval", "--modality", "oracle", "--episodes", "1", "--seed", str(SEED), "--verbs", "goto",
+                 "--video", str(video), "--json", "--no-progress") == 0
+    s = json.loads(capsys.readouterr().out)
+    v = s["video"]
+    assert v["path"] == str(video) and video.is_file() and v["seed"] == SEED
+    assert v["command"]["verb"] == "goto" and v["success"] == (s["success_rate"] == 1.0)
