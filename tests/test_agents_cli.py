@@ -187,3 +187,24 @@ def test_decoded_modality_runs_once_a_model_is_shipped(tmp_path, monkeypatch, ca
     res = json.loads(capsys.readouterr().out)
     assert [c["status"] for c in res["cells"]] == ["ok", "not available"]
     assert "sha256" in res["versions"]["models"]["av"]
+
+
+def test_render_bad_input_exits_2_before_any_work(monkeypatch, av_missing, tmp_path, capsys):
+    from agents import render
+
+    started = []
+    monkeypatch.setattr(render, "render_episode", lambda *a, **k: started.append(a) or {})
+    cases = [
+        (["--out", str(tmp_path / "x.avi")], ".mp4"),
+        (["--out", str(tmp_path / "x.mp4"), "--camera", "ceiling"], "unknown camera 'ceiling'"),
+        (["--out", str(tmp_path / "x.mp4"), "--modality", "av"], "av model is not available"),
+        (["--out", str(tmp_path / "x.mp4"), "--sentence", "make me a sandwich"], "--sentence"),
+        (["--out", str(tmp_path / "x.mp4"), "--noise", str(tmp_path / "none.wav")], "none.wav"),
+        (["--out", str(tmp_path / "x.mp4"), "--width", "481"], "even"),
+        (["--out", str(tmp_path / "x.mp4"), "--policy", "dancing"], "unknown policy"),
+    ]
+    for argv, needle in cases:
+        assert navir("render", "--modality", "oracle", *argv) == 2, argv
+        err = capsys.readouterr().err
+        assert needle in err, (argv, err)
+    assert started == [] and not any(tmp_path.glob("*.mp4"))
