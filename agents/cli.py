@@ -1,7 +1,8 @@
 """The ``navir`` command.
 
 Each layer contributes its own sub-commands (``navir_avsr.cli`` for corpora,
-``navir_avsr.avsr_cli`` for recognizers); this module only assembles them, so the top of the stack is
+``navir_avsr.avsr_cli`` for recognizers, ``agents.commands`` for closed-loop
+evaluation and episode videos); this module only assembles them, so the top of the stack is
 the one place that knows every layer.
 """
 
@@ -11,6 +12,7 @@ import argparse
 import sys
 from typing import Sequence
 
+from agents import commands as agent_commands
 from navir_avsr import __version__
 from navir_avsr import avsr_cli
 from navir_avsr import cli as corpus_cli
@@ -25,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     corpus_cli.add_commands(sub)
     avsr_cli.add_commands(sub)
+    agent_commands.add_commands(sub)
     return parser
 
 
