@@ -1,4 +1,4 @@
-"""``DecodeCommand``: what a policy sees: the *decoded* command instead of the clip (draft).
+"""``DecodeCommand``: what a policy sees: the *decoded* command instead of the clip.
 
 At reset the wrapper runs a recognizer on ``obs["command"]`` (the noisy clip)
 and replaces it by fixed-size one-hot vectors of the decoded
@@ -6,9 +6,10 @@ and replaces it by fixed-size one-hot vectors of the decoded
 whether it matches the spoken one go into ``info``. Recognition errors
 therefore cost task success, as in the paper's pipeline.
 
-The recognizer is any callable ``(audio float32 1-D, frames uint8 (T, H, W)) -> sentence``.
-Until the shipped model is wired in (``navir_avsr.recognizer``), pass one
-explicitly.
+The recognizer is a shipped model's name (``av`` by default, ``audio``,
+``video``), a path to a navir model file (both loaded with
+:meth:`navir_avsr.Recognizer.load`), or any callable
+``(audio float32 1-D, frames uint8 (T, H, W)) -> sentence``.
 
 ``obs["command"]`` becomes one flat float32 vector (SB3's ``MultiInputPolicy``
 takes it as is), the concatenation of
@@ -17,6 +18,7 @@ verb (len(VERBS)) | object (len(OBJECTS) + 1, last = none) | location (len(LOCAT
 
 from __future__ import annotations
 
+import os
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -61,14 +63,21 @@ class DecodeCommand(gym.Wrapper):
 
     Args:
         env: a :class:`~navir_env.env.NavirCellEnv` (or a wrapper of one).
-        recognizer: ``(audio, frames) -> sentence``; called once per reset.
+        recognizer: a shipped model name (``av``, ``audio``, ``video``), a model path,
+            or a callable ``(audio, frames) -> sentence``; called once per reset.
+
+    Raises:
+        navir_avsr.recognizer.ModelFileError: the named model is missing, corrupt or not navir's.
     """
 
-    def __init__(self, env: gym.Env, recognizer: Recognize | None = None):
+    def __init__(self, env: gym.Env, recognizer: Recognize | str | os.PathLike = "av"):
         super().__init__(env)
-        if recognizer is None:
-            raise ValueError("DecodeCommand needs recognizer=(audio, frames) -> sentence until the shipped "
-                             "navir_avsr recognizer is wired in")
+        if isinstance(recognizer, (str, os.PathLike)):
+            from navir_avsr.recognizer import Recognizer
+
+            recognizer = Recognizer.load(recognizer)
+        if not callable(recognizer):
+            raise ValueError(f"recognizer must be a model name, a path or a callable, got {type(recognizer).__name__}")
         self.recognizer = recognizer
         base = env.observation_space
         if not isinstance(base, spaces.Dict) or "command" not in base.spaces:

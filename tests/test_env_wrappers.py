@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from navir_avsr.grammar import COMMANDS, SENTENCES, Command
+from navir_avsr.grammar import COMMANDS, SENTENCES, Command, parse
 from navir_env.env import LIP_SHAPE, NavirCellEnv
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_from_one_hot, command_one_hot
 
@@ -64,6 +64,27 @@ def test_wrapped_env_passes_checkers():
         sb3_check_env(DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=oracle), warn=True)
 
 
-def test_recognizer_is_required():
-    with pytest.raises(ValueError, match="recognizer"):
-        DecodeCommand(NavirCellEnv())
+def test_recognizer_by_path_runs_a_real_model(tmp_path):
+    from tests.avsr_helpers import tiny_model_file
+
+    path = tiny_model_file(tmp_path / "tiny.pt", modality="av")
+    from navir_env.operator import Operator
+
+    env = DecodeCommand(NavirCellEnv(clip_source=Operator(snr_db=-5.0)), recognizer=str(path))
+    obs, info = env.reset(seed=0, options={"sentence": "go home"})
+    # An untrained model decodes some grammatical sentence: the wrapper reports it faithfully.
+    assert parse(info["decoded_sentence"]) == info["decoded_command"]
+    assert np.array_equal(obs["command"], command_one_hot(info["decoded_command"]))
+    assert info["decoded_correct"] == (info["decoded_command"] == parse("go home"))
+
+
+def test_bad_recognizers_are_refused(tmp_path):
+    from navir_avsr.recognizer import ModelFileError
+
+    (tmp_path / "junk.pt").write_bytes(b"not a model")
+    with pytest.raises(ModelFileError):
+        DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=str(tmp_path / "junk.pt"))
+    with pytest.raises(ModelFileError):
+        DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=str(tmp_path / "missing.pt"))
+    with pytest.raises(ValueError, match="callable"):
+        DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=42)
