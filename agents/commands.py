@@ -60,7 +60,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                     "print the summary. --sweep runs every SNR x modality cell into a results folder "
                     "(results.jsonl, sweep.md, success_vs_snr.png, versions.json).")
     _allow_negative_values(e)
-    e.add_argument("--policy", default="scripted", help="policy name (default scripted)")
+    e.add_argument("--policy", default="scripted",
+                   help="scripted, or sb3:NAME_OR_PATH for a saved stable-baselines3 policy zip (a shipped name "
+                        "under agents/policies/ or a path) (default scripted)")
     e.add_argument("--modality", default="av",
                    help="av, audio, video (the shipped recognizer) or oracle (the true command, a reference) "
                         "(default av)")
@@ -102,7 +104,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--speakers", default="unseen", choices=_SPEAKERS)
     r.add_argument("--camera", default="front", help="front, overhead or wrist (default front)")
     r.add_argument("--modality", default="av", help="av, audio, video or oracle (default av)")
-    r.add_argument("--policy", default="scripted", help="policy name (default scripted)")
+    r.add_argument("--policy", default="scripted", help="scripted or sb3:NAME_OR_PATH (default scripted)")
     r.add_argument("--width", type=_positive_int, default=480)
     r.add_argument("--height", type=_positive_int, default=480)
     r.add_argument("--fps", type=float, default=None, help="video frame rate (default: the env's control rate, 20)")
@@ -111,8 +113,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 # -- shared checks (all before any work) ----------------------------------------------
 def _check_policy(ev, name: str) -> None:
+    if name.startswith(ev.SB3_PREFIX):
+        try:  # resolves the zip and loads it once (torch, SB3), so a bad file fails before any episode
+            ev.resolve_policy(name)
+        except ValueError as exc:
+            raise UserError(f"--policy: {exc}") from None
+        return
     if name not in ev.POLICIES:
-        raise UserError(f"unknown policy {name!r}; expected one of {', '.join(ev.POLICIES)}")
+        raise UserError(f"unknown policy {name!r}; expected one of {', '.join(ev.POLICIES)} "
+                        f"or {ev.SB3_PREFIX}NAME_OR_PATH (a saved stable-baselines3 zip)")
 
 
 def _check_modality(ev, name: str, flag: str = "--modality") -> None:

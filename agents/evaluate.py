@@ -50,11 +50,13 @@ from navir_avsr.grammar import COMMANDS, VERBS, Command
 from navir_env.wrappers import DecodeCommand, Recognize
 
 from .oracle import OracleCommand
+from .policy_io import SB3_PREFIX  # "sb3:NAME_OR_PATH" names a saved stable-baselines3 policy
 from .scripted import ScriptedExpert
 
 __all__ = [
     "MODALITIES",
     "POLICIES",
+    "SB3_PREFIX",
     "ModelUnavailableError",
     "check_model",
     "resolve_policy",
@@ -193,8 +195,14 @@ def _drop_env(env_kwargs: Mapping[str, Any], modality: str) -> None:
 
 def _resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
     if isinstance(policy, str):
+        if policy.startswith(SB3_PREFIX):
+            # A saved stable-baselines3 zip; loaded once per process, torch imported only here.
+            from .policy_io import SB3PolicyFactory
+
+            return SB3PolicyFactory(policy)
         if policy not in POLICIES:
-            raise ValueError(f"unknown policy {policy!r}; expected one of {tuple(POLICIES)}")
+            raise ValueError(f"unknown policy {policy!r}; expected one of {tuple(POLICIES)} "
+                             f"or {SB3_PREFIX}NAME_OR_PATH")
         return POLICIES[policy]
     if callable(policy):
         return policy
@@ -202,10 +210,12 @@ def _resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
 
 
 def resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
-    """The zero-argument factory of a policy name in :data:`POLICIES` (or the factory itself).
+    """The zero-argument factory of a policy name in :data:`POLICIES`, of ``sb3:NAME_OR_PATH``
+    (a saved SB3 zip or a shipped ``agents/policies/<name>.zip``, see :mod:`agents.policy_io`),
+    or the factory itself.
 
     Raises:
-        ValueError: an unknown name or a non-callable.
+        ValueError: an unknown name, a missing or unloadable SB3 zip, or a non-callable.
     """
     return _resolve_policy(policy)
 
@@ -309,7 +319,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
         seed: episode ``i`` uses ``seed + i``.
         progress: show a tqdm progress bar.
         out_jsonl: append each episode record as a JSON line as it completes (the file is truncated first).
-        policy: a name in :data:`POLICIES` or a picklable zero-argument policy factory.
+        policy: a name in :data:`POLICIES`, ``sb3:NAME_OR_PATH`` or a picklable zero-argument policy factory.
         env_kwargs: extra ``gym.make`` keyword arguments (must be picklable for ``workers > 1``).
 
     Returns:
