@@ -1,0 +1,83 @@
+"""Where a training env's time goes: the recognizer, the rest of reset, and stepping.
+
+:class:`TimedRecognizer` wraps the ``(audio, frames) -> sentence`` callable
+that :class:`~navir_env.wrappers.DecodeCommand` calls once per reset;
+:class:`EnvTiming` (a wrapper above the command wrapper) times whole resets
+(clip synthesis and noise, layout, task setup, decoding) and steps, and hands
+the totals out through :meth:`EnvTiming.timing_stats`, which SB3's
+``VecEnv.env_method`` reaches in subprocesses too.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["TimedRecognizer", "EnvTiming", "sum_stats"]
+
+
+class TimedRecognizer:
+    """A recognizer callable that counts its calls and the seconds spent inside it."""
+
+    def __init__(self, recognize: Callable[[np.ndarray, np.ndarray], str]):
+        self.recognize = recognize
+        self.calls = 0
+        self.seconds = 0.0
+
+    def __call__(self, audio: np.ndarray, frames: np.ndarray) -> str:
+        t = time.perf_counter()
+        try:
+            return self.recognize(audio, frames)
+        finally:
+            self.seconds += time.perf_counter() - t
+            self.calls += 1
+
+    def info(self) -> dict:
+        """The wrapped recognizer's ``info()`` (navir ``Recognizer``), so model names still reach logs."""
+        inner = getattr(self.recognize, "info", None)
+        return inner() if callable(inner) else {}
+
+
+class EnvTiming(gym.Wrapper):
+    """Accumulate reset and step wall time; read them with :meth:`timing_stats`.
+
+    Args:
+        env: the env with its command wrapper already applied.
+        recognizer: the :class:`TimedRecognizer` inside that wrapper (None for the oracle).
+    """
+
+    def __init__(self, env: gym.Env, recognizer: TimedRecognizer | None = None):
+        super().__init__(env)
+        self._recognizer = recognizer
+        self._resets = self._steps = 0
+        self._reset_s = self._step_s = 0.0
+
+    def reset(self, **kwargs):
+        t = time.perf_counter()
+        out = self.env.reset(**kwargs)
+        self._reset_s += time.perf_counter() - t
+        self._resets += 1
+        return out
+
+    def step(self, action):
+        t = time.perf_counter()
+        out = self.env.step(action)
+        self._step_s += time.perf_counter() - t
+        self._steps += 1
+        return out
+
+    def timing_stats(self) -> dict[str, Any]:
+        """Totals since construction: resets, reset_s, decode_calls, decode_s, steps, step_s."""
+        r = self._recognizer
+        return {"resets": self._resets, "reset_s": self._reset_s,
+                "decode_calls": r.calls if r is not None else 0, "decode_s": r.seconds if r is not None else 0.0,
+                "steps": self._steps, "step_s": self._step_s}
+
+
+def sum_stats(stats: list[dict[str, Any]]) -> dict[str, Any]:
+    """Element-wise sum of several envs' :meth:`EnvTiming.timing_stats`."""
+    keys = ("resets", "reset_s", "decode_calls", "decode_s", "steps", "step_s")
+    return {k: sum(s.get(k, 0) for s in stats) for k in keys}

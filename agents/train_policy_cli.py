@@ -1,0 +1,152 @@
+"""``navir train-policy``: train a stable-baselines3 SAC / PPO policy on decoded commands.
+
+Heavy imports (torch, stable-baselines3, mujoco) happen inside the handler so
+``navir --help`` stays fast. Every check of the input (algorithm, verbs,
+counts, modality and its shipped model, SNR range, noise, the output folder
+and, with ``--resume``, that its run has the same settings) runs before any
+env or network is built; a bad input raises :class:`navir_avsr.cli.UserError`
+(the ``navir`` command prints it and exits 2).
+
+    navir train-policy --algo sac --verbs goto --timesteps 200000 --envs 2
+    navir train-policy --algo sac --verbs goto --timesteps 400000 --envs 2 --resume   # train on to 400k
+    navir eval --policy sb3:runs/sac_goto_av/policy.zip --verbs goto --snr-db -10
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from navir_avsr.cli import UserError, _positive_int
+
+from .commands import _allow_negative_values, _names, _snr_value
+
+__all__ = ["add_commands", "UserError"]
+
+_ALGOS = ("sac", "ppo")
+_MODALITIES = ("av", "audio", "video", "oracle")
+_MAX_ENVS = 64
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or more, got {value}")
+    return value
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Register ``train-policy`` on the top-level ``navir`` parser."""
+    t = sub.add_parser(
+        "train-policy", help="train a stable-baselines3 SAC/PPO policy on decoded commands (NavirCell-v0)",
+        description="Train a policy on robot + object state + the recognizer's decoded command (never the clip), "
+                    "with the tasks' dense shaping, in K parallel envs; checkpoints, --resume, held-out evaluation, "
+                    "a JSONL log and a final policy.zip + policy.json card in --out.")
+    _allow_negative_values(t)
+    t.add_argument("--algo", required=True, help="sac or ppo")
+    t.add_argument("--verbs", required=True, help="comma list of verbs to train on (move,pick,place,goto,rotate)")
+    t.add_argument("--timesteps", type=_positive_int, required=True,
+                   help="total env steps (with --resume: train on until this total)")
+    t.add_argument("--envs", type=_positive_int, default=1, help=f"parallel envs, one process each when > 1 "
+                                                                  f"(default 1, at most {_MAX_ENVS})")
+    t.add_argument("--modality", default="av",
+                   help="av, audio, video (the shipped recognizer decodes each episode's noisy command) or oracle "
+                        "(the true command: a control-side reference only) (default av)")
+    t.add_argument("--snr-db", default="-15,0",
+                   help="training noise: LO,HI (drawn per episode), one number, or 'clean' (default -15,0)")
+    t.add_argument("--noise", default="machinery", help="noise class, 'machinery', or a WAV/folder/UrbanSound8K path")
+    t.add_argument("--speakers", default="seen", choices=("seen", "unseen"),
+                   help="training speaker pool (default seen: the recognizer's training speakers)")
+    t.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<verbs>_<modality>)")
+    t.add_argument("--resume", action="store_true", help="continue the newest checkpoint in --out")
+    t.add_argument("--seed", type=int, default=0, help="seed of the networks and of env k (seed + k) (default 0)")
+    t.add_argument("--eval-freq", type=_nonnegative_int, default=10_000,
+                   help="env steps between held-out evaluations; 0 = only at the end (default 10000)")
+    t.add_argument("--eval-episodes", type=_positive_int, default=20, help="held-out episodes per evaluation")
+    t.add_argument("--eval-snr-db", default="-10", help="evaluation SNR in dB or 'clean' (default -10)")
+    t.add_argument("--checkpoint-freq", type=_positive_int, default=20_000, help="env steps between checkpoints")
+    t.add_argument("--json", action="store_true", help="print the final card as one JSON object")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train_policy)
+
+
+def _snr_range(text: str):
+    parts = _names(text) or []
+    if len(parts) == 1:
+        return _snr_value(parts[0])
+    if len(parts) != 2:
+        raise UserError(f"--snr-db {text!r}: expected LO,HI, one number of dB, or 'clean'")
+    lo, hi = (_snr_value(p) for p in parts)
+    if lo is None or hi is None:
+        raise UserError(f"--snr-db {text!r}: a range needs two numbers of dB")
+    if lo > hi:
+        raise UserError(f"--snr-db {text!r}: LO is above HI")
+    return (lo, hi)
+
+
+def _check(args: argparse.Namespace):
+    from . import evaluate as ev
+    from .commands import _check_noise, _check_verbs
+
+    if args.algo not in _ALGOS:
+        raise UserError(f"--algo: unknown algorithm {args.algo!r}; expected one of {', '.join(_ALGOS)}")
+    verbs = _check_verbs(ev, args.verbs)
+    if args.envs > _MAX_ENVS:
+        raise UserError(f"--envs {args.envs}: at most {_MAX_ENVS} (one process each)")
+    if args.modality not in _MODALITIES:
+        raise UserError(f"--modality: unknown modality {args.modality!r}; expected one of {', '.join(_MODALITIES)}")
+    snr = _snr_range(args.snr_db)
+    eval_snr = _snr_value(args.eval_snr_db)
+    _check_noise(args.noise)
+    try:
+        ev.check_model(args.modality)
+    except ev.ModelUnavailableError as exc:
+        raise UserError(f"{exc}; train with --modality oracle (a reference) until it is shipped") from None
+    out = args.out or Path("runs") / f"{args.algo}_{'-'.join(verbs)}_{args.modality}"
+    return verbs, snr, eval_snr, out
+
+
+def _cmd_train_policy(args: argparse.Namespace) -> int:
+    verbs, snr, eval_snr, out = _check(args)
+    from . import sb3
+
+    common = dict(modality=args.modality, resume=args.resume, eval_freq=args.eval_freq,
+                  eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, snr_db=snr,
+                  noise=args.noise, speakers=args.speakers, seed=args.seed)
+    try:
+        sb3.check_run(args.algo, verbs, args.timesteps, args.envs, out, **common)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    command = shlex.join(["navir", *sys.argv[1:]]) if sys.argv and Path(sys.argv[0]).name == "navir" else None
+    try:
+        card = sb3.train(args.algo, verbs, args.timesteps, args.envs, out, eval_snr_db=eval_snr,
+                         progress=not args.no_progress, command=command or _as_command(args, out), **common)
+    except KeyboardInterrupt:
+        print(f"navir train-policy: interrupted; a checkpoint is in {out / 'checkpoints'}; "
+              f"continue with the same command and --resume", file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps(card, default=str))
+    else:
+        s = card["success"]
+        print(f"{card['algo']} on {','.join(card['verbs'])} ({card['modality']}): {card['timesteps']} steps in "
+              f"{card['wall_s_total']} s; held-out success {100 * s['success_rate']:.1f} % over {s['episodes']} "
+              f"episodes at {s['condition']['snr_db']} dB, {s['condition']['speakers']} speakers\n"
+              f"decoding took {card['decode_timing_last_run'].get('decode_share_of_wall')} of the wall time\n"
+              f"wrote {out / 'policy.zip'} and {out / 'policy.json'}; evaluate with:\n"
+              f"  {s['equivalent_eval_command']}")
+    return 0
+
+
+def _as_command(args: argparse.Namespace, out: Path) -> str:
+    """The navir command line equivalent to ``args`` (for the card when not run as ``navir``)."""
+    parts = ["navir", "train-policy", "--algo", args.algo, "--verbs", args.verbs, "--timesteps", str(args.timesteps),
+             "--envs", str(args.envs), "--modality", args.modality, f"--snr-db={args.snr_db}", "--noise", args.noise,
+             "--speakers", args.speakers, "--out", str(out), "--seed", str(args.seed)]
+    return shlex.join(parts + (["--resume"] if args.resume else []))
