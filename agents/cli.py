@@ -2,7 +2,7 @@
 
 Each layer contributes its own sub-commands (``navir_avsr.cli`` for corpora,
 ``navir_avsr.avsr_cli`` for recognizers, ``agents.commands`` for closed-loop
-evaluation and episode videos); this module only assembles them, so the top of the stack is
+evaluation and episode videos, ``agents.train_policy_cli`` for SB3 policies); this module only assembles them, so the top of the stack is
 the one place that knows every layer.
 """
 
@@ -13,6 +13,7 @@ import sys
 from typing import Sequence
 
 from agents import commands as agent_commands
+from agents import train_policy_cli
 from navir_avsr import __version__
 from navir_avsr import avsr_cli
 from navir_avsr import cli as corpus_cli
@@ -28,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     corpus_cli.add_commands(sub)
     avsr_cli.add_commands(sub)
     agent_commands.add_commands(sub)
+    train_policy_cli.add_commands(sub)
     return parser
 
 
