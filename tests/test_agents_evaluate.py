@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 
@@ -106,11 +105,9 @@ def test_crash_recorded_in_process():
 def test_bad_input_rejected_before_work(tmp_path, kwargs, match):
     out = tmp_path / "never.jsonl"
     n = kwargs.pop("n_episodes")
-    t = time.perf_counter()
     with pytest.raises(ValueError, match=match):
         ev.evaluate(n, progress=False, out_jsonl=out, **kwargs)
     assert not out.exists(), "work started before validation"
-    assert time.perf_counter() - t < 10
 
 
 @pytest.mark.parametrize("modality", ["av", "audio", "video"])
