@@ -92,7 +92,7 @@ def plot_snr_curves(curves: Mapping[str, Sequence[tuple[float, float]]], path: s
     """Draw ``curves[label] = [(snr_db, accuracy 0..1), ...]`` to a PNG with OpenCV."""
     import cv2
 
-    W, H, L, R, T, B = 900, 560, 80, 230, 50, 70
+    W, H, L, R, T, B = 900, 580, 80, 230, 70, 70
     img = np.full((H, W, 3), 255, np.uint8)
     xs = [x for c in curves.values() for x, _ in c] or [-20, 10]
     x0, x1 = min(min(xs), -20.0), max(max(xs), 10.0)
@@ -109,7 +109,7 @@ def plot_snr_curves(curves: Mapping[str, Sequence[tuple[float, float]]], path: s
         cv2.putText(img, f"{x:g}", (px(x, 0)[0] - 12, H - B + 22), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.rectangle(img, px(x0, 1), px(x1, 0), (0, 0, 0), 1)
     cv2.putText(img, "SNR (dB)", (L + (W - L - R) // 2 - 40, H - 20), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "command accuracy (%)", (8, T - 15), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "command accuracy (%)", (8, T - 12), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, title, (L, 25), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
     colours = [(200, 80, 30), (40, 140, 40), (30, 30, 210), (140, 40, 160), (0, 140, 200)]
     for i, (label, pts) in enumerate(curves.items()):
@@ -137,8 +137,8 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
 
     Args:
         models: ``"row/variant" -> model name or path``, e.g. ``{"av_noisy/qat": "av"}``.
-        curve_models: ``label -> model`` for the SNR plot (default: the QAT models of
-            the audio_noisy, video and av_noisy rows that are given).
+        curve_models: ``label -> model`` for the SNR plot (default: the QAT model, else
+            the float one, of the audio_noisy, video and av_noisy rows that are given).
     """
     from .evaluate import evaluate, versions
     from .recognizer import Recognizer
@@ -171,8 +171,10 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
     if curve_models is None:
         curve_models = {}
         for row, label in (("audio_noisy", "audio (noisy-trained)"), ("video", "video"), ("av_noisy", "audio + video")):
-            if "qat" in results.get(row, {}):
-                curve_models[label] = models[f"{row}/qat"]
+            for variant in VARIANTS[::-1]:  # QAT first, else float (labelled so)
+                if variant in results.get(row, {}):
+                    curve_models[label + ("" if variant == "qat" else " [float]")] = models[f"{row}/{variant}"]
+                    break
     curves: dict = {}
     for label, model in curve_models.items():
         rec = Recognizer.load(model)
