@@ -15,7 +15,8 @@ sees the command through one *modality*:
 
 Coverage: episode ``i`` uses seed ``seed + i`` and the command
 ``commands[i % len(commands)]``, round-robin over
-:data:`navir_avsr.grammar.COMMANDS` (restricted to ``verbs``), passed as
+:data:`navir_avsr.grammar.COMMANDS` (restricted to ``verbs``, verbs interleaved
+so short runs cover every verb), passed as
 ``options={"command": ...}``; the env then draws the phrasing, layout,
 speaker and noise from the seed. So every command (every sentence family) is
 covered once ``n_episodes >= len(commands)``, in the env's own proportions
@@ -159,12 +160,19 @@ def make_env(env_kwargs: Mapping[str, Any], modality: str = "oracle",
 
 
 def episode_commands(verbs: Sequence[str] | None = None) -> tuple[Command, ...]:
-    """The round-robin command list: :data:`COMMANDS` of the given verbs, in grammar order."""
+    """The round-robin command list: :data:`COMMANDS` of the given verbs, verbs interleaved.
+
+    Consecutive entries cycle through the verbs (move, pick, place, goto, rotate,
+    move, ...), so even a short run covers every verb; a run of ``len(commands)``
+    episodes still covers every command exactly once.
+    """
     verbs = tuple(VERBS if verbs is None else verbs)
     unknown = [v for v in verbs if v not in VERBS]
     if unknown or not verbs:
         raise ValueError(f"unknown verbs {unknown}; expected a non-empty subset of {VERBS}")
-    return tuple(c for c in COMMANDS if c.verb in verbs)
+    per_verb = [[c for c in COMMANDS if c.verb == v] for v in VERBS if v in verbs]
+    longest = max(len(cs) for cs in per_verb)
+    return tuple(cs[i] for i in range(longest) for cs in per_verb if i < len(cs))
 
 
 # -- one episode ---------------------------------------------------------------------
@@ -380,7 +388,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
         policy=policy if isinstance(policy, str) else getattr(policy, "__qualname__", repr(policy)),
         modality=modality, model=model, snr_db=snr_db, noise=noise, speakers=speakers,
         verbs=sorted({c.verb for c in commands}, key=VERBS.index), seed=seed, workers=workers,
-        coverage=f"round-robin over {len(commands)} commands (COMMANDS order), phrasing drawn by the env",
+        coverage=f"round-robin over {len(commands)} commands (verbs interleaved), phrasing drawn by the env",
         total_wall_s=round(time.perf_counter() - t0, 3), mujoco_version=mujoco.__version__,
         jsonl=str(out_jsonl) if out_jsonl is not None else None,
     )

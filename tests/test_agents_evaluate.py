@@ -75,11 +75,11 @@ def test_two_workers_match_one_and_survive_a_crash(tmp_path):
     assert SUMMARY_KEYS <= set(two) and two["workers"] == 2
     for key in ("episodes", "successes", "success_rate", "command_accuracy", "errors", "per_verb"):
         assert one[key] == two[key], key
-    # COMMANDS order puts the 6 pick commands first: those crash, the 2 goto episodes after them succeed
-    assert two["errors"] == 6 and two["per_verb"]["pick"]["success_rate"] == 0.0
+    # Verbs alternate pick, goto, pick, ...: the 4 pick episodes crash, the 4 goto episodes succeed
+    assert two["errors"] == 4 and two["per_verb"]["pick"]["success_rate"] == 0.0
     assert two["per_verb"]["goto"]["success_rate"] == 1.0
     crashed = [f for f in two["failures"] if f["error"]]
-    assert {f["seed"] for f in crashed} == set(range(3, 9))
+    assert {f["seed"] for f in crashed} == {3, 5, 7, 9}
     assert all("boom: injected fault" in f["reason"] for f in crashed)
     assert len(out.read_text().splitlines()) == 8
 
@@ -137,12 +137,13 @@ class DieOnBattery(ScriptedExpert):
 
 @pytest.mark.slow
 def test_a_dying_worker_costs_only_its_episode():
-    s = ev.evaluate(8, workers=2, verbs=("pick", "goto"), seed=0, progress=False, policy=DieOnBattery)
-    assert s["episodes"] == 8 and s["errors"] == 1
+    # pick and goto alternate; the battery is the 6th pick command, so episode 10.
+    s = ev.evaluate(12, workers=2, verbs=("pick", "goto"), seed=0, progress=False, policy=DieOnBattery)
+    assert s["episodes"] == 12 and s["errors"] == 1
     (dead,) = [f for f in s["failures"] if f["error"]]
     assert dead["command"] == {"verb": "pick", "object": "battery", "location": None}
-    assert "worker process died" in dead["reason"] and dead["seed"] == 5
-    assert s["successes"] == 7
+    assert "worker process died" in dead["reason"] and dead["seed"] == 10
+    assert s["successes"] == 11
 
 
 def test_decoded_modality_plugs_in_through_recognizer_factory(monkeypatch, tmp_path):
