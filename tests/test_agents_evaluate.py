@@ -111,9 +111,9 @@ def test_bad_input_rejected_before_work(tmp_path, kwargs, match):
 
 
 @pytest.mark.parametrize("modality", ["av", "audio", "video"])
-def test_decoded_modalities_say_the_model_is_missing(tmp_path, modality):
-    if ev._shipped_model_file(modality).is_file():
-        pytest.skip(f"the {modality} model is shipped now")
+def test_decoded_modalities_say_the_model_is_missing(tmp_path, modality, monkeypatch):
+    # Whether or not this model ships, point the lookup at a file that does not exist.
+    monkeypatch.setattr(ev, "_shipped_model_file", lambda m: tmp_path / f"{m}.pt")
     out = tmp_path / "never.jsonl"
     with pytest.raises(ev.ModelUnavailableError, match=f"the shipped {modality} model is not available yet"):
         ev.evaluate(3, modality=modality, progress=False, out_jsonl=out)
