@@ -88,3 +88,18 @@ def test_bad_recognizers_are_refused(tmp_path):
         DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=str(tmp_path / "missing.pt"))
     with pytest.raises(ValueError, match="callable"):
         DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=42)
+
+
+def test_default_recognizer_is_the_shipped_av_model():
+    from navir_avsr.recognizer import Recognizer
+
+    env = DecodeCommand(NavirCellEnv(speakers="unseen"))
+    assert isinstance(env.recognizer, Recognizer) and env.recognizer.name == "av"
+    correct = 0
+    for seed in range(6):
+        obs, info = env.reset(seed=seed)
+        assert parse(info["decoded_sentence"]) == info["decoded_command"]
+        assert np.array_equal(obs["command"], command_one_hot(info["decoded_command"]))
+        correct += info["decoded_correct"]
+    # Clean speech from unseen speakers: the shipped model's card reports well above chance (1/47).
+    assert correct >= 3
