@@ -1,34 +1,26 @@
-"""``navir eval`` (single runs and --sweep) through a small argparse harness (the lead wires add_commands in)."""
+"""``navir eval`` (single runs and --sweep) through the ``navir`` command."""
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 
 import cv2
 import pytest
 
-from agents import commands
 from agents import evaluate as ev
 from agents import sweep
-from navir_avsr.cli import UserError
 
 EVAL_KEYS = {"episodes", "command_accuracy", "success_rate", "success_given_correct_decode", "per_verb",
              "mujoco_version", "model", "versions", "modality", "snr_db", "failures"}
 
 
 def navir(*argv: str) -> int:
-    """What ``navir`` does with these sub-commands: UserError -> exit 2, argparse errors -> their exit code."""
-    p = argparse.ArgumentParser(prog="navir")
-    commands.add_commands(p.add_subparsers(dest="command", required=True))
+    """``navir ARGV`` as the console command runs it: its exit code (2 for bad input)."""
+    from agents.cli import main
+
     try:
-        args = p.parse_args(list(argv))
-        return int(args.func(args) or 0)
-    except UserError as exc:
-        print(f"navir: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:
+        return main(list(argv))
+    except SystemExit as exc:  # argparse's own errors
         return int(exc.code)
 
 

@@ -7,11 +7,9 @@ same wrong sentence, so no shipped model is needed and nothing here is slow.
 
 from __future__ import annotations
 
-import argparse
 import base64
 import json
 import pickle
-import sys
 import zipfile
 from pathlib import Path
 
@@ -19,9 +17,8 @@ import numpy as np
 import pytest
 
 from agents import evaluate as ev
-from agents import policy_io, sb3, train_policy_cli
+from agents import policy_io, sb3
 from agents.policy_io import OBS_SIZE, PolicyObservation, load_sb3
-from navir_avsr.cli import UserError
 from navir_avsr.grammar import COMMANDS, parse
 from navir_env.wrappers import COMMAND_SIZE, command_one_hot
 
@@ -227,20 +224,12 @@ def test_loader_unpickles_nothing(sac_run, tmp_path):
 
 # -- command lines ------------------------------------------------------------------------------
 def navir(*argv: str) -> int:
-    """``navir`` with these sub-commands: UserError -> exit 2, argparse errors -> their exit code."""
-    from agents import commands
+    """``navir ARGV`` as the console command runs it: its exit code (2 for bad input)."""
+    from agents.cli import main
 
-    p = argparse.ArgumentParser(prog="navir")
-    sub = p.add_subparsers(dest="command", required=True)
-    commands.add_commands(sub)
-    train_policy_cli.add_commands(sub)
     try:
-        args = p.parse_args(list(argv))
-        return int(args.func(args) or 0)
-    except UserError as exc:
-        print(f"navir: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:
+        return main(list(argv))
+    except SystemExit as exc:  # argparse's own errors
         return int(exc.code)
 
 
