@@ -27,7 +27,7 @@ from gymnasium import spaces
 
 from navir_avsr.grammar import LOCATIONS, OBJECTS, VERBS, Command, GrammarError, parse
 
-__all__ = ["DecodeCommand", "Recognize", "COMMAND_SIZE", "command_one_hot", "command_from_one_hot"]
+__all__ = ["CommandWrapper", "DecodeCommand", "Recognize", "COMMAND_SIZE", "command_one_hot", "command_from_one_hot"]
 
 Recognize = Callable[[np.ndarray, np.ndarray], str]
 _SIZES = (len(VERBS), len(OBJECTS) + 1, len(LOCATIONS) + 1)
@@ -58,30 +58,19 @@ def command_from_one_hot(vec: np.ndarray) -> Command | None:
     return Command(VERBS[int(v.argmax())], obj, location)
 
 
-class DecodeCommand(gym.Wrapper):
-    """Replace the spoken clip in the observation by the recognizer's decoded command.
+class CommandWrapper(gym.Wrapper):
+    """Base of the wrappers that put a command's one-hot where the clip was.
 
-    Args:
-        env: a :class:`~navir_env.env.NavirCellEnv` (or a wrapper of one).
-        recognizer: a shipped model name (``av``, ``audio``, ``video``), a model path,
-            or a callable ``(audio, frames) -> sentence``; called once per reset.
-
-    Raises:
-        navir_avsr.recognizer.ModelFileError: the named model is missing, corrupt or not navir's.
+    Subclasses say, once per reset, which command the policy gets (:meth:`_decode`);
+    this class builds the observation space, carries the one-hot through every
+    step and adds the ``decoded_*`` keys to ``info``.
     """
 
-    def __init__(self, env: gym.Env, recognizer: Recognize | str | os.PathLike = "av"):
+    def __init__(self, env: gym.Env):
         super().__init__(env)
-        if isinstance(recognizer, (str, os.PathLike)):
-            from navir_avsr.recognizer import Recognizer
-
-            recognizer = Recognizer.load(recognizer)
-        if not callable(recognizer):
-            raise ValueError(f"recognizer must be a model name, a path or a callable, got {type(recognizer).__name__}")
-        self.recognizer = recognizer
         base = env.observation_space
         if not isinstance(base, spaces.Dict) or "command" not in base.spaces:
-            raise ValueError("DecodeCommand wraps an env whose Dict observation has a 'command' clip")
+            raise ValueError(f"{type(self).__name__} wraps an env whose Dict observation has a 'command' clip")
         self.observation_space = spaces.Dict({
             **{k: v for k, v in base.spaces.items() if k != "command"},
             "command": spaces.Box(0.0, 1.0, (COMMAND_SIZE,), np.float32),
@@ -89,16 +78,13 @@ class DecodeCommand(gym.Wrapper):
         self._decoded = command_one_hot(None)
         self._decode_info: dict[str, Any] = {}
 
+    def _decode(self, obs: dict, info: dict) -> tuple[str, Command | None]:
+        """The sentence the policy is told and its command (None: nothing understood)."""
+        raise NotImplementedError
+
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        clip = obs["command"]
-        n = int(np.asarray(clip["audio_length"]).reshape(-1)[0])
-        t = int(np.asarray(clip["video_length"]).reshape(-1)[0])
-        sentence = self.recognizer(clip["audio"][:n], clip["video"][:t])
-        try:
-            decoded: Command | None = parse(sentence)
-        except GrammarError:
-            decoded = None  # an ungrammatical hypothesis decodes to "no command"
+        sentence, decoded = self._decode(obs, info)
         self._decoded = command_one_hot(decoded)
         self._decode_info = {
             "decoded_sentence": sentence,
@@ -113,3 +99,36 @@ class DecodeCommand(gym.Wrapper):
 
     def _replace(self, obs: dict) -> dict:
         return {**{k: v for k, v in obs.items() if k != "command"}, "command": self._decoded.copy()}
+
+
+class DecodeCommand(CommandWrapper):
+    """Replace the spoken clip in the observation by the recognizer's decoded command.
+
+    Args:
+        env: a :class:`~navir_env.env.NavirCellEnv` (or a wrapper of one).
+        recognizer: a shipped model name (``av``, ``audio``, ``video``), a model path,
+            or a callable ``(audio, frames) -> sentence``; called once per reset.
+
+    Raises:
+        navir_avsr.recognizer.ModelFileError: the named model is missing, corrupt or not navir's.
+    """
+
+    def __init__(self, env: gym.Env, recognizer: Recognize | str | os.PathLike = "av"):
+        if isinstance(recognizer, (str, os.PathLike)):
+            from navir_avsr.recognizer import Recognizer
+
+            recognizer = Recognizer.load(recognizer)
+        if not callable(recognizer):
+            raise ValueError(f"recognizer must be a model name, a path or a callable, got {type(recognizer).__name__}")
+        super().__init__(env)
+        self.recognizer = recognizer
+
+    def _decode(self, obs: dict, info: dict) -> tuple[str, Command | None]:
+        clip = obs["command"]
+        n = int(np.asarray(clip["audio_length"]).reshape(-1)[0])
+        t = int(np.asarray(clip["video_length"]).reshape(-1)[0])
+        sentence = self.recognizer(clip["audio"][:n], clip["video"][:t])
+        try:
+            return sentence, parse(sentence)
+        except GrammarError:
+            return sentence, None  # an ungrammatical hypothesis decodes to "no command"
