@@ -78,6 +78,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--seed", type=int, default=0, help="order/augmentation seed")
     t.add_argument("--geom-p", type=float, default=0.0,
                    help="probability of the lip-appearance augmentation (affine warp, gamma, noise; not in the paper)")
+    t.add_argument("--alpha-spec", type=float, default=None,
+                   help="spectrogram AkidaNet width multiplier (default: the model's, 0.25)")
+    t.add_argument("--alpha-image", type=float, default=None,
+                   help="lip-frame AkidaNet width multiplier (default: the model's, 0.25)")
     t.add_argument("--save-every", type=int, default=200, help="steps between mid-epoch checkpoints")
     t.add_argument("--threads", type=_positive_int, default=2)
     t.add_argument("--no-progress", action="store_true")
@@ -142,13 +146,18 @@ def _cmd_train(args) -> int:
     if args.init and not Path(args.init).is_file():
         raise UserError(f"--init {args.init}: no such file")
     _check_noise(args.noise)
+    model_kwargs = {k: v for k, v in (("alpha_spec", args.alpha_spec), ("alpha_image", args.alpha_image))
+                    if v is not None}
+    if any(not 0 < v <= 1 for v in model_kwargs.values()):
+        raise UserError("--alpha-spec and --alpha-image must lie in (0, 1]")
     try:
         cfg = TrainConfig(modality=args.modality, noise_train=args.noise_train, qat=args.qat, init=args.init,
                           out=str(args.out), epochs=args.epochs, epoch_clips=args.epoch_clips, batch=args.batch,
                           lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
                           max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, seed=args.seed, save_every=args.save_every,
                           threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
-                          unseen_speakers=args.unseen_speakers, init_encoders=tuple(args.init_encoders))
+                          unseen_speakers=args.unseen_speakers, init_encoders=tuple(args.init_encoders),
+                          model_kwargs=model_kwargs)
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=_corpus(args))
     except ValueError as exc:

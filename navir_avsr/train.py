@@ -258,8 +258,14 @@ def load_encoders(model, path: str) -> list[str]:
     parts = []
     for part in ENCODERS:
         keys = [k for k in own if k.startswith(part + ".")]
-        if not keys or not all(k in src and src[k].shape == own[k].shape for k in keys):
+        if not keys or not all(k in src for k in keys):
             continue
+        bad = [k for k in keys if src[k].shape != own[k].shape]
+        if bad:
+            # Silently skipping would start this part from scratch under a name that says otherwise.
+            raise ValueError(f"{path}: {part} has other shapes than this model's ({bad[0]}: "
+                             f"{tuple(src[bad[0]].shape)} vs {tuple(own[bad[0]].shape)}); build the model "
+                             f"with the same widths (alpha) as that checkpoint")
         for k in keys:
             own[k].copy_(src[k].to(own[k].dtype))
         parts.append(part)

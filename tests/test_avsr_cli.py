@@ -8,6 +8,7 @@ import torch
 
 from navir_avsr import avsr_cli
 from navir_avsr.cli import UserError
+from navir_avsr.recognizer import Recognizer
 
 from .avsr_helpers import SPEC, tiny_corpus, tiny_model_file
 
@@ -69,6 +70,8 @@ def test_train_qat_without_init_and_bad_noise_are_user_errors(env):
         navir("avsr", "train", "--qat", "--out", str(root / "x"))
     with pytest.raises(UserError, match="unknown noise"):
         navir("avsr", "train", "--noise", "lawnmower", "--out", str(root / "x"))
+    with pytest.raises(UserError, match="alpha"):
+        navir("avsr", "train", "--alpha-spec", "0", "--out", str(root / "x"))
 
 
 def test_train_runs_a_step_and_writes_a_checkpoint(env, capsys):
@@ -78,6 +81,11 @@ def test_train_runs_a_step_and_writes_a_checkpoint(env, capsys):
                  "--cache", str(root / "cache"), *CORPUS) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["steps"] == 1 and (root / "run" / "last.pt").is_file()
+    assert navir("avsr", "train", "--modality", "audio", "--out", str(root / "run2"), "--epochs", "1", "--batch", "2",
+                 "--max-clips", "2", "--val-count", "1", "--threads", "1", "--no-progress", "--alpha-spec", "0.0625",
+                 "--cache", str(root / "cache"), *CORPUS) == 0
+    capsys.readouterr()
+    assert Recognizer.load(root / "run2" / "last.pt").model.config["alpha_spec"] == 0.0625
 
 
 def test_energy_and_report(env, capsys):

@@ -98,6 +98,14 @@ def test_init_encoders_copies_shared_encoders_only(run, tmp_path):
         TrainConfig(qat=True, init="x.pt", init_encoders=("y.pt",))
 
 
+def test_init_encoders_refuses_an_encoder_of_another_width(run, tmp_path):
+    root, corpus, _, _ = run
+    wider = dict(TINY, alpha_image=0.25)
+    with pytest.raises(ValueError, match="image_encoder has other shapes"):
+        Trainer(_cfg(tmp_path / "w", modality="video", init_encoders=(str(root / "run" / "last.pt"),),
+                     model_kwargs=wider), corpus=corpus, progress=False)
+
+
 def test_augmentation_mixes_noise_flips_and_jitters():
     cfg = TrainConfig(aug_ratio=1.0, flip_p=1.0, jitter_p=1.0)
     rng = np.random.default_rng(0)

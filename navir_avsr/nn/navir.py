@@ -129,7 +129,11 @@ class NavirAVSR(nn.Module):
     Args:
         vocab_size: V, the number of words plus one for the CTC blank (index 0).
         modality: which streams the model reads; the absent one is omitted.
-        alpha_image, alpha_spec: AkidaNet width multipliers.
+        alpha_image, alpha_spec: AkidaNet width multipliers.  The spectrogram
+            encoder defaults to 0.25 like the image encoder: at 0.125 its first
+            layers hold 4 and 8 filters and CTC training on clean speech stalled
+            (loss 2.46 after 200 steps against 2.27 at 0.25 and 2.04 for a plain
+            5-layer CNN, same data and schedule; notes of issue 3).
         alpha_video: temporal encoder width multiplier; ``video_dim`` its D.
         audio_dim: spectrogram embedding size.
         head_hidden: hidden layer sizes of the head ((256,) NAVIR, (512, 256) GRID).
@@ -143,7 +147,7 @@ class NavirAVSR(nn.Module):
     """
 
     def __init__(self, vocab_size: int, modality: Modality = "av", *, alpha_image: float = 0.25,
-                 alpha_spec: float = 0.125, alpha_video: float = 0.5, video_dim: int = 128, audio_dim: int = 512,
+                 alpha_spec: float = 0.25, alpha_video: float = 0.5, video_dim: int = 128, audio_dim: int = 512,
                  head_hidden: Sequence[int] = (256,)):
         super().__init__()
         if modality not in MODALITIES:
