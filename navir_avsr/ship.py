@@ -70,6 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("name")
     ap.add_argument("--log", action="append", default=[], help="run logs (float run, QAT run) for the wall time")
     ap.add_argument("--command", action="append", default=[], help="the training commands, in order")
+    ap.add_argument("--recipe", default=None, help="the one command that redoes every stage (recipes/avsr_models.sh)")
     ap.add_argument("--count", type=int, default=None, help="unseen clips per condition (default all)")
     ap.add_argument("--snrs", default="clean,-10,-15", help="conditions measured for the card")
     ap.add_argument("--dest", default=None)
@@ -87,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "modality": ck["config"]["model"]["modality"], "quant": ck["config"].get("quant"),
         "params": int(sum(v.numel() for k, v in ck["state_dict"].items() if "running" not in k and "act_max" not in k
                           and "num_batches" not in k)),
-        "train_commands": args.command, "train_config": tc, "steps": ck["extra"].get("step"),
+        "recipe": args.recipe, "train_commands": args.command, "train_config": tc, "steps": ck["extra"].get("step"),
         "train_wall_s": walls, "train_wall_s_total": round(sum(walls.values()), 1),
         "corpus": {"seed": corpus.spec.seed, "fingerprint": corpus.spec.fingerprint,
                    "train_speakers": corpus.spec.train_speakers, "unseen_speakers": corpus.spec.unseen_speakers,
