@@ -1,0 +1,216 @@
+"""agents.bc and ``navir train-policy --algo bc``: behaviour cloning of the scripted expert on decoded commands.
+
+Tiny runs use a fake clip source (no speech synthesis) and a fake recognizer
+that always "hears" the same sentence, so the tests are fast and need no
+shipped recognizer; the shipped-policy tests at the end use what ships.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from agents import bc
+from agents import evaluate as ev
+from agents import policy_io
+from agents.cli import main as _main
+from agents.policy_io import OBS_SIZE, load_sb3
+from navir_avsr.grammar import COMMANDS, parse
+from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_one_hot
+
+HEARD = "go home"
+
+
+def navir(*argv: str) -> int:
+    return _main(list(argv))
+
+
+class SpyClips:
+    """A clip source that records what was spoken and returns a tiny non-silent clip (no TTS)."""
+
+    def __init__(self):
+        self.spoken: list[str] = []
+
+    def __call__(self, sentence, rng):
+        self.spoken.append(sentence)
+        return (0.01 * rng.standard_normal(1600)).astype(np.float32), np.zeros((10, 44, 88), np.uint8)
+
+
+def always_go_home(audio, frames):
+    assert audio.ndim == 1 and audio.size > 0 and frames.ndim == 3
+    return HEARD
+
+
+TINY = dict(episodes=6, dagger_iters=1, dagger_episodes=3, steps=20, net_arch=(32, 32), max_steps=30,
+            progress=False)
+
+
+@pytest.fixture(scope="module")
+def bc_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bc") / "run"
+    clips = SpyClips()
+    card = bc.train_bc(["goto", "pick"], out, modality="av", recognizer=always_go_home, eval_episodes=2,
+                       env_kwargs={"clip_source": clips}, **TINY)
+    return out, card, clips
+
+
+def test_bc_run_saves_a_dataset_a_policy_and_a_card(bc_run):
+    out, card, _ = bc_run
+    assert card["format"] == "navir-sb3-policy" and card["algo"] == "bc" and card["sb3_class"] == "SAC"
+    assert "custom recognizer always_go_home" in card["recognizer"]
+    assert [r["iteration"] for r in card["iterations"]] == [0, 1]
+    assert card["iterations"][0]["actor"].startswith("expert") and card["iterations"][1]["actor"].startswith("learner")
+    assert card["timesteps"] == sum(r["transitions"] for r in card["iterations"]) > 0
+    assert card["success"]["episodes"] == 2 and card["success"]["condition"]["speakers"] == "unseen"
+    assert set(card["versions"]) >= {"stable_baselines3", "torch", "mujoco", "navir"}
+    with np.load(out / "dataset.npz") as d:
+        assert d["obs"].shape == (card["timesteps"], OBS_SIZE) and d["act"].shape == (card["timesteps"], 5)
+        assert set(np.unique(d["iteration"])) == {0, 1}
+        assert np.all(np.abs(d["act"]) <= 1.0)
+    events = [json.loads(line)["event"] for line in (out / "log.jsonl").read_text().splitlines()]
+    assert events[0] == "start" and events.count("iteration") == 2 and events[-1] == "end"
+
+
+def test_bc_dataset_holds_the_decoded_command_never_the_spoken_one(bc_run):
+    out, _, clips = bc_run
+    with np.load(out / "dataset.npz") as d:
+        cmd = d["obs"][:, -COMMAND_SIZE:]
+    heard = command_one_hot(parse(HEARD))
+    assert np.array_equal(cmd, np.broadcast_to(heard, cmd.shape))  # the decoded one-hot, on every row
+    spoken = {parse(s) for s in clips.spoken}
+    assert any(c.verb == "pick" for c in spoken)  # pick commands were spoken ...
+    for c in spoken - {parse(HEARD)}:  # ... and their one-hot never reached the data
+        assert not (cmd == command_one_hot(c)).all(axis=1).any()
+
+
+def test_bc_policy_reloads_and_evaluates_like_any_sb3_policy(bc_run):
+    out, card, _ = bc_run
+    model, path, loaded_card = load_sb3(f"sb3:{out / 'policy.zip'}")
+    assert type(model).__name__ == "SAC" and loaded_card["algo"] == "bc"
+    assert (out / "policy.zip").stat().st_size < 200_000  # small nets, no optimiser state
+    s = ev.evaluate(2, modality="oracle", verbs=("goto",), seed=3, progress=False, policy=f"sb3:{out / 'policy.zip'}",
+                    env_kwargs={"max_episode_steps": 20, "clip_source": SpyClips()})
+    assert s["episodes"] == 2 and s["errors"] == 0
+    x = np.zeros((1, OBS_SIZE), np.float32)
+    x[0, -COMMAND_SIZE:] = command_one_hot(COMMANDS[0])
+    a, _ = model.predict(x[0], deterministic=True)
+    assert a.shape == (5,) and np.all(np.abs(a) <= 1.0)
+    # the zip holds the actor bc fitted: its deterministic action is tanh(mu)
+    import torch
+
+    with torch.no_grad():
+        mean, _, _ = model.actor.get_action_dist_params(torch.as_tensor(x))
+    assert np.allclose(a, torch.tanh(mean).numpy()[0], atol=1e-6)
+
+
+def _labels(perturb: bool) -> tuple[list, list]:
+    import navir_env  # noqa: F401
+    from agents.oracle import OracleCommand
+
+    env = OracleCommand(gym.make("NavirCell-v0", clip_source=SpyClips(), verbs=("pick",)))
+    obs, _ = env.reset(seed=4)
+    labeler = bc.ExpertLabeler()
+    labeler.reset()
+    rng, hidden = np.random.default_rng(0), np.random.default_rng(1)
+    ctrl = env.unwrapped.controller
+    labels, yaw_gaps = [], []
+    for t in range(25):
+        if perturb and t > 0:  # whatever hidden target the expert believed in ...
+            labeler.expert._model.pos = labeler.expert._model.pos + hidden.uniform(-0.04, 0.04, 3)
+        y = labeler.label(obs)
+        labels.append(y)
+        a = y if t % 3 == 0 else rng.uniform(-1, 1, 5).astype(np.float32)  # a learner acting most steps
+        labeler.executed(obs, a)
+        obs, *_ = env.step(a)
+        yaw_gaps.append(abs(labeler.expert._model.yaw - ctrl.target_yaw))
+    env.close()
+    return labels, yaw_gaps
+
+
+def test_labels_are_a_function_of_the_observation_and_the_yaw_target_tracks_the_controller():
+    plain, gaps = _labels(False)
+    perturbed, _ = _labels(True)
+    assert all(y.shape == (5,) and np.all(np.abs(y) <= 1.0) for y in plain)
+    # ... the labels are the same: they depend on the measured TCP, not on an unobserved target
+    assert np.allclose(np.array(plain), np.array(perturbed), atol=1e-6)
+    # the yaw target the expert integrates moves with the controller's, learner actions included (the
+    # constant offset is the expert's own start-of-episode yaw estimate, from the TCP quaternion)
+    assert max(gaps) - min(gaps) < 1e-9
+    assert len({tuple(np.round(y[:3], 3)) for y in plain}) > 3  # not a constant labeler
+
+
+def test_bc_checks_reject_bad_input_before_any_work(tmp_path):
+    for kwargs, needle in ((dict(verbs=["dance"]), "verbs"), (dict(episodes=0), "episodes"),
+                           (dict(beta=1.5), "beta"), (dict(net_arch=()), "net_arch"),
+                           (dict(modality="telepathy"), "modality")):
+        args = {"verbs": ["goto"], **kwargs}
+        with pytest.raises(ValueError, match=needle):
+            bc.check_bc(args.pop("verbs"), tmp_path / "x", **args)
+    assert not (tmp_path / "x").exists()
+
+
+def test_train_policy_cli_bc_runs_and_eval_takes_its_policy(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "cli"
+    real = bc.train_bc
+    monkeypatch.setattr(bc, "train_bc", lambda *a, **k: real(*a, **{**k, "max_steps": 20},
+                                                              env_kwargs={"clip_source": SpyClips()}))
+    assert navir("train-policy", "--algo", "bc", "--verbs", "goto", "--modality", "oracle", "--bc-episodes", "3",
+                 "--dagger-iters", "1", "--dagger-episodes", "2", "--bc-steps", "5", "--bc-net", "16,16",
+                 "--eval-episodes", "1", "--out", str(out), "--no-progress", "--json") == 0
+    card = json.loads(capsys.readouterr().out)
+    assert card["algo"] == "bc" and card["command"].startswith("navir train-policy --algo bc")
+    assert "--bc-episodes 3" in card["command"] and card["hyperparameters"]["net_arch"] == [16, 16]
+    # the same folder again is refused, and sac/ppo still need --timesteps
+    assert navir("train-policy", "--algo", "bc", "--verbs", "goto", "--modality", "oracle", "--out", str(out)) == 2
+    assert "already holds" in capsys.readouterr().err
+    assert navir("train-policy", "--algo", "sac", "--verbs", "goto", "--modality", "oracle",
+                 "--out", str(tmp_path / "s")) == 2
+    assert "--timesteps" in capsys.readouterr().err
+    assert navir("train-policy", "--algo", "bc", "--verbs", "goto", "--bc-net", "wide", "--modality", "oracle",
+                 "--out", str(tmp_path / "b")) == 2
+    assert "--bc-net" in capsys.readouterr().err
+
+
+# -- what ships ------------------------------------------------------------------------------
+SHIPPED = sorted(p.stem for p in policy_io.shipped_policies_dir().glob("*.zip"))
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policy_loads_acts_and_has_a_card(name):
+    model, path, card = load_sb3(f"sb3:{name}")
+    assert path.parent == policy_io.shipped_policies_dir() and path.stat().st_size < 600_000
+    for key in ("algo", "verbs", "modality", "recognizer", "command", "wall_s_total", "success", "versions"):
+        assert key in card, key
+    assert card["modality"] != "oracle" and card["success"]["condition"]["snr_db"] == -10.0
+    policy = policy_io.SB3PolicyFactory(f"sb3:{name}")()
+    rng = np.random.default_rng(0)
+    for c in [c for c in COMMANDS if c.verb in card["verbs"]][:5]:
+        obs = {"robot": rng.normal(size=20), "objects": rng.normal(size=(8, 7)), "command": command_one_hot(c)}
+        a = policy.act(obs)
+        assert a.shape == (5,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1.0)
+
+
+@pytest.mark.skipif("goto" not in SHIPPED, reason="no shipped goto policy")
+def test_shipped_goto_policy_reaches_what_the_recognizer_decoded():
+    """Two seeded episodes, the shipped av recognizer decoding real (synthesised) clips: a correct decode succeeds."""
+    import navir_env  # noqa: F401
+
+    env = DecodeCommand(gym.make("NavirCell-v0", verbs=("goto",), speakers="seen", snr_db=None), recognizer="av")
+    policy = policy_io.SB3PolicyFactory("sb3:goto")()
+    goto = [c for c in COMMANDS if c.verb == "goto"]
+    correct = 0
+    for i, c in enumerate((goto[0], goto[-1])):
+        obs, info = env.reset(seed=11 + i, options={"command": c})
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            done = terminated or truncated
+        if info["decoded_correct"]:
+            correct += 1
+            assert terminated and info["is_success"], (c, info.get("reason"))
+    assert correct >= 1
+    env.close()
