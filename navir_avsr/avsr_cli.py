@@ -78,6 +78,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--seed", type=int, default=0, help="order/augmentation seed")
     t.add_argument("--geom-p", type=float, default=0.0,
                    help="probability of the lip-appearance augmentation (affine warp, gamma, noise; not in the paper)")
+    t.add_argument("--spec-aug", type=float, default=0.0, metavar="P",
+                   help="probability of the spectrogram augmentation (vocal-tract warp, masks; not in the paper)")
     t.add_argument("--alpha-spec", type=float, default=None,
                    help="spectrogram AkidaNet width multiplier (default: the model's, 0.25)")
     t.add_argument("--alpha-image", type=float, default=None,
@@ -154,7 +156,7 @@ def _cmd_train(args) -> int:
         cfg = TrainConfig(modality=args.modality, noise_train=args.noise_train, qat=args.qat, init=args.init,
                           out=str(args.out), epochs=args.epochs, epoch_clips=args.epoch_clips, batch=args.batch,
                           lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
-                          max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, seed=args.seed, save_every=args.save_every,
+                          max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, spec_p=args.spec_aug, seed=args.seed, save_every=args.save_every,
                           threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
                           unseen_speakers=args.unseen_speakers, init_encoders=tuple(args.init_encoders),
                           model_kwargs=model_kwargs)

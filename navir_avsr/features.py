@@ -40,7 +40,7 @@ words and for the repeats that CTC collapses.  A 3 s clip gives 25 windows.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -51,11 +51,13 @@ __all__ = [
     "ClipFeatures",
     "FeatureError",
     "mel_filterbank",
+    "mel_centres",
     "log_mel",
     "to_uint8",
     "normalise_frames",
     "window_layout",
     "extract",
+    "with_spec",
 ]
 
 
@@ -148,6 +150,11 @@ def mel_filterbank(sample_rate: int, n_fft: int, n_mels: int, fmin: float, fmax:
     weights *= (2.0 / (mel_f[2:] - mel_f[:-2]))[:, None]
     weights.setflags(write=False)
     return weights.astype(np.float32)
+
+
+def mel_centres(cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
+    """(n_mels,) centre frequency in Hz of each mel band of :func:`mel_filterbank`."""
+    return _mel_to_hz(np.linspace(_hz_to_mel(cfg.fmin), _hz_to_mel(cfg.fmax), cfg.n_mels + 2))[1:-1]
 
 
 @lru_cache(maxsize=8)
@@ -319,3 +326,17 @@ def extract(audio: np.ndarray | None = None, sample_rate: int = 16000, frames: n
     frame_index, bin_start, centres = window_layout(n_frames, cfg)
     spec_windows = _audio_windows(spec, bin_start, cfg.audio_window) if spec is not None else None
     return ClipFeatures(vid, spec, frame_index, spec_windows, centres, cfg)
+
+
+def with_spec(features: ClipFeatures, spec: np.ndarray) -> ClipFeatures:
+    """``features`` with its (n_mels, n_bins) uint8 spectrogram replaced and its audio windows cut anew.
+
+    For augmentations that act on the whole spectrogram (training); the window
+    layout is the one :func:`extract` gave, so audio and video stay aligned.
+    """
+    cfg = features.config
+    if spec.shape != features.spec.shape:
+        raise FeatureError(f"spectrogram shape {spec.shape} differs from the clip's {features.spec.shape}")
+    n_frames = features.frames.shape[0] if features.frames is not None else math.ceil(spec.shape[1] / cfg.bins_per_frame)
+    _, bin_start, _ = window_layout(n_frames, cfg)
+    return replace(features, spec=spec, spec_windows=_audio_windows(spec, bin_start, cfg.audio_window))

@@ -19,6 +19,14 @@ Recipe (paper Sections III and V, DESIGN.md sections 4-5):
   sizes and textures (100 % on held-out clips of training speakers, 66 % on
   unseen speakers, measured here); the corpus renders speakers with exactly
   such differences, so the model is shown more of them.
+* Beyond the paper, a per-clip spectrogram augmentation (``spec_p``):
+  vocal-tract-length warping (every band reads the input at its centre
+  frequency divided by a factor in 0.88-1.12, as VTLP does on the linear
+  frequency axis) and SpecAugment-style masks (two bands of up to 10 mel
+  bins, two spans of up to 6 bins).  An audio model trained without it
+  reached 96 % on held-out clips of its 40 training voices but 69 % on
+  unseen ones, and from 25 % to 100 % by voice: the voices differ mostly in
+  formant scale, which the warp imitates.
 * Validation on a held-out sample of training-speaker clips (disjoint from
   the training clips), at -10 dB for noisy training, beam-decoded.
 * ``qat=True`` fine-tunes a float checkpoint (``init``) with the hybrid
@@ -46,7 +54,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["TrainConfig", "Trainer", "train", "augment_clip", "ctc_batch_loss", "NoiseBank", "model_config"]
+__all__ = ["TrainConfig", "Trainer", "train", "augment_clip", "spec_augment", "warp_mel", "ctc_batch_loss", "NoiseBank",
+           "model_config"]
 
 TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
 
@@ -71,6 +80,7 @@ class TrainConfig:
         noise: noise spec for augmentation and validation (class, ``machinery`` or path).
         aug_ratio, snrs_db, flip_p, jitter_p: augmentation (the paper's).
         geom_p: probability of the lip-appearance augmentation (not in the paper; 0 disables).
+        spec_p: probability of the spectrogram augmentation (warp and masks; not in the paper; 0 disables).
         val_snr_db: SNR of the validation clips for noisy training (None: clean).
         save_every: steps between mid-epoch checkpoints (0: epoch ends only).
         threads: torch threads.
@@ -104,6 +114,7 @@ class TrainConfig:
     flip_p: float = 0.5
     jitter_p: float = 0.05
     geom_p: float = 0.0
+    spec_p: float = 0.0
     val_snr_db: float | None = -10.0
     noise_bank: int = 256
     save_every: int = 200
@@ -121,6 +132,9 @@ class TrainConfig:
             raise ValueError("QAT fine-tunes a float model: give init=<float checkpoint>")
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
+        for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} is a probability, got {getattr(self, name)}")
         self.snrs_db = tuple(float(s) for s in self.snrs_db)
         self.init_encoders = tuple(str(p) for p in self.init_encoders)
         if self.qat and self.init_encoders:
@@ -196,6 +210,41 @@ def lip_appearance(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
                                    borderMode=cv2.BORDER_REFLECT) for f in frames]).astype(np.float32)
     out = 255.0 * (out / 255.0) ** rng.uniform(0.7, 1.4)
     out += rng.normal(0, rng.uniform(0, 6), out.shape)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def warp_mel(spec: np.ndarray, alpha: float, fcfg=None) -> np.ndarray:
+    """Vocal-tract-length warp of a (n_mels, n_bins) log-mel: band i reads the input at ``centre_i / alpha``.
+
+    ``alpha > 1`` moves spectral features (formants) up in frequency, as a
+    shorter vocal tract would; float32 out.
+    """
+    from .features import FeatureConfig, mel_centres
+
+    centres = mel_centres(fcfg or FeatureConfig())
+    n_mels = spec.shape[0]
+    if centres.size != n_mels:
+        raise ValueError(f"spectrogram has {n_mels} bands, the feature config {centres.size}")
+    src = np.interp(centres / alpha, centres, np.arange(n_mels, dtype=np.float64))
+    lo = np.floor(src).astype(int)
+    hi = np.minimum(lo + 1, n_mels - 1)
+    w = (src - lo).astype(np.float32)[:, None]
+    x = spec.astype(np.float32)
+    return (1 - w) * x[lo] + w * x[hi]
+
+
+def spec_augment(spec: np.ndarray, rng: np.random.Generator, fcfg=None) -> np.ndarray:
+    """One random :func:`warp_mel` (alpha 0.88-1.12) and SpecAugment masks of a uint8 log-mel (uint8 out)."""
+    n_mels, n_bins = spec.shape
+    out = warp_mel(spec, float(rng.uniform(0.88, 1.12)), fcfg)
+    fill = float(out.mean())
+    for _ in range(2):
+        f = int(rng.integers(0, 11))
+        f0 = int(rng.integers(0, n_mels - f + 1))
+        out[f0:f0 + f] = fill
+        t = int(rng.integers(0, min(7, n_bins) + 1))
+        t0 = int(rng.integers(0, n_bins - t + 1))
+        out[:, t0:t0 + t] = fill
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
@@ -356,11 +405,16 @@ class Trainer:
 
     # -- data ------------------------------------------------------------------------
     def _batch(self, items, rng: np.random.Generator):
+        from .features import with_spec
+
         feats, targets = [], []
         for it in items:
             clip = self.corpus.load(it)
             audio, frames, _ = augment_clip(clip.audio, clip.frames, self.cfg, rng, self.bank)
-            feats.append(_features(self.cfg.modality, audio, clip.sample_rate, frames, self.fcfg))
+            f = _features(self.cfg.modality, audio, clip.sample_rate, frames, self.fcfg)
+            if self.cfg.spec_p > 0 and f.spec is not None and rng.random() < self.cfg.spec_p:
+                f = with_spec(f, spec_augment(f.spec, rng, self.fcfg))
+            feats.append(f)
             targets.append(self.vocab.encode(it.sentence))
         x, counts = model_inputs(self.model, feats)
         return x, counts, targets

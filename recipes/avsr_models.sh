@@ -16,6 +16,8 @@
 #   audio     clean pre-training first: CTC on noisy-only audio from scratch
 #             never left the blank plateau.
 #   video     lip-appearance augmentation (--geom-p 0.8).
+#   warp      --spec-aug: vocal-tract warp and SpecAugment masks of the log-mel
+#             (unseen voices differ from the training ones mostly in formant scale).
 #   av        both float encoders, then noisy training (80 % of clips mixed
 #             with machinery noise at -15..0 dB), then QAT (8/4/4 + 4/4/4).
 #   audio     the noisy-trained audio-only model, the paper's comparison row.
@@ -48,18 +50,18 @@ run_all "train audio_clean --modality audio --noise-train clean --epochs 3" \
         "train video_float --modality video --epochs 3 --geom-p 0.8"
 
 # 2. audio-video: float on noise, then QAT; beside it the noisy audio-only model
-run_all "train av_float --modality av --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 --geom-p 0.8 \
+run_all "train av_float --modality av --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 --geom-p 0.8 --spec-aug 0.8 \
             --init-encoders $RUNS/video_float/last.pt --init-encoders $RUNS/audio_clean/last.pt" \
-        "train audio_noisy --modality audio --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 \
+        "train audio_noisy --modality audio --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 --spec-aug 0.8 \
             --init-encoders $RUNS/audio_clean/last.pt"
 
 # 3. quantization-aware fine-tuning
 run_all "train av_qat --modality av --noise-train noisy --qat --init $RUNS/av_float/last.pt --epochs 1 \
-            --epoch-clips 3600 --lr 3e-4 --warmup 20 --geom-p 0.8" \
+            --epoch-clips 3600 --lr 3e-4 --warmup 20 --geom-p 0.8 --spec-aug 0.8" \
         "train video_qat --modality video --qat --init $RUNS/video_float/last.pt --epochs 1 --epoch-clips 2400 \
             --lr 3e-4 --warmup 20 --geom-p 0.8"
 train audio_qat --modality audio --noise-train noisy --qat --init "$RUNS/audio_noisy/last.pt" --epochs 1 \
-    --epoch-clips 2400 --lr 3e-4 --warmup 20
+    --epoch-clips 2400 --lr 3e-4 --warmup 20 --spec-aug 0.8
 
 # 4. ship: fp16 weights + card with metrics measured on the shipped file (unseen speakers)
 ship() {  # ship NAME STAGE...: the last stage's checkpoint, the wall time of all of them

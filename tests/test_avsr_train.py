@@ -169,3 +169,31 @@ def test_lip_appearance_warps_every_frame_alike():
     cfg = TrainConfig(geom_p=1.0, flip_p=0.0, jitter_p=0.0, noise_train="clean")
     _, f, _ = augment_clip(np.ones(100, np.float32), frames, cfg, np.random.default_rng(0), None)
     assert not np.array_equal(f, frames)
+
+
+def test_mel_warp_moves_a_formant_up_and_keeps_identity_at_one():
+    from navir_avsr.train import warp_mel
+
+    spec = np.full((112, 20), 40, np.uint8)
+    spec[50] = 250  # one bright band
+    assert np.allclose(warp_mel(spec, 1.0), spec)
+    up, down = warp_mel(spec, 1.1).mean(axis=1), warp_mel(spec, 0.9).mean(axis=1)
+    assert np.argmax(down) < 50 < np.argmax(up)
+
+
+def test_spec_augment_changes_the_spectrogram_and_keeps_the_windows_aligned(tmp_path):
+    from navir_avsr.features import extract, with_spec
+    from navir_avsr.train import spec_augment
+
+    from .avsr_helpers import lips, speechlike
+
+    f = extract(speechlike(1.5), 16000, lips(1.5))
+    aug = spec_augment(f.spec, np.random.default_rng(1))
+    assert aug.shape == f.spec.shape and aug.dtype == np.uint8 and not np.array_equal(aug, f.spec)
+    g = with_spec(f, aug)
+    assert g.spec_windows.shape == f.spec_windows.shape and np.array_equal(g.frame_index, f.frame_index)
+    # the windows are cut from the new spectrogram at the old places
+    same = with_spec(f, f.spec.copy())
+    assert np.array_equal(same.spec_windows, f.spec_windows)
+    with pytest.raises(ValueError, match="probability"):
+        TrainConfig(spec_p=1.5)
