@@ -40,4 +40,7 @@ def test_wheel_carries_assets_and_models(tmp_path):
     for path in ROOT.joinpath("navir_avsr", "models").glob("*"):
         if path.is_file():
             assert f"navir_avsr/models/{path.name}" in names, path
+    for path in ROOT.joinpath("agents", "policies").glob("*"):
+        if path.is_file():
+            assert f"agents/policies/{path.name}" in names, path
     assert "agents/cli.py" in names and "navir_avsr/grammar.py" in names
