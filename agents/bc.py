@@ -63,10 +63,18 @@ from navir_env.robot import EELimits
 from .policy_io import ACTION_SIZE, OBS_SIZE, policy_space, policy_vector
 from .scripted import ScriptedExpert, View
 
-__all__ = ["BCSettings", "ExpertLabeler", "collect", "fit_actor", "new_model", "check_bc", "train_bc"]
+__all__ = ["BCSettings", "ExpertLabeler", "episode_seed0", "collect", "fit_actor", "new_model", "check_bc", "train_bc"]
 
-#: Training episode seeds: ``seed + SEED_STRIDE * iteration + i`` (all below the eval seeds, 1_000_000).
+#: Training episode ``i`` of iteration ``it`` uses seed ``training_seed(seed) + SEED_STRIDE * it + i``
+#: (:func:`episode_seed0`): from ``agents.sb3.TRAIN_SEED0`` up, disjoint from every evaluation seed.
 SEED_STRIDE = 10_000
+
+
+def episode_seed0(seed: int, iteration: int) -> int:
+    """The seed of episode 0 of DAgger ``iteration`` (0 = the expert rollouts) in a run with ``seed``."""
+    from .sb3 import training_seed
+
+    return training_seed(seed) + SEED_STRIDE * int(iteration)
 
 
 class ExpertLabeler:
@@ -310,6 +318,9 @@ def check_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
                              ("batch_size", batch_size, 1), ("eval_episodes", eval_episodes, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    from .sb3 import training_seed
+
+    training_seed(seed)  # a seed >= 0
     if max(episodes, dagger_episodes) >= SEED_STRIDE:
         raise ValueError(f"at most {SEED_STRIDE - 1} episodes per iteration")
     if not 0.0 <= float(beta) <= 1.0:
@@ -392,7 +403,7 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
             # iteration 0: the expert acts throughout; then the learner (expert with probability beta)
             off = (it * 7) % len(commands)  # each iteration starts the round-robin elsewhere
             cmds = commands[off:] + commands[:off]
-            got = collect(env, cmds, n, seed + SEED_STRIDE * it, actor=None if it == 0 else _deterministic(model),
+            got = collect(env, cmds, n, episode_seed0(seed, it), actor=None if it == 0 else _deterministic(model),
                           beta=1.0 if it == 0 else beta, rng=rng, max_steps=max_steps,
                           noise=action_noise if it == 0 else 0.0)
             c_s = time.perf_counter() - t
@@ -481,7 +492,8 @@ def _card(settings: BCSettings, iterations: list[dict], wall: float, collect_s: 
                                    "modality": settings.modality},
             "equivalent_eval_command": eval_cmd},
         "training_env": {k: v for k, v in settings.to_json().items()
-                         if k in ("verbs", "modality", "snr_db", "noise", "speakers", "seed", "max_steps", "action_noise")},
+                         if k in ("verbs", "modality", "snr_db", "noise", "speakers", "seed", "max_steps", "action_noise")}
+        | {"episode_seeds": f"iteration k, episode i: {episode_seed0(settings.seed, 0)} + {SEED_STRIDE} k + i"},
         "hyperparameters": {k: v for k, v in settings.to_json().items()
                             if k in ("episodes", "dagger_iters", "dagger_episodes", "beta", "steps", "net_arch",
                                      "batch_size", "lr")} | {"qf_arch": [32], "ignored_inputs": "robot[0:12] (joint angles, joint velocities)"},

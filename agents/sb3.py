@@ -54,13 +54,25 @@ from navir_avsr.grammar import VERBS
 from .policy_io import ALGOS, PolicyObservation
 from .timing import EnvTiming, TimedRecognizer
 
-__all__ = ["TRAIN_MODALITIES", "DEFAULT_SNR_DB", "EVAL_SEED0", "TrainSettings", "default_hyperparameters",
+__all__ = ["TRAIN_MODALITIES", "DEFAULT_SNR_DB", "EVAL_SEED0", "TRAIN_SEED0", "training_seed", "TrainSettings", "default_hyperparameters",
            "make_env_fn", "make_training_env", "latest_checkpoint", "check_run", "train"]
 
 TRAIN_MODALITIES = ("av", "audio", "video", "oracle")
 DEFAULT_SNR_DB = (-15.0, 0.0)
-#: Evaluation episode i uses seed EVAL_SEED0 + i; training envs are seeded from small seeds.
+#: Episode seeds. Evaluation: ``navir eval`` episode i uses ``--seed`` (default 0) + i, and the
+#: held-out evaluations during and after training use ``EVAL_SEED0 + i``. Training: every
+#: training episode (bc rollouts, sb3 training envs) is seeded from ``TRAIN_SEED0 + --seed + ...``
+#: (:func:`training_seed`), far above both evaluation ranges, so no evaluation replays a
+#: training layout (a default ``navir eval`` reports a held-out figure).
 EVAL_SEED0 = 1_000_000
+TRAIN_SEED0 = 10_000_000
+
+
+def training_seed(seed: int) -> int:
+    """The first training episode seed of a run with ``--seed seed`` (>= 0): ``TRAIN_SEED0 + seed``."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return TRAIN_SEED0 + seed
 ORACLE_NOTE = ("oracle: trained and evaluated on the TRUE command (a control-side reference); "
                "not a policy that hears the operator")
 Recognizer = Callable[[np.ndarray, np.ndarray], str]
@@ -163,7 +175,8 @@ def make_training_env(verbs: Sequence[str], *, modality: str = "av", snr_db=DEFA
             reset) or ``oracle`` (the true command; a reference only).
         snr_db, noise, speakers, reward_type: as in ``NavirCellEnv`` (defaults: -15..0 dB
             machinery noise, the recognizer's training speakers, dense shaping).
-        seed: env ``k`` is seeded with ``seed + k`` at its first reset.
+        seed: env ``k`` is seeded with ``seed + k`` at its first reset (:func:`train` passes
+            :func:`training_seed`, so training episodes never replay evaluation seeds).
         vec: ``subproc`` (one process per env), ``dummy`` (all in this process) or
             ``auto`` (subproc when ``n_envs > 1``).
         recognizer: overrides the modality's shipped model: a navir model path or an
@@ -328,6 +341,7 @@ def check_run(algo: str, verbs: Sequence[str], timesteps: int, envs: int, out_di
                              ("log_freq", log_freq, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    training_seed(seed)  # a seed >= 0
     if reward_type not in ("dense", "sparse"):
         raise ValueError(f"unknown reward_type {reward_type!r}; expected 'dense' or 'sparse'")
     out = Path(out_dir)
@@ -404,7 +418,7 @@ def train(algo: str, verbs: Sequence[str], timesteps: int, envs: int, out_dir: s
     t_start = time.perf_counter()
     # A resumed run gets fresh env seeds, so it does not replay the first run's episodes.
     venv = make_training_env(verbs, modality=modality, snr_db=snr_db, noise=noise, speakers=speakers,
-                             reward_type=reward_type, seed=seed + 7919 * run_index, n_envs=envs, vec=vec,
+                             reward_type=reward_type, seed=training_seed(seed) + 7919 * run_index, n_envs=envs, vec=vec,
                              recognizer=recognizer, max_episode_steps=max_episode_steps, env_kwargs=env_kwargs)
     subproc = type(venv).__name__ == "SubprocVecEnv"
     cls = SAC if algo == "sac" else PPO

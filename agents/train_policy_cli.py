@@ -71,7 +71,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="training speaker pool (default seen: the recognizer's training speakers)")
     t.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<verbs>_<modality>)")
     t.add_argument("--resume", action="store_true", help="continue the newest checkpoint in --out")
-    t.add_argument("--seed", type=int, default=0, help="seed of the networks and of env k (seed + k) (default 0)")
+    t.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="seed of the networks and of the training episodes; training episodes are seeded from "
+                        "10000000 + SEED up (agents.sb3.TRAIN_SEED0), never from an evaluation seed (default 0)")
     t.add_argument("--eval-freq", type=_nonnegative_int, default=10_000,
                    help="env steps between held-out evaluations; 0 = only at the end (default 10000)")
     t.add_argument("--eval-episodes", type=_positive_int, default=20, help="held-out episodes per evaluation")

@@ -143,6 +143,34 @@ def test_labels_are_a_function_of_the_observation_and_the_yaw_target_tracks_the_
     assert len({tuple(np.round(y[:3], 3)) for y in plain}) > 3  # not a constant labeler
 
 
+#: Evaluations of up to this many episodes: ``navir eval``'s default seeds 0.. and the held-out EVAL_SEED0..
+EVAL_SPAN = 1_000_000
+
+
+def test_training_episode_seeds_never_overlap_evaluation_seeds(monkeypatch, tmp_path):
+    """bc rollouts are seeded from TRAIN_SEED0 up: a default ``navir eval`` (seeds 0..) never replays them."""
+    from agents import sb3
+
+    evals = [range(0, EVAL_SPAN), range(sb3.EVAL_SEED0, sb3.EVAL_SEED0 + EVAL_SPAN)]
+    seeds, real = [], bc.collect
+
+    def spy(env, commands, episodes, seed0, **kw):
+        seeds.append(range(seed0, seed0 + episodes))
+        return real(env, commands, episodes, seed0, **kw)
+
+    monkeypatch.setattr(bc, "collect", spy)
+    bc.train_bc(["goto"], tmp_path / "run", modality="oracle", eval_episodes=0, seed=3,
+                env_kwargs={"clip_source": SpyClips()}, **TINY)
+    assert len(seeds) == TINY["dagger_iters"] + 1
+    for r in seeds + [range(bc.episode_seed0(0, 0), bc.episode_seed0(0, 0) + bc.SEED_STRIDE)]:
+        assert r.start >= sb3.TRAIN_SEED0
+        for e in evals:
+            assert max(r.start, e.start) >= min(r.stop, e.stop), (r, e)  # disjoint
+    assert len({s for r in seeds for s in r}) == sum(len(r) for r in seeds)  # no episode seed twice
+    with pytest.raises(ValueError, match="seed"):
+        bc.check_bc(["goto"], tmp_path / "neg", seed=-sb3.TRAIN_SEED0)
+
+
 def test_bc_checks_reject_bad_input_before_any_work(tmp_path):
     for kwargs, needle in ((dict(verbs=["dance"]), "verbs"), (dict(episodes=0), "episodes"),
                            (dict(beta=1.5), "beta"), (dict(net_arch=()), "net_arch"),

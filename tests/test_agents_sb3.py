@@ -150,6 +150,30 @@ def test_tiny_ppo_run_oracle_reloads(tmp_path):
         policy.act({**obs, "command": {"audio": np.zeros(100)}})  # a clip is not a policy input
 
 
+def test_training_env_seeds_never_overlap_evaluation_seeds(monkeypatch, tmp_path):
+    """sb3 training envs (first run and resumed runs) are seeded from TRAIN_SEED0 up, above every eval seed."""
+    span = 1_000_000  # evaluations of up to a million episodes from navir eval's default 0 and from EVAL_SEED0
+    got = []
+
+    class Stop(Exception):
+        pass
+
+    def spy(verbs, *, seed, n_envs, **kw):
+        got.append((seed, n_envs))
+        raise Stop
+
+    monkeypatch.setattr(sb3, "make_training_env", spy)
+    with pytest.raises(Stop):
+        sb3.train("sac", ["goto"], 100, 3, tmp_path / "run", modality="oracle", algo_kwargs=TINY_SAC, **RUN)
+    (seed, n), = got
+    assert seed >= sb3.TRAIN_SEED0 and seed == sb3.training_seed(0)
+    for lo in (0, sb3.EVAL_SEED0):
+        assert not set(range(seed, seed + n)) & set(range(lo, lo + span))
+    assert sb3.training_seed(0) > sb3.EVAL_SEED0 + span
+    with pytest.raises(ValueError, match="seed"):
+        sb3.check_run("sac", ["goto"], 100, 1, tmp_path / "neg", modality="oracle", seed=-1)
+
+
 def test_policy_observation_refuses_the_raw_clip():
     import gymnasium as gym
 
