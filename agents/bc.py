@@ -63,7 +63,7 @@ from navir_env.robot import EELimits
 from .policy_io import ACTION_SIZE, OBS_SIZE, policy_space, policy_vector
 from .scripted import ScriptedExpert, View
 
-__all__ = ["BCSettings", "ExpertLabeler", "episode_seed0", "collect", "fit_actor", "new_model", "check_bc", "train_bc"]
+__all__ = ["BCSettings", "ExpertLabeler", "episode_seed0", "collect", "augment_goto", "fit_actor", "new_model", "check_bc", "train_bc"]
 
 #: Training episode ``i`` of iteration ``it`` uses seed ``training_seed(seed) + SEED_STRIDE * it + i``
 #: (:func:`episode_seed0`): from ``agents.sb3.TRAIN_SEED0`` up, disjoint from every evaluation seed.
@@ -165,6 +165,82 @@ def collect(env: gym.Env, commands: Sequence, episodes: int, seed0: int, *, acto
             "act": np.asarray(ys, np.float32).reshape(-1, ACTION_SIZE),
             "episode": np.asarray(ep_idx, np.int32), "success": success, "decoded_correct": correct,
             "steps": lengths}
+
+
+_ROBOT, _OBJECTS = 20, 8 * 7
+
+
+def _decoded_goto(obs: np.ndarray) -> np.ndarray:
+    """Rows of policy vectors whose decoded command is a goto (verb one-hot, first block of the command)."""
+    from navir_avsr.grammar import VERBS
+
+    return obs[:, _ROBOT + _OBJECTS + VERBS.index("goto")] > 0.5
+
+
+def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,
+                 donors: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``copies`` relabelled copies of every goto-decoded sample, each with the objects of another sample.
+
+    A goto label's position part is a function of the observation alone (``ExpertLabeler``:
+    ``clip((target - tcp) / step)``, the target read off the objects block and the decoded
+    command), so a state with the robot and command of one sample and the object/container
+    poses of another (drawn at random from the data) is labelled exactly as the expert would
+    label it; the yaw and gripper labels (which depend on the expert's integrated yaw target
+    and the hand) are kept. This shows the actor many more layouts per command than episodes
+    were run, which is what a goto actor fit to ~1000 layouts lacked (it stopped a few cm
+    short on new ones). Samples decoded as another verb are not copied (their labels depend
+    on the plan's progress, not on the observation alone). ``donors``: the samples whose objects
+    are drawn (default ``obs``).
+
+    Returns:
+        ``(obs, act)`` of the new samples only (``copies * n_goto`` rows).
+    """
+    rows = np.flatnonzero(_decoded_goto(obs))
+    if copies < 1 or rows.size == 0:
+        return obs[:0], act[:0]
+    pool = obs if donors is None else donors
+    src = np.repeat(rows, copies)
+    x = obs[src].copy()
+    x[:, _ROBOT:_ROBOT + _OBJECTS] = pool[rng.integers(0, len(pool), src.size), _ROBOT:_ROBOT + _OBJECTS]
+    y = act[src].copy()
+    y[:, :3] = goto_position_labels(x)
+    return x, y
+
+
+def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.ndarray:
+    """The expert's goto position labels (N, 3) for policy vectors decoded as goto, vectorised.
+
+    Exactly what :class:`ExpertLabeler` gives for them (the tests check it):
+    ``clip((clip(target) - clip(tcp)) / step_pos, -1, 1)`` with both points clipped to the
+    workspace and the target that of ``ScriptedExpert._goto`` (object + clearance, container
+    rim + clearance, or the named pose's TCP).
+    """
+    from navir_avsr.grammar import CONTAINERS, LOCATIONS, OBJECTS, VERBS
+    from navir_env.robot import pose_tcp
+    from navir_env.scene import CONTAINER_SPECS
+    from navir_env.tasks import GOTO_CLEARANCE
+
+    n_obj, c0 = len(OBJECTS), _ROBOT + _OBJECTS + len(VERBS)
+    obj = x[:, c0:c0 + n_obj + 1].argmax(axis=1)
+    loc = x[:, c0 + n_obj + 1:c0 + n_obj + 1 + len(LOCATIONS) + 1].argmax(axis=1)
+    poses = x[:, _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7).astype(np.float64)
+    target = np.full((len(x), 3), np.nan)
+    is_obj = obj < n_obj
+    target[is_obj] = poses[np.flatnonzero(is_obj), obj[is_obj], :3] + [0.0, 0.0, GOTO_CLEARANCE]
+    for j, name in enumerate(LOCATIONS):
+        m = ~is_obj & (loc == j)
+        if not m.any():
+            continue
+        if name in CONTAINERS:
+            k = n_obj + CONTAINERS.index(name)
+            target[m] = poses[m, k, :3] + [0.0, 0.0, CONTAINER_SPECS[name].height + GOTO_CLEARANCE]
+        else:
+            target[m] = pose_tcp(name)
+    if np.isnan(target).any():
+        raise ValueError("a goto policy vector names neither an object nor a location")
+    lo, hi = np.array(limits.lower), np.array(limits.upper)
+    tcp = np.clip(x[:, 13:16].astype(np.float64), lo, hi)
+    return np.clip((np.clip(target, lo, hi) - tcp) / limits.step_pos, -1.0, 1.0).astype(np.float32)
 
 
 class _SpacesEnv(gym.Env):
@@ -291,6 +367,7 @@ class BCSettings:
     lr: float
     max_steps: int | None
     action_noise: float = 0.0
+    augment: int = 0
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -303,7 +380,7 @@ def check_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
              dagger_iters: int = 4, dagger_episodes: int = 200, beta: float = 0.0, steps: int = 4000,
              net_arch: Sequence[int] = (256, 256), batch_size: int = 256, lr: float = 1e-3,
              eval_episodes: int = 100, snr_db=(-15.0, 0.0), noise: str = "machinery", speakers: str = "seen",
-             seed: int = 0, max_steps: int | None = None, action_noise: float = 0.3) -> BCSettings:
+             seed: int = 0, max_steps: int | None = None, action_noise: float = 0.3, augment: int = 0) -> BCSettings:
     """Every check :func:`train_bc` makes before doing any work; returns the settings.
 
     Raises:
@@ -327,6 +404,8 @@ def check_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
         raise ValueError(f"beta must be in [0, 1], got {beta!r}")
     if not net_arch or any(int(h) < 1 for h in net_arch):
         raise ValueError(f"net_arch must be positive layer widths, got {net_arch!r}")
+    if isinstance(augment, bool) or not isinstance(augment, int) or not 0 <= augment <= 100:
+        raise ValueError(f"augment must be an integer in [0, 100], got {augment!r}")
     if not 0.0 <= float(action_noise) <= 2.0:
         raise ValueError(f"action_noise must be in [0, 2], got {action_noise!r}")
     if max_steps is not None and max_steps < 1:
@@ -338,7 +417,7 @@ def check_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
         raise ValueError(f"{out} already holds a BC run; choose another output folder")
     return BCSettings(tuple(verbs), modality, snr_db, noise, speakers, int(seed), episodes, dagger_iters,
                       dagger_episodes, float(beta), steps, tuple(int(h) for h in net_arch), batch_size, float(lr),
-                      max_steps, float(action_noise))
+                      max_steps, float(action_noise), int(augment))
 
 
 # -- the run ---------------------------------------------------------------------------------
@@ -347,7 +426,7 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
              net_arch: Sequence[int] = (256, 256), batch_size: int = 256, lr: float = 1e-3,
              eval_episodes: int = 100, eval_snr_db: float | None = -10.0, eval_speakers: str = "unseen",
              snr_db=(-15.0, 0.0), noise: str = "machinery", speakers: str = "seen", seed: int = 0,
-             max_steps: int | None = None, action_noise: float = 0.3, recognizer=None,
+             max_steps: int | None = None, action_noise: float = 0.3, augment: int = 0, recognizer=None,
              env_kwargs: Mapping[str, Any] | None = None,
              progress: bool = True, torch_threads: int = 1, command: str | None = None) -> dict:
     """Behaviour-clone the scripted expert (+ DAgger) into a SAC actor; returns the card.
@@ -365,6 +444,8 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
             :func:`agents.sb3.make_training_env`.
         max_steps: cut collection episodes after this many steps (default: the env's limit).
         action_noise: Gaussian action noise on the expert's executed actions in iteration 0 (DART).
+        augment: goto only: this many relabelled copies of each new goto-decoded sample, with
+            another sample's objects (:func:`augment_goto`); they join the fit, not ``dataset.npz``.
         progress: print one line per iteration to stderr.
         command: the command line for the card (default ``sys.argv``).
     """
@@ -377,7 +458,8 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
     settings = check_bc(verbs, out_dir, modality=modality, episodes=episodes, dagger_iters=dagger_iters,
                         dagger_episodes=dagger_episodes, beta=beta, steps=steps, net_arch=net_arch,
                         batch_size=batch_size, lr=lr, eval_episodes=eval_episodes, snr_db=snr_db, noise=noise,
-                        speakers=speakers, seed=seed, max_steps=max_steps, action_noise=action_noise)
+                        speakers=speakers, seed=seed, max_steps=max_steps, action_noise=action_noise,
+                        augment=augment)
     if recognizer is None:
         ev.check_model(modality)
     torch.set_num_threads(torch_threads)
@@ -393,7 +475,7 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
     model = new_model(settings.net_arch, seed)
     log.write("start", settings=settings.to_json())
     t0 = time.perf_counter()
-    data: dict[str, list] = {"obs": [], "act": [], "iteration": [], "episode": []}
+    data: dict[str, list] = {"obs": [], "act": [], "iteration": [], "episode": [], "aug_obs": [], "aug_act": []}
     iterations = []
     collect_s = fit_s = 0.0
     try:
@@ -414,11 +496,18 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
             data["episode"].append(got["episode"])
             x, y = np.concatenate(data["obs"]), np.concatenate(data["act"])
             t = time.perf_counter()
+            n_aug = 0
+            if augment:
+                ax, ay = augment_goto(got["obs"], got["act"], augment, rng, donors=x)
+                data["aug_obs"].append(ax)
+                data["aug_act"].append(ay)
+                n_aug = len(ax)
+                x, y = np.concatenate([x, *data["aug_obs"]]), np.concatenate([y, *data["aug_act"]])
             fit = fit_actor(model, x, y, steps=steps, batch_size=batch_size, lr=lr, seed=seed + it)
             f_s = time.perf_counter() - t
             fit_s += f_s
             row = {"iteration": it, "actor": f"expert (+ action noise {action_noise})" if it == 0 else f"learner (expert share {beta})",
-                   "episodes": n, "transitions": int(len(got["obs"])), "dataset": int(len(x)),
+                   "episodes": n, "transitions": int(len(got["obs"])), "augmented": n_aug, "dataset": int(len(x)),
                    "rollout_success_rate": round(float(np.mean(got["success"])), 4),
                    "decoded_correct_rate": round(float(np.mean(got["decoded_correct"])), 4),
                    "mean_steps": round(float(np.mean(got["steps"])), 2),
@@ -479,7 +568,9 @@ def _card(settings: BCSettings, iterations: list[dict], wall: float, collect_s: 
                    f"(iteration 0: {settings.episodes} expert episodes, executed with N(0, {settings.action_noise}) action noise), "
                    f"then {settings.dagger_iters} DAgger "
                    f"iterations of {settings.dagger_episodes} learner episodes labelled by the expert; the SAC "
-                   "actor's tanh(mu) fit by MSE; critics untrained"),
+                   "actor's tanh(mu) fit by MSE; critics untrained"
+                   + (f"; each goto sample also fit in {settings.augment} copies with another sample's objects, "
+                      "relabelled by the expert" if settings.augment else "")),
         "verbs": list(settings.verbs), "modality": settings.modality,
         "recognizer": recognizer_name, "note": ORACLE_NOTE if settings.modality == "oracle" else None,
         "command": command if command is not None else shlex.join(sys.argv),
@@ -496,7 +587,7 @@ def _card(settings: BCSettings, iterations: list[dict], wall: float, collect_s: 
         | {"episode_seeds": f"iteration k, episode i: {episode_seed0(settings.seed, 0)} + {SEED_STRIDE} k + i"},
         "hyperparameters": {k: v for k, v in settings.to_json().items()
                             if k in ("episodes", "dagger_iters", "dagger_episodes", "beta", "steps", "net_arch",
-                                     "batch_size", "lr")} | {"qf_arch": [32], "ignored_inputs": "robot[0:12] (joint angles, joint velocities)"},
+                                     "batch_size", "lr", "augment")} | {"qf_arch": [32], "ignored_inputs": "robot[0:12] (joint angles, joint velocities)"},
         "observation": {"layout": [[k, list(s)] for k, s in OBS_LAYOUT], "action": "ee (dx, dy, dz, dyaw, gripper)"},
         "versions": versions,
         "created_unix": round(time.time(), 3),

@@ -92,6 +92,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--bc-net", default="256,256", help="actor hidden layer widths (default 256,256)")
     b.add_argument("--bc-noise", type=float, default=0.3,
                    help="Gaussian noise on the expert's executed actions in the expert rollouts (DART; default 0.3)")
+    b.add_argument("--bc-augment", type=_nonnegative_int, default=0,
+                   help="goto: fit each goto sample also in N copies with another sample's objects, relabelled by "
+                        "the expert (more layouts per command than episodes run; default 0)")
     b.add_argument("--bc-max-steps", type=_positive_int, default=None,
                    help="cut collection episodes after this many steps (default: the env's 300)")
     t.add_argument("--json", action="store_true", help="print the final card as one JSON object")
@@ -193,7 +196,7 @@ def _cmd_bc(args: argparse.Namespace, verbs, snr, eval_snr, out: Path) -> int:
                   dagger_episodes=args.dagger_episodes, beta=args.dagger_beta, steps=args.bc_steps,
                   net_arch=args.bc_net_arch, eval_episodes=args.eval_episodes, snr_db=snr, noise=args.noise,
                   speakers=args.speakers, seed=args.seed, max_steps=args.bc_max_steps,
-                  action_noise=args.bc_noise)
+                  action_noise=args.bc_noise, augment=args.bc_augment)
     try:
         bc.check_bc(verbs, out, **common)
     except ValueError as exc:
@@ -221,6 +224,8 @@ def _as_command(args: argparse.Namespace, out: Path) -> str:
                   "--dagger-episodes", str(args.dagger_episodes), "--dagger-beta", str(args.dagger_beta),
                   "--bc-steps", str(args.bc_steps), "--bc-net", args.bc_net,
                   "--bc-noise", str(args.bc_noise)]
+        if args.bc_augment:
+            parts += ["--bc-augment", str(args.bc_augment)]
         if args.bc_max_steps is not None:
             parts += ["--bc-max-steps", str(args.bc_max_steps)]
         parts += ["--eval-episodes", str(args.eval_episodes), f"--eval-snr-db={args.eval_snr_db}"]

@@ -54,7 +54,7 @@ def bc_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bc") / "run"
     clips = SpyClips()
     card = bc.train_bc(["goto", "pick"], out, modality="av", recognizer=always_go_home, eval_episodes=2,
-                       env_kwargs={"clip_source": clips}, **TINY)
+                       env_kwargs={"clip_source": clips}, augment=1, **TINY)
     return out, card, clips
 
 
@@ -65,6 +65,9 @@ def test_bc_run_saves_a_dataset_a_policy_and_a_card(bc_run):
     assert [r["iteration"] for r in card["iterations"]] == [0, 1]
     assert card["iterations"][0]["actor"].startswith("expert") and card["iterations"][1]["actor"].startswith("learner")
     assert card["timesteps"] == sum(r["transitions"] for r in card["iterations"]) > 0
+    # every sample decoded as a goto ("go home") got one relabelled copy; copies are fit, not saved
+    assert [r["augmented"] for r in card["iterations"]] == [r["transitions"] for r in card["iterations"]]
+    assert card["hyperparameters"]["augment"] == 1
     assert card["success"]["episodes"] == 2 and card["success"]["condition"]["speakers"] == "unseen"
     assert set(card["versions"]) >= {"stable_baselines3", "torch", "mujoco", "navir"}
     with np.load(out / "dataset.npz") as d:
@@ -171,6 +174,44 @@ def test_training_episode_seeds_never_overlap_evaluation_seeds(monkeypatch, tmp_
         bc.check_bc(["goto"], tmp_path / "neg", seed=-sb3.TRAIN_SEED0)
 
 
+def test_goto_augmentation_relabels_copies_with_the_donor_objects_target():
+    """An augmented copy keeps its robot state and command, takes another sample's objects, and its position
+    label is the expert's step towards the target among those objects; other verbs are not copied."""
+    from navir_avsr.grammar import OBJECTS, Command
+    from navir_env.robot import EELimits
+    from navir_env.tasks import GOTO_CLEARANCE
+
+    rng = np.random.default_rng(0)
+    n = 40
+    obs = np.zeros((n, OBS_SIZE), np.float32)
+    obs[:, 13:16] = rng.uniform([0.25, -0.3, 0.1], [0.55, 0.3, 0.4], (n, 3))  # TCP
+    obs[:, 16] = 1.0  # TCP quaternion (w)
+    obs[:, 12] = 0.08  # open hand
+    objects = rng.uniform([0.25, -0.3, 0.03, 1, 0, 0, 0], [0.55, 0.3, 0.03, 1, 0, 0, 0], (n, 8, 7)).astype(np.float32)
+    obs[:, 20:76] = objects.reshape(n, -1)
+    goto, pick = Command("goto", object="mouse"), Command("pick", object="mouse")
+    obs[:, 76:] = command_one_hot(goto)
+    obs[: n // 4, 76:] = command_one_hot(pick)
+    act = rng.uniform(-1, 1, (n, 5)).astype(np.float32)
+    x, y = bc.augment_goto(obs, act, 3, np.random.default_rng(1))
+    assert len(x) == 3 * (n - n // 4)
+    assert np.all(x[:, 76:] == command_one_hot(goto))  # only goto-decoded rows are copied
+    lim, m = EELimits(), OBJECTS.index("mouse")
+    for xi, yi in zip(x, y):
+        src = np.flatnonzero((obs[:, :20] == xi[:20]).all(axis=1))[0]
+        assert np.array_equal(yi[3:], act[src, 3:])  # yaw and gripper labels kept
+        donor = xi[20:76].reshape(8, 7)
+        assert any(np.array_equal(donor, o) for o in objects)
+        target = donor[m, :3] + [0.0, 0.0, GOTO_CLEARANCE]
+        want = np.clip((target - np.clip(xi[13:16], lim.lower, lim.upper)) / lim.step_pos, -1, 1)
+        assert np.allclose(yi[:3], want, atol=1e-5)
+    labeler = bc.ExpertLabeler()  # the vectorised labels are the expert's own
+    for xi, yi in zip(x[:10], y[:10]):
+        labeler.reset()
+        got = labeler.label({"robot": xi[:20], "objects": xi[20:76].reshape(8, 7), "command": xi[76:]})
+        assert np.allclose(got[:3], yi[:3], atol=1e-6)
+
+
 def test_bc_checks_reject_bad_input_before_any_work(tmp_path):
     for kwargs, needle in ((dict(verbs=["dance"]), "verbs"), (dict(episodes=0), "episodes"),
                            (dict(beta=1.5), "beta"), (dict(net_arch=()), "net_arch"),
@@ -188,10 +229,11 @@ def test_train_policy_cli_bc_runs_and_eval_takes_its_policy(tmp_path, capsys, mo
                                                               env_kwargs={"clip_source": SpyClips()}))
     assert navir("train-policy", "--algo", "bc", "--verbs", "goto", "--modality", "oracle", "--bc-episodes", "3",
                  "--dagger-iters", "1", "--dagger-episodes", "2", "--bc-steps", "5", "--bc-net", "16,16",
-                 "--eval-episodes", "1", "--out", str(out), "--no-progress", "--json") == 0
+                 "--bc-augment", "2", "--eval-episodes", "1", "--out", str(out), "--no-progress", "--json") == 0
     card = json.loads(capsys.readouterr().out)
     assert card["algo"] == "bc" and card["command"].startswith("navir train-policy --algo bc")
     assert "--bc-episodes 3" in card["command"] and card["hyperparameters"]["net_arch"] == [16, 16]
+    assert "--bc-augment 2" in card["command"] and card["hyperparameters"]["augment"] == 2
     # the same folder again is refused, and sac/ppo still need --timesteps
     assert navir("train-policy", "--algo", "bc", "--verbs", "goto", "--modality", "oracle", "--out", str(out)) == 2
     assert "already holds" in capsys.readouterr().err
