@@ -63,7 +63,7 @@ from navir_env.robot import EELimits
 from .policy_io import ACTION_SIZE, OBS_SIZE, policy_space, policy_vector
 from .scripted import ScriptedExpert, View
 
-__all__ = ["BCSettings", "ExpertLabeler", "episode_seed0", "collect", "augment_goto", "fit_actor", "new_model", "check_bc", "train_bc"]
+__all__ = ["BCSettings", "ExpertLabeler", "episode_seed0", "collect", "augment_goto", "augment_distractors", "fit_actor", "new_model", "check_bc", "train_bc"]
 
 #: Training episode ``i`` of iteration ``it`` uses seed ``training_seed(seed) + SEED_STRIDE * it + i``
 #: (:func:`episode_seed0`): from ``agents.sb3.TRAIN_SEED0`` up, disjoint from every evaluation seed.
@@ -205,6 +205,54 @@ def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.G
     y = act[src].copy()
     y[:, :3] = goto_position_labels(x)
     return x, y
+
+
+def _decoded_verb(obs: np.ndarray, verb: str) -> np.ndarray:
+    from navir_avsr.grammar import VERBS
+
+    return obs[:, _ROBOT + _OBJECTS + VERBS.index(verb)] > 0.5
+
+
+#: A copy whose swapped-in object lies this close (horizontally) to the hand or the named object is not made.
+DISTRACTOR_CLEARANCE = 0.08
+
+
+def augment_distractors(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,
+                        donors: np.ndarray | None = None, verb: str = "pick") -> tuple[np.ndarray, np.ndarray]:
+    """``copies`` copies of every ``verb``-decoded sample with the *other* objects and the containers of another.
+
+    For ``pick`` the expert's action depends on the robot, the named object and how far its
+    plan has come, never on where the other objects and the containers stand (unless one is
+    in the hand), so a copy that keeps the robot state, the command and the named object's
+    pose and takes every other row of the objects block from a random donor sample keeps its
+    label. Copies where a swapped-in object would lie within :data:`DISTRACTOR_CLEARANCE`
+    (horizontally) of the TCP or of the named object are dropped. This teaches the actor which
+    object the command names instead of memorising layouts.
+
+    Returns:
+        ``(obs, act)`` of the new samples only.
+    """
+    from navir_avsr.grammar import OBJECTS, VERBS
+
+    c0 = _ROBOT + _OBJECTS + len(VERBS)
+    rows = np.flatnonzero(_decoded_verb(obs, verb) & (obs[:, c0:c0 + len(OBJECTS) + 1].argmax(axis=1) < len(OBJECTS)))
+    if copies < 1 or rows.size == 0:
+        return obs[:0], act[:0]
+    pool = obs if donors is None else donors
+    src = np.repeat(rows, copies)
+    x = obs[src].copy()
+    named = x[:, c0:c0 + len(OBJECTS)].argmax(axis=1)
+    block = x[:, _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7)
+    donor = pool[rng.integers(0, len(pool), src.size), _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7)
+    keep = np.zeros((len(x), 8), bool)
+    keep[np.arange(len(x)), named] = True
+    new = np.where(keep[:, :, None], block, donor)
+    target_xy = block[np.arange(len(x)), named, :2]
+    others = new[:, :, :2][~keep].reshape(len(x), 7, 2)
+    near = lambda p: (np.linalg.norm(others - p[:, None, :], axis=2) < DISTRACTOR_CLEARANCE).any(axis=1)  # noqa: E731
+    ok = ~near(target_xy) & ~near(x[:, 13:15])
+    x[:, _ROBOT:_ROBOT + _OBJECTS] = new.reshape(len(x), -1)
+    return x[ok], act[src][ok].copy()
 
 
 def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.ndarray:
@@ -444,8 +492,9 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
             :func:`agents.sb3.make_training_env`.
         max_steps: cut collection episodes after this many steps (default: the env's limit).
         action_noise: Gaussian action noise on the expert's executed actions in iteration 0 (DART).
-        augment: goto only: this many relabelled copies of each new goto-decoded sample, with
-            another sample's objects (:func:`augment_goto`); they join the fit, not ``dataset.npz``.
+        augment: this many copies of each new goto-decoded sample, relabelled, with another
+            sample's objects (:func:`augment_goto`), and of each pick-decoded sample with another
+            sample's other objects (:func:`augment_distractors`); they join the fit, not ``dataset.npz``.
         progress: print one line per iteration to stderr.
         command: the command line for the card (default ``sys.argv``).
     """
@@ -498,7 +547,9 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
             t = time.perf_counter()
             n_aug = 0
             if augment:
-                ax, ay = augment_goto(got["obs"], got["act"], augment, rng, donors=x)
+                gx, gy = augment_goto(got["obs"], got["act"], augment, rng, donors=x)
+                px, py = augment_distractors(got["obs"], got["act"], augment, rng, donors=x)
+                ax, ay = np.concatenate([gx, px]), np.concatenate([gy, py])
                 data["aug_obs"].append(ax)
                 data["aug_act"].append(ay)
                 n_aug = len(ax)
@@ -570,7 +621,8 @@ def _card(settings: BCSettings, iterations: list[dict], wall: float, collect_s: 
                    f"iterations of {settings.dagger_episodes} learner episodes labelled by the expert; the SAC "
                    "actor's tanh(mu) fit by MSE; critics untrained"
                    + (f"; each goto sample also fit in {settings.augment} copies with another sample's objects, "
-                      "relabelled by the expert" if settings.augment else "")),
+                      "relabelled by the expert, each pick sample with another sample's other objects"
+                      if settings.augment else "")),
         "verbs": list(settings.verbs), "modality": settings.modality,
         "recognizer": recognizer_name, "note": ORACLE_NOTE if settings.modality == "oracle" else None,
         "command": command if command is not None else shlex.join(sys.argv),

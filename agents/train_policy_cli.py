@@ -93,8 +93,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--bc-noise", type=float, default=0.3,
                    help="Gaussian noise on the expert's executed actions in the expert rollouts (DART; default 0.3)")
     b.add_argument("--bc-augment", type=_nonnegative_int, default=0,
-                   help="goto: fit each goto sample also in N copies with another sample's objects, relabelled by "
-                        "the expert (more layouts per command than episodes run; default 0)")
+                   help="fit each goto sample also in N copies with another sample's objects, relabelled by the "
+                        "expert, and each pick sample with another sample's other objects (more layouts per command "
+                        "than episodes run; default 0)")
     b.add_argument("--bc-max-steps", type=_positive_int, default=None,
                    help="cut collection episodes after this many steps (default: the env's 300)")
     t.add_argument("--json", action="store_true", help="print the final card as one JSON object")

@@ -212,6 +212,31 @@ def test_goto_augmentation_relabels_copies_with_the_donor_objects_target():
         assert np.allclose(got[:3], yi[:3], atol=1e-6)
 
 
+def test_pick_augmentation_swaps_only_the_other_objects_and_keeps_the_label():
+    from navir_avsr.grammar import OBJECTS, Command
+
+    rng = np.random.default_rng(2)
+    n = 60
+    obs = np.zeros((n, OBS_SIZE), np.float32)
+    obs[:, 13:16] = rng.uniform([0.25, -0.3, 0.1], [0.55, 0.3, 0.4], (n, 3))
+    obs[:, 20:76] = rng.uniform(-0.4, 0.6, (n, 56))
+    obs[:, 76:] = command_one_hot(Command("pick", object="battery"))
+    obs[: n // 3, 76:] = command_one_hot(Command("goto", object="battery"))
+    act = rng.uniform(-1, 1, (n, 5)).astype(np.float32)
+    x, y = bc.augment_distractors(obs, act, 4, np.random.default_rng(3))
+    assert 0 < len(x) <= 4 * (n - n // 3)
+    assert np.all(x[:, 76:] == command_one_hot(Command("pick", object="battery")))
+    b = OBJECTS.index("battery")
+    for xi, yi in zip(x, y):
+        src = np.flatnonzero((obs[:, :20] == xi[:20]).all(axis=1))[0]
+        assert np.array_equal(yi, act[src])  # the label is kept
+        mine, theirs = xi[20:76].reshape(8, 7), obs[src, 20:76].reshape(8, 7)
+        assert np.array_equal(mine[b], theirs[b])  # the named object stays where it was
+        others = np.delete(mine, b, axis=0)
+        assert np.all(np.linalg.norm(others[:, :2] - mine[b, :2], axis=1) >= bc.DISTRACTOR_CLEARANCE)
+        assert np.all(np.linalg.norm(others[:, :2] - xi[13:15], axis=1) >= bc.DISTRACTOR_CLEARANCE)
+
+
 def test_bc_checks_reject_bad_input_before_any_work(tmp_path):
     for kwargs, needle in ((dict(verbs=["dance"]), "verbs"), (dict(episodes=0), "episodes"),
                            (dict(beta=1.5), "beta"), (dict(net_arch=()), "net_arch"),
