@@ -22,6 +22,19 @@ there on this machine (SAC trains at ~14 env steps/s here; the env steps at
    per step, ``beta`` = expert share), the expert labels every visited
    state, the data are aggregated and the actor is refit. This is what
    makes a memoryless MLP recover from its own mistakes.
+4. **Augmentation** (``augment``, ``--bc-augment``). A goto actor fit to
+   ~1000 expert episodes fit them well (MSE ~0.004) but stopped a few cm short
+   on new layouts: its held-out label error on x/y was ~100x its training
+   error; it had memorised layouts instead of learning which object block the
+   command names. Every goto sample is therefore also fit in N copies with
+   another sample's objects, relabelled exactly as the expert labels them
+   (:func:`augment_goto`), and every pick sample in N copies with another
+   sample's *other* objects and containers, label kept
+   (:func:`augment_distractors`).
+
+Episode seeds: training episodes are seeded from ``agents.sb3.TRAIN_SEED0``
+(10_000_000) + ``seed`` up (:func:`episode_seed0`), disjoint from the
+evaluation seeds (``navir eval``'s default 0.., the held-out ``EVAL_SEED0``..).
 
 The expert keeps one piece of state the observation lacks: its model of the
 controller's TCP target (``_TargetModel``, integrated from the actions it
