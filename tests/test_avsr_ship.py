@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 
 from navir_avsr import ship
 from navir_avsr.recognizer import Recognizer
@@ -34,7 +35,7 @@ def test_ship_writes_a_loadable_model_and_its_card(tmp_path, capsys):
     assert card["recipe"] == "bash recipes/avsr_models.sh" and card["train_commands"] == ["navir avsr train X"]
     assert card["train_wall_s_total"] == 12.5 and card["file_bytes"] == (dest / "tiny.pt").stat().st_size
     assert [m["snr_db"] for m in card["metrics"]] == [None, -10.0] and all(m["n"] == 2 for m in card["metrics"])
-    assert "mujoco" in json.dumps(card["versions"]) or "torch" in card["versions"]
+    assert card["versions"]["torch"] == torch.__version__
     rec = Recognizer.load(dest / "tiny.pt")
     assert rec.info()["modality"] == "av"
     # fp16 on disk: smaller than the fp32 checkpoint
