@@ -38,6 +38,7 @@ import multiprocessing
 import os
 import time
 import traceback
+from contextlib import contextmanager
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -397,7 +398,35 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     return summary
 
 
+#: What each spawned worker reads at start-up: one BLAS/OpenMP thread. An episode is one thread's work
+#: (MuJoCo, mink's IK, a single-threaded recognizer); OpenBLAS would otherwise start a thread per core
+#: in every worker, and two workers on 2 cores ran no faster than one (200 episodes: 20.7 s vs 18.6 s;
+#: with one thread each 11.1 s vs 16.8 s, 1.5x).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextmanager
+def _worker_env():
+    """Set :data:`WORKER_ENV` while workers are spawned (they copy the environment); restore it after."""
+    old = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update(WORKER_ENV)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _run_pool(jobs: list[tuple], workers: int, done: Callable[[dict], None]) -> None:
+    """:func:`_run_pool_inner` with the workers single-threaded (:data:`WORKER_ENV`)."""
+    with _worker_env():
+        _run_pool_inner(jobs, workers, done)
+
+
+def _run_pool_inner(jobs: list[tuple], workers: int, done: Callable[[dict], None]) -> None:
     """Run jobs on a spawn pool; jobs lost to a dying worker are re-run one at a time on fresh pools.
 
     A worker that dies (a segfault in native code, ``os._exit``) breaks the whole
