@@ -177,17 +177,22 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         print(f"navir train-policy: interrupted; a checkpoint is in {out / 'checkpoints'}; "
               f"continue with the same command and --resume", file=sys.stderr)
         return 130
-    if args.json:
-        print(json.dumps(card, default=str))
-    else:
-        s = card["success"]
-        print(f"{card['algo']} on {','.join(card['verbs'])} ({card['modality']}): {card['timesteps']} steps in "
-              f"{card['wall_s_total']} s; held-out success {100 * s['success_rate']:.1f} % over {s['episodes']} "
-              f"episodes at {s['condition']['snr_db']} dB, {s['condition']['speakers']} speakers\n"
-              f"decoding took {card['decode_timing_last_run'].get('decode_share_of_wall')} of the wall time\n"
-              f"wrote {out / 'policy.zip'} and {out / 'policy.json'}; evaluate with:\n"
-              f"  {s['equivalent_eval_command']}")
+    _print_card(card, out, args.json, "steps",
+                f"decoding took {card['decode_timing_last_run'].get('decode_share_of_wall')} of the wall time\n")
     return 0
+
+
+def _print_card(card: dict, out: Path, as_json: bool, unit: str, extra: str = "") -> None:
+    """The run's card as JSON, or a summary with the eval command that reproduces its held-out figure."""
+    if as_json:
+        print(json.dumps(card, default=str))
+        return
+    s = card["success"]
+    print(f"{card['algo']} on {','.join(card['verbs'])} ({card['modality']}): {card['timesteps']} {unit} in "
+          f"{card['wall_s_total']} s; held-out success {100 * s['success_rate']:.1f} % over {s['episodes']} "
+          f"episodes at {s['condition']['snr_db']} dB, {s['condition']['speakers']} speakers\n"
+          f"{extra}wrote {out / 'policy.zip'} and {out / 'policy.json'}; evaluate with:\n"
+          f"  {s['equivalent_eval_command']}")
 
 
 def _cmd_bc(args: argparse.Namespace, verbs, snr, eval_snr, out: Path) -> int:
@@ -205,15 +210,7 @@ def _cmd_bc(args: argparse.Namespace, verbs, snr, eval_snr, out: Path) -> int:
     command = shlex.join(["navir", *sys.argv[1:]]) if sys.argv and Path(sys.argv[0]).name == "navir" else None
     card = bc.train_bc(verbs, out, eval_snr_db=eval_snr, progress=not args.no_progress,
                        command=command or _as_command(args, out), **common)
-    if args.json:
-        print(json.dumps(card, default=str))
-    else:
-        s = card["success"]
-        print(f"bc on {','.join(card['verbs'])} ({card['modality']}): {card['timesteps']} labelled steps in "
-              f"{card['wall_s_total']} s; held-out success {100 * s['success_rate']:.1f} % over {s['episodes']} "
-              f"episodes at {s['condition']['snr_db']} dB, {s['condition']['speakers']} speakers\n"
-              f"wrote {out / 'policy.zip'} and {out / 'policy.json'}; evaluate with:\n"
-              f"  {s['equivalent_eval_command']}")
+    _print_card(card, out, args.json, "labelled steps")
     return 0
 
 

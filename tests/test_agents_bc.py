@@ -22,27 +22,11 @@ from agents.policy_io import OBS_SIZE, load_sb3
 from navir_avsr.grammar import COMMANDS, parse
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_one_hot
 
-HEARD = "go home"
+from .agents_helpers import HEARD, SpyClips, always_go_home
 
 
 def navir(*argv: str) -> int:
     return _main(list(argv))
-
-
-class SpyClips:
-    """A clip source that records what was spoken and returns a tiny non-silent clip (no TTS)."""
-
-    def __init__(self):
-        self.spoken: list[str] = []
-
-    def __call__(self, sentence, rng):
-        self.spoken.append(sentence)
-        return (0.01 * rng.standard_normal(1600)).astype(np.float32), np.zeros((10, 44, 88), np.uint8)
-
-
-def always_go_home(audio, frames):
-    assert audio.ndim == 1 and audio.size > 0 and frames.ndim == 3
-    return HEARD
 
 
 TINY = dict(episodes=6, dagger_iters=1, dagger_episodes=3, steps=20, net_arch=(32, 32), max_steps=30,

@@ -22,23 +22,7 @@ from agents.policy_io import OBS_SIZE, PolicyObservation, load_sb3
 from navir_avsr.grammar import COMMANDS, parse
 from navir_env.wrappers import COMMAND_SIZE, command_one_hot
 
-HEARD = "go home"  # what the fake recognizer always decodes
-
-
-class SpyClips:
-    """A clip source that records what was spoken and returns a tiny non-silent clip (no TTS)."""
-
-    def __init__(self):
-        self.spoken: list[str] = []
-
-    def __call__(self, sentence, rng):
-        self.spoken.append(sentence)
-        return (0.01 * rng.standard_normal(1600)).astype(np.float32), np.zeros((10, 44, 88), np.uint8)
-
-
-def always_go_home(audio, frames):
-    assert audio.ndim == 1 and audio.size > 0 and frames.ndim == 3  # it is handed the clip
-    return HEARD
+from .agents_helpers import HEARD, SpyClips, always_go_home
 
 
 TINY_SAC = dict(learning_starts=40, batch_size=32, buffer_size=2000, policy_kwargs={"net_arch": [32, 32]})
