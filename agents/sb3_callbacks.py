@@ -133,24 +133,41 @@ class Checkpoints(CheckpointCallback):
         return result
 
 
-class TrainLog(BaseCallback):
-    """Every ``every`` env steps, a ``progress`` line: episodes, returns, training success, fps, time shares."""
+class _EveryN(BaseCallback):
+    """Calls :meth:`fire` at the first step on or past each multiple of ``every`` env steps (resumed runs too)."""
 
-    def __init__(self, log: JsonlLog, every: int, run_start: float):
+    def __init__(self, every: int):
         super().__init__()
-        self.log, self.every, self.run_start = log, max(1, int(every)), run_start
+        self.every = max(1, int(every))
         self._next = 0
         self._t0_steps = 0
 
+    def _next_after(self, steps: int) -> int:
+        return (steps // self.every + 1) * self.every
+
     def _on_training_start(self) -> None:
         self._t0_steps = self.model.num_timesteps
-        self._next = (self.model.num_timesteps // self.every + 1) * self.every
+        self._next = self._next_after(self.model.num_timesteps)
 
     def _on_step(self) -> bool:
         if self.model.num_timesteps >= self._next:
-            self._next = (self.model.num_timesteps // self.every + 1) * self.every
-            self.write()
+            self._next = self._next_after(self.model.num_timesteps)
+            self.fire()
         return True
+
+    def fire(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class TrainLog(_EveryN):
+    """Every ``every`` env steps, a ``progress`` line: episodes, returns, training success, fps, time shares."""
+
+    def __init__(self, log: JsonlLog, every: int, run_start: float):
+        super().__init__(every)
+        self.log, self.run_start = log, run_start
+
+    def fire(self) -> None:
+        self.write()
 
     def write(self) -> dict:
         m = self.model
@@ -187,7 +204,7 @@ def held_out_success(policy: SB3Policy, env: gym.Env, commands: Sequence[Command
             "seed0": seed0, "wall_s": round(time.perf_counter() - t, 3)}
 
 
-class HeldOutEval(BaseCallback):
+class HeldOutEval(_EveryN):
     """Every ``every`` env steps, :func:`held_out_success` on the eval env; keeps the best model.
 
     Args:
@@ -199,21 +216,14 @@ class HeldOutEval(BaseCallback):
     def __init__(self, make_env: Callable[[], gym.Env], commands: Sequence[Command], episodes: int, seed0: int,
                  every: int, log: JsonlLog, best_path: Path | None = None,
                  on_result: Callable[[dict], None] | None = None):
-        super().__init__()
+        super().__init__(every)
         self._make_env, self._env = make_env, None
         self.commands, self.episodes, self.seed0 = tuple(commands), int(episodes), int(seed0)
-        self.every, self.log, self.best_path, self.on_result = max(1, int(every)), log, best_path, on_result
+        self.log, self.best_path, self.on_result = log, best_path, on_result
         self.best = -math.inf
-        self._next = 0
 
-    def _on_training_start(self) -> None:
-        self._next = (self.model.num_timesteps // self.every + 1) * self.every
-
-    def _on_step(self) -> bool:
-        if self.model.num_timesteps >= self._next:
-            self._next = (self.model.num_timesteps // self.every + 1) * self.every
-            self.evaluate()
-        return True
+    def fire(self) -> None:
+        self.evaluate()
 
     def evaluate(self) -> dict:
         """Run the held-out episodes now, log them, save the best model; returns the result."""
