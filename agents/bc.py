@@ -64,6 +64,7 @@ import os
 import shlex
 import sys
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -73,8 +74,8 @@ from gymnasium import spaces
 
 from navir_env.robot import EELimits
 
-from .policy_io import ACTION_SIZE, OBS_SIZE, policy_space, policy_vector
-from .scripted import ScriptedExpert, View
+from .policy_io import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE, policy_space, policy_vector
+from .scripted import TCP_SLICE, ScriptedExpert, View
 
 __all__ = ["BCSettings", "ExpertLabeler", "episode_seed0", "collect", "augment_goto", "augment_distractors", "fit_actor", "new_model", "check_bc", "train_bc"]
 
@@ -180,14 +181,9 @@ def collect(env: gym.Env, commands: Sequence, episodes: int, seed0: int, *, acto
             "steps": lengths}
 
 
-_ROBOT, _OBJECTS = 20, 8 * 7
-
-
-def _decoded_goto(obs: np.ndarray) -> np.ndarray:
-    """Rows of policy vectors whose decoded command is a goto (verb one-hot, first block of the command)."""
-    from navir_avsr.grammar import VERBS
-
-    return obs[:, _ROBOT + _OBJECTS + VERBS.index("goto")] > 0.5
+# Sizes of the robot and objects blocks of a policy vector, and the TCP's columns in it.
+_ROBOT, _OBJECTS = (int(np.prod(shape)) for _, shape in OBS_LAYOUT[:2])
+_TCP = TCP_SLICE  # the robot block comes first in the vector
 
 
 def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,
@@ -208,7 +204,7 @@ def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.G
     Returns:
         ``(obs, act)`` of the new samples only (``copies * n_goto`` rows).
     """
-    rows = np.flatnonzero(_decoded_goto(obs))
+    rows = np.flatnonzero(_decoded_verb(obs, "goto"))
     if copies < 1 or rows.size == 0:
         return obs[:0], act[:0]
     pool = obs if donors is None else donors
@@ -221,6 +217,7 @@ def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.G
 
 
 def _decoded_verb(obs: np.ndarray, verb: str) -> np.ndarray:
+    """Rows of policy vectors whose decoded verb is ``verb`` (verb one-hot, first block of the command)."""
     from navir_avsr.grammar import VERBS
 
     return obs[:, _ROBOT + _OBJECTS + VERBS.index(verb)] > 0.5
@@ -263,7 +260,7 @@ def augment_distractors(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.r
     target_xy = block[np.arange(len(x)), named, :2]
     others = new[:, :, :2][~keep].reshape(len(x), 7, 2)
     near = lambda p: (np.linalg.norm(others - p[:, None, :], axis=2) < DISTRACTOR_CLEARANCE).any(axis=1)  # noqa: E731
-    ok = ~near(target_xy) & ~near(x[:, 13:15])
+    ok = ~near(target_xy) & ~near(x[:, _TCP][:, :2])
     x[:, _ROBOT:_ROBOT + _OBJECTS] = new.reshape(len(x), -1)
     return x[ok], act[src][ok].copy()
 
@@ -300,7 +297,7 @@ def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.nda
     if np.isnan(target).any():
         raise ValueError("a goto policy vector names neither an object nor a location")
     lo, hi = np.array(limits.lower), np.array(limits.upper)
-    tcp = np.clip(x[:, 13:16].astype(np.float64), lo, hi)
+    tcp = np.clip(x[:, _TCP].astype(np.float64), lo, hi)
     return np.clip((np.clip(target, lo, hi) - tcp) / limits.step_pos, -1.0, 1.0).astype(np.float32)
 
 
@@ -407,7 +404,6 @@ def fit_actor(model, obs: np.ndarray, act: np.ndarray, *, steps: int, batch_size
 
 
 # -- settings and checks ---------------------------------------------------------------------
-from dataclasses import asdict, dataclass  # noqa: E402
 
 
 @dataclass

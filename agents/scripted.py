@@ -101,6 +101,10 @@ class Waypoint:
     grip: float
 
 
+#: Where the TCP position lies in ``obs["robot"]`` (see ``NavirCellEnv``'s docstring).
+TCP_SLICE = slice(13, 16)
+
+
 @dataclass(frozen=True)
 class View:
     """The parts of an observation the expert uses, unpacked (see ``NavirCellEnv``'s docstring)."""
@@ -119,7 +123,7 @@ class View:
         # heading of the TCP x axis, as EEController.tcp_yaw measures it
         yaw = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
         return cls(
-            tcp=robot[13:16].copy(),
+            tcp=robot[TCP_SLICE].copy(),
             yaw=yaw,
             opening=float(robot[12]),
             object_pose={n: poses[i] for i, n in enumerate(OBJECTS)},
