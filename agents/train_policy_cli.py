@@ -169,10 +169,9 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         sb3.check_run(args.algo, verbs, args.timesteps, args.envs, out, **common)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    command = shlex.join(["navir", *sys.argv[1:]]) if sys.argv and Path(sys.argv[0]).name == "navir" else None
     try:
         card = sb3.train(args.algo, verbs, args.timesteps, args.envs, out, eval_snr_db=eval_snr,
-                         progress=not args.no_progress, command=command or _as_command(args, out), **common)
+                         progress=not args.no_progress, command=_command_line(args, out), **common)
     except KeyboardInterrupt:
         print(f"navir train-policy: interrupted; a checkpoint is in {out / 'checkpoints'}; "
               f"continue with the same command and --resume", file=sys.stderr)
@@ -207,11 +206,17 @@ def _cmd_bc(args: argparse.Namespace, verbs, snr, eval_snr, out: Path) -> int:
         bc.check_bc(verbs, out, **common)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    command = shlex.join(["navir", *sys.argv[1:]]) if sys.argv and Path(sys.argv[0]).name == "navir" else None
     card = bc.train_bc(verbs, out, eval_snr_db=eval_snr, progress=not args.no_progress,
-                       command=command or _as_command(args, out), **common)
+                       command=_command_line(args, out), **common)
     _print_card(card, out, args.json, "labelled steps")
     return 0
+
+
+def _command_line(args: argparse.Namespace, out: Path) -> str:
+    """The command for the card: as typed when run as ``navir``, else rebuilt from ``args``."""
+    if sys.argv and Path(sys.argv[0]).name == "navir":
+        return shlex.join(["navir", *sys.argv[1:]])
+    return _as_command(args, out)
 
 
 def _as_command(args: argparse.Namespace, out: Path) -> str:
