@@ -13,7 +13,9 @@ import sys
 import time
 from pathlib import Path
 
-from .cli import UserError, _positive_int, _snr
+from .cli import UserError, _count, _positive_int, _snr
+from .features import SPEC_NORMS
+from .speech.speakers import VOICE_SETS
 
 __all__ = ["add_commands", "UserError"]
 
@@ -23,23 +25,39 @@ def _corpus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--corpus-seed", type=int, default=0, help="corpus seed (default 0)")
     g.add_argument("--train-speakers", type=_positive_int, default=20)
     g.add_argument("--unseen-speakers", type=_positive_int, default=8)
+    g.add_argument("--voices", choices=VOICE_SETS, default="espeak",
+                   help="training voices: espeak (espeak-ng only) or wide (espeak-ng and flite, wider pitch and "
+                        "tempo; needs flite); default espeak")
+    g.add_argument("--train-sentences", type=_count, default=0,
+                   help="sentences per training speaker, spread evenly over the grammar (default 0: all)")
     g.add_argument("--cache", type=Path, default=None, help="cache root (default $NAVIR_CACHE or ~/.cache/navir)")
 
 
 def _corpus(args):
     from .corpus import Corpus, CorpusSpec
 
-    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers)
+    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers,
+                      voices=args.voices, train_sentences=args.train_sentences)
     return Corpus(spec, cache_dir=args.cache)
 
 
-def _check_noise(spec: str) -> None:
+def _check_noise(spec: str, mixture: bool = False) -> None:
     from .speech.noise import noise_source
 
     try:
-        noise_source(spec)
+        for part in (spec.split(",") if mixture else [spec]):
+            noise_source(part.strip())
     except ValueError as exc:
         raise UserError(str(exc)) from exc
+
+
+def _snr_list(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(_snr(t.strip()) for t in text.split(",") if t.strip()) or None
+    except argparse.ArgumentTypeError as exc:
+        raise UserError(f"--train-snrs: {exc}") from exc
 
 
 def _load(model: str, threads: int | None = None, backend: str = "torch"):
@@ -74,8 +92,23 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--warmup", type=int, default=100)
     t.add_argument("--val-count", type=int, default=96, help="held-out training-speaker clips for validation")
     t.add_argument("--max-clips", type=int, default=0, help="train on at most this many clips (smoke runs)")
-    t.add_argument("--noise", default="machinery", help="augmentation noise spec (default machinery)")
+    t.add_argument("--noise", default="machinery",
+                   help="augmentation noise spec, or several joined by commas for an even mixture "
+                        "(e.g. machinery,babble,white,pink; default machinery)")
+    t.add_argument("--train-snrs", default=None, metavar="DB,DB,...",
+                   help="SNRs drawn for noisy clips (default the paper's -15,-10,-5,0)")
     t.add_argument("--seed", type=int, default=0, help="order/augmentation seed")
+    t.add_argument("--room-p", type=float, default=0.0, metavar="P",
+                   help="probability of room reverberation (RT60 0.15-1.0 s, pyroomacoustics)")
+    t.add_argument("--mic-p", type=float, default=0.0, metavar="P",
+                   help="probability of a random microphone (EQ, spectral tilt, band limit)")
+    t.add_argument("--tempo-p", type=float, default=0.0, metavar="P",
+                   help="probability of a tempo change of 0.8-1.25x with pitch kept")
+    t.add_argument("--video-fault-p", type=float, default=0.0, metavar="P",
+                   help="av: probability of a camera fault (blur, occlusion, dropped frames, turned face, frozen lips)")
+    t.add_argument("--spec-norm", choices=SPEC_NORMS, default="clip",
+                   help="log-mel normalisation of a new model: clip (whole log-mel) or band (per-band mean removed "
+                        "first); default clip")
     t.add_argument("--geom-p", type=float, default=0.0,
                    help="probability of the lip-appearance augmentation (affine warp, gamma, noise; not in the paper)")
     t.add_argument("--spec-aug", type=float, default=0.0, metavar="P",
@@ -147,7 +180,8 @@ def _cmd_train(args) -> int:
         raise UserError("--qat fine-tunes a float model: give --init FLOAT_CHECKPOINT")
     if args.init and not Path(args.init).is_file():
         raise UserError(f"--init {args.init}: no such file")
-    _check_noise(args.noise)
+    _check_noise(args.noise, mixture=True)
+    snrs = _snr_list(args.train_snrs)
     model_kwargs = {k: v for k, v in (("alpha_spec", args.alpha_spec), ("alpha_image", args.alpha_image))
                     if v is not None}
     if any(not 0 < v <= 1 for v in model_kwargs.values()):
@@ -158,8 +192,11 @@ def _cmd_train(args) -> int:
                           lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
                           max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, spec_p=args.spec_aug, seed=args.seed, save_every=args.save_every,
                           threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
-                          unseen_speakers=args.unseen_speakers, init_encoders=tuple(args.init_encoders),
-                          model_kwargs=model_kwargs)
+                          unseen_speakers=args.unseen_speakers, voices=args.voices,
+                          train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
+                          model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
+                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
+                          **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=_corpus(args))
     except ValueError as exc:

@@ -11,6 +11,8 @@ import math
 import time
 from pathlib import Path
 
+from .speech.speakers import VOICE_SETS
+
 __all__ = ["UserError", "add_commands"]
 
 
@@ -38,19 +40,36 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _count(text: str) -> int:
+    """A whole number >= 0."""
+    try:
+        value = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from exc
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or more, got {value}")
+    return value
+
+
 def _add_spec_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("corpus")
     g.add_argument("--corpus-seed", type=int, default=0,
                    help="corpus seed: speakers, held-out sentences, clip randomness (default 0)")
     g.add_argument("--train-speakers", type=_positive_int, default=20, help="training-speaker pool size (default 20)")
     g.add_argument("--unseen-speakers", type=_positive_int, default=8, help="unseen-speaker pool size (default 8)")
+    g.add_argument("--voices", choices=VOICE_SETS, default="espeak",
+                   help="training voices: espeak (espeak-ng only) or wide (espeak-ng and flite, wider pitch and "
+                        "tempo; needs flite); default espeak")
+    g.add_argument("--train-sentences", type=_count, default=0,
+                   help="sentences per training speaker, spread evenly over the grammar (default 0: all)")
     g.add_argument("--cache", type=Path, default=None, help="cache root (default $NAVIR_CACHE or ~/.cache/navir)")
 
 
 def _corpus(args: argparse.Namespace):
     from .corpus import Corpus, CorpusSpec
 
-    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers)
+    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers,
+                      voices=args.voices, train_sentences=args.train_sentences)
     return Corpus(spec, cache_dir=args.cache)
 
 

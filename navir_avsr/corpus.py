@@ -72,6 +72,14 @@ class CorpusSpec:
         sample_rate: audio rate of the clips.
         fps: lip-video frame rate.
         frame_size: lip frames' (height, width).
+        voices: voice set of the training pool (:data:`navir_avsr.speech.speakers.VOICE_SETS`):
+            ``espeak`` (the first corpora) or ``wide`` (espeak-ng and flite, wider
+            pitch and tempo); the unseen pool is the same for both.
+        train_sentences: sentences each training speaker says (0: all of them).
+            Speaker ``i`` says a contiguous run of one seeded permutation of the
+            sentences, starting where speaker ``i-1``'s ended, so every sentence
+            is said about equally often; many voices with fewer sentences each
+            is what unseen-voice accuracy needs.
     """
 
     name: str = "navir"
@@ -82,6 +90,8 @@ class CorpusSpec:
     sample_rate: int = 16000
     fps: float = 25.0
     frame_size: tuple[int, int] = (44, 88)
+    voices: str = "espeak"
+    train_sentences: int = 0
 
     def __post_init__(self) -> None:
         if self.train_speakers < 1 or self.unseen_speakers < 1:
@@ -89,10 +99,21 @@ class CorpusSpec:
         if not 0.0 < self.heldout_fraction < 1.0:
             raise ValueError(f"heldout_fraction must lie in (0, 1), got {self.heldout_fraction}")
         object.__setattr__(self, "frame_size", tuple(int(x) for x in self.frame_size))
+        from .speech.speakers import VOICE_SETS
+
+        if self.voices not in VOICE_SETS:
+            raise ValueError(f"unknown voice set {self.voices!r}; expected one of {VOICE_SETS}")
+        if self.train_sentences < 0:
+            raise ValueError(f"train_sentences must be >= 0 (0: all), got {self.train_sentences}")
 
     @property
     def fingerprint(self) -> str:
-        blob = json.dumps({**asdict(self), "clip_format": CLIP_FORMAT}, sort_keys=True)
+        fields = asdict(self)
+        # Fields added after the first corpora count only when set, so those caches keep their names.
+        for name, default in (("voices", "espeak"), ("train_sentences", 0)):
+            if fields[name] == default:
+                del fields[name]
+        blob = json.dumps({**fields, "clip_format": CLIP_FORMAT}, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
 
@@ -129,7 +150,7 @@ class Corpus:
         from .speech import speaker_pool
 
         return {
-            "train": speaker_pool("train", self.spec.train_speakers, seed=self.spec.seed),
+            "train": speaker_pool("train", self.spec.train_speakers, seed=self.spec.seed, voices=self.spec.voices),
             "unseen": speaker_pool("unseen", self.spec.unseen_speakers, seed=self.spec.seed),
         }
 
@@ -166,12 +187,23 @@ class Corpus:
         sentences = self.grammar.sentences
         if protocol == "unseen":
             pool = "train" if split == "train" else "unseen"
-            chosen = sentences
+            chosen = set(sentences)
         else:
             pool = "train"
             held = self.heldout_sentences
-            chosen = [s for s in sentences if (s in held) == (split == "test")]
-        return [self.item(pool, i, s) for i in range(len(self.speakers[pool])) for s in chosen]
+            chosen = {s for s in sentences if (s in held) == (split == "test")}
+        return [self.item(pool, i, s) for i in range(len(self.speakers[pool]))
+                for s in self.sentences_of(pool, i) if s in chosen]
+
+    def sentences_of(self, pool: str, speaker_index: int) -> list[str]:
+        """The sentences speaker ``speaker_index`` of ``pool`` says, in grammar order (see ``train_sentences``)."""
+        sentences = list(self.grammar.sentences)
+        k = self.spec.train_sentences
+        if pool != "train" or not k or k >= len(sentences):
+            return sentences
+        perm = np.random.default_rng([self.spec.seed, 0x5E7]).permutation(len(sentences))
+        picked = {int(perm[(speaker_index * k + j) % len(sentences)]) for j in range(k)}
+        return [s for i, s in enumerate(sentences) if i in picked]
 
     def all_items(self) -> list[CorpusItem]:
         """Every clip the corpus holds (both speaker pools, all sentences)."""

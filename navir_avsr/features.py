@@ -21,6 +21,11 @@ Both streams enter the network as uint8, the AKD1000's input type: the log-mel
 to ``clip(round(128 + 32*z), 0, 255)`` (+-4 standard deviations).  Per-clip
 standardisation removes the recording level, the speaker's skin tone and the
 lighting; it is what the first layer's ``uint8/255`` rescaling then sees.
+With ``spec_norm="band"`` (the models trained on many voices) each mel band
+first has its mean over the clip removed (cepstral mean normalisation on the
+mel axis): a fixed colouring of the signal (a microphone's response, a
+synthesizer's spectral tilt, a room's static colouring) is a constant offset
+per band in dB, so it cancels, and the clip is then standardised as a whole.
 
 Aligned windowing (paper Section III-B): video window ``W`` frames, step ``S``
 frames; window ``k`` starts at frame ``k*S - (W - S)//2`` so that its centre
@@ -54,6 +59,9 @@ __all__ = [
     "mel_centres",
     "log_mel",
     "to_uint8",
+    "spec_to_uint8",
+    "SPEC_NORMS",
+    "assemble",
     "normalise_frames",
     "window_layout",
     "extract",
@@ -63,6 +71,11 @@ __all__ = [
 
 class FeatureError(ValueError):
     """Input that cannot be turned into model features (empty, silent, NaN, bad shape)."""
+
+
+#: Spectrogram normalisations: ``clip`` (standardise the whole log-mel) or ``band``
+#: (remove each band's mean over the clip first).
+SPEC_NORMS: tuple[str, ...] = ("clip", "band")
 
 
 @dataclass(frozen=True)
@@ -81,8 +94,12 @@ class FeatureConfig:
     video_step: int = 3  # S, frames
     audio_window: int = 60  # A, spectrogram bins
     silence_rms: float = 1e-5  # below this (-100 dBFS) the audio is called silent
+    spec_norm: str = "clip"  # one of SPEC_NORMS
 
     def __post_init__(self) -> None:
+        if self.spec_norm not in SPEC_NORMS:
+            raise ValueError(f"spec_norm must be one of {SPEC_NORMS}, got {self.spec_norm!r}")
+        object.__setattr__(self, "frame_size", tuple(int(x) for x in self.frame_size))
         bins_per_frame = self.sample_rate / self.hop / self.fps
         if abs(bins_per_frame - round(bins_per_frame)) > 1e-9:
             raise ValueError(f"hop {self.hop} at {self.sample_rate} Hz is not a whole number of bins per frame")
@@ -232,6 +249,14 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
     return np.rint(z, out=z).astype(np.uint8)
 
 
+def spec_to_uint8(log_mel_db: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
+    """A (n_mels, n_bins) log-mel in dB as the model's uint8 input, normalised as ``cfg.spec_norm`` says."""
+    x = np.asarray(log_mel_db, dtype=np.float32)
+    if cfg.spec_norm == "band":
+        x = x - x.mean(axis=1, keepdims=True, dtype=np.float64).astype(np.float32)
+    return to_uint8(x)
+
+
 # --- lip frames ----------------------------------------------------------------
 
 def normalise_frames(frames: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
@@ -314,8 +339,21 @@ def extract(audio: np.ndarray | None = None, sample_rate: int = 16000, frames: n
     """
     if audio is None and frames is None:
         raise FeatureError("give audio, lip frames, or both")
-    spec = to_uint8(log_mel(audio, sample_rate, cfg)) if audio is not None else None
+    spec = spec_to_uint8(log_mel(audio, sample_rate, cfg), cfg) if audio is not None else None
     vid = normalise_frames(frames, cfg) if frames is not None else None
+    return assemble(spec, vid, cfg, max_mismatch_s)
+
+
+def assemble(spec: np.ndarray | None, frames: np.ndarray | None, cfg: FeatureConfig = FeatureConfig(),
+             max_mismatch_s: float = 0.25) -> ClipFeatures:
+    """Aligned windows over a normalised uint8 spectrogram and/or uint8 lip frames (see :func:`extract`).
+
+    Raises:
+        FeatureError: both absent, or streams whose durations differ by more than ``max_mismatch_s``.
+    """
+    vid = frames
+    if spec is None and vid is None:
+        raise FeatureError("give a spectrogram, lip frames, or both")
     if spec is not None and vid is not None:
         a_s, v_s = spec.shape[1] * cfg.hop / cfg.sample_rate, vid.shape[0] / cfg.fps
         if abs(a_s - v_s) > max_mismatch_s:

@@ -79,7 +79,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     tc = ck["extra"].get("train_config", {})
     path = ship_model(args.checkpoint, args.name, dest=args.dest)
     corpus = Corpus(CorpusSpec(seed=tc.get("corpus_seed", 0), train_speakers=tc.get("train_speakers", 20),
-                               unseen_speakers=tc.get("unseen_speakers", 8)))
+                               unseen_speakers=tc.get("unseen_speakers", 8), voices=tc.get("voices", "espeak"),
+                               train_sentences=tc.get("train_sentences", 0)))
     conds = [None if s.strip() == "clean" else float(s) for s in args.snrs.split(",")]
     metrics = measure(path, corpus, conds, args.count)
     walls = {str(p): round(wall_time_s(p), 1) for p in args.log}
@@ -92,6 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "train_wall_s": walls, "train_wall_s_total": round(sum(walls.values()), 1),
         "corpus": {"seed": corpus.spec.seed, "fingerprint": corpus.spec.fingerprint,
                    "train_speakers": corpus.spec.train_speakers, "unseen_speakers": corpus.spec.unseen_speakers,
+                   "voices": corpus.spec.voices, "train_sentences": corpus.spec.train_sentences,
                    "train_split": "unseen/train minus the validation clips", "test_split": "unseen (unseen speakers)"},
         "metrics": metrics, "metrics_measured_with": "navir_avsr.evaluate.evaluate on this shipped file",
         "versions": versions(), "config": ck["config"],

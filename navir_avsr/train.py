@@ -44,20 +44,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["TrainConfig", "Trainer", "train", "augment_clip", "spec_augment", "warp_mel", "ctc_batch_loss", "NoiseBank",
-           "model_config"]
+from .augment import TEMPO_RANGE, TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, spec_augment, stretch_tempo
 
-TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
+__all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
 
 
 @dataclass
@@ -76,11 +74,19 @@ class TrainConfig:
         val_count: held-out training-speaker clips used for validation.
         max_clips: use at most this many training clips (0: all), for smoke runs.
         seed: order and augmentation randomness.
-        corpus_seed, train_speakers, unseen_speakers: the corpus.
+        corpus_seed, train_speakers, unseen_speakers, voices, train_sentences: the corpus
+            (:class:`navir_avsr.corpus.CorpusSpec`).
         noise: noise spec for augmentation and validation (class, ``machinery`` or path).
         aug_ratio, snrs_db, flip_p, jitter_p: augmentation (the paper's).
         geom_p: probability of the lip-appearance augmentation (not in the paper; 0 disables).
         spec_p: probability of the spectrogram augmentation (warp and masks; not in the paper; 0 disables).
+        room_p, mic_p, tempo_p, video_fault_p: probabilities of room reverberation,
+            a random microphone, a tempo change and (audio-visual models) a
+            camera fault (:mod:`navir_avsr.augment`; 0 disables each).
+        room_bank: impulse responses precomputed for ``room_p``.
+        spec_norm: the log-mel normalisation of a new model (``clip`` or ``band``,
+            :data:`navir_avsr.features.SPEC_NORMS`); QAT and resumed runs keep
+            their checkpoint's.
         val_snr_db: SNR of the validation clips for noisy training (None: clean).
         save_every: steps between mid-epoch checkpoints (0: epoch ends only).
         threads: torch threads.
@@ -108,6 +114,8 @@ class TrainConfig:
     corpus_seed: int = 0
     train_speakers: int = 20
     unseen_speakers: int = 8
+    voices: str = "espeak"
+    train_sentences: int = 0
     noise: str = "machinery"
     aug_ratio: float = 0.8
     snrs_db: tuple[float, ...] = TRAIN_SNRS
@@ -115,6 +123,12 @@ class TrainConfig:
     jitter_p: float = 0.05
     geom_p: float = 0.0
     spec_p: float = 0.0
+    room_p: float = 0.0
+    mic_p: float = 0.0
+    tempo_p: float = 0.0
+    video_fault_p: float = 0.0
+    room_bank: int = 96
+    spec_norm: str = "clip"
     val_snr_db: float | None = -10.0
     noise_bank: int = 256
     save_every: int = 200
@@ -132,7 +146,8 @@ class TrainConfig:
             raise ValueError("QAT fine-tunes a float model: give init=<float checkpoint>")
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
-        for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p"):
+        for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
+                     "video_fault_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} is a probability, got {getattr(self, name)}")
         self.snrs_db = tuple(float(s) for s in self.snrs_db)
@@ -142,111 +157,6 @@ class TrainConfig:
 
 
 # --- data ----------------------------------------------------------------------
-
-class NoiseBank:
-    """Precomputed noise draws of one source and split; ``segment`` crops one at random.
-
-    Args:
-        spec: noise spec for :func:`navir_avsr.speech.noise.noise_source`.
-        split: ``train`` (augmentation) or ``test``.
-        count, seconds: bank size.
-        seed: which draws.
-    """
-
-    def __init__(self, spec: str, split: str = "train", count: int = 256, seconds: float = 6.0,
-                 sample_rate: int = 16000, seed: int = 0):
-        from .speech.noise import noise_source
-
-        source = noise_source(spec, split)
-        self.name = source.name
-        self.sample_rate = sample_rate
-        n = int(seconds * sample_rate)
-        rng = np.random.default_rng([seed, 0x4E01])
-        self.bank = np.stack([source.sample(n, sample_rate, rng).astype(np.float32) for _ in range(count)])
-
-    def segment(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        row = self.bank[rng.integers(len(self.bank))]
-        if n >= row.size:
-            return np.resize(row, n)
-        start = int(rng.integers(0, row.size - n + 1))
-        return row[start:start + n]
-
-
-def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg: TrainConfig, rng: np.random.Generator,
-                 bank: NoiseBank | None) -> tuple[np.ndarray, np.ndarray, float | None]:
-    """One augmented copy of a clean clip: (audio, frames, snr_db or None when clean)."""
-    from .speech.noise import mix
-
-    snr = None
-    if bank is not None and cfg.noise_train == "noisy" and rng.random() < cfg.aug_ratio:
-        snr = float(rng.choice(cfg.snrs_db))
-        audio = mix(audio, bank.segment(audio.size, rng), snr)
-    if rng.random() < cfg.flip_p:
-        frames = frames[:, :, ::-1]
-    if cfg.geom_p > 0 and rng.random() < cfg.geom_p:
-        frames = lip_appearance(frames, rng)
-    if cfg.jitter_p > 0:
-        T = frames.shape[0]
-        idx = np.arange(T)
-        hit = rng.random(T) < cfg.jitter_p
-        idx[hit] = np.clip(idx[hit] + rng.choice([-1, 1], size=int(hit.sum())), 0, T - 1)
-        frames = frames[idx]
-    return audio, np.ascontiguousarray(frames), snr
-
-
-def lip_appearance(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One random affine warp, gamma and pixel noise applied to every frame of a clip (uint8 in, uint8 out)."""
-    import cv2
-
-    T, H, W = frames.shape
-    sx, sy = rng.uniform(0.8, 1.2, 2)
-    ang = np.deg2rad(rng.uniform(-6, 6))
-    tx, ty = rng.uniform(-0.08, 0.08) * W, rng.uniform(-0.1, 0.1) * H
-    c, s_ = np.cos(ang), np.sin(ang)
-    A = np.array([[sx * c, -sy * s_], [sx * s_, sy * c]])
-    centre = np.array([W / 2, H / 2])
-    M = np.hstack([A, (centre - A @ centre + [tx, ty])[:, None]]).astype(np.float32)
-    out = np.stack([cv2.warpAffine(np.ascontiguousarray(f), M, (W, H), flags=cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_REFLECT) for f in frames]).astype(np.float32)
-    out = 255.0 * (out / 255.0) ** rng.uniform(0.7, 1.4)
-    out += rng.normal(0, rng.uniform(0, 6), out.shape)
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
-
-
-def warp_mel(spec: np.ndarray, alpha: float, fcfg=None) -> np.ndarray:
-    """Vocal-tract-length warp of a (n_mels, n_bins) log-mel: band i reads the input at ``centre_i / alpha``.
-
-    ``alpha > 1`` moves spectral features (formants) up in frequency, as a
-    shorter vocal tract would; float32 out.
-    """
-    from .features import FeatureConfig, mel_centres
-
-    centres = mel_centres(fcfg or FeatureConfig())
-    n_mels = spec.shape[0]
-    if centres.size != n_mels:
-        raise ValueError(f"spectrogram has {n_mels} bands, the feature config {centres.size}")
-    src = np.interp(centres / alpha, centres, np.arange(n_mels, dtype=np.float64))
-    lo = np.floor(src).astype(int)
-    hi = np.minimum(lo + 1, n_mels - 1)
-    w = (src - lo).astype(np.float32)[:, None]
-    x = spec.astype(np.float32)
-    return (1 - w) * x[lo] + w * x[hi]
-
-
-def spec_augment(spec: np.ndarray, rng: np.random.Generator, fcfg=None) -> np.ndarray:
-    """One random :func:`warp_mel` (alpha 0.88-1.12) and SpecAugment masks of a uint8 log-mel (uint8 out)."""
-    n_mels, n_bins = spec.shape
-    out = warp_mel(spec, float(rng.uniform(0.88, 1.12)), fcfg)
-    fill = float(out.mean())
-    for _ in range(2):
-        f = int(rng.integers(0, 11))
-        f0 = int(rng.integers(0, n_mels - f + 1))
-        out[f0:f0 + f] = fill
-        t = int(rng.integers(0, min(7, n_bins) + 1))
-        t0 = int(rng.integers(0, n_bins - t + 1))
-        out[:, t0:t0 + t] = fill
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
-
 
 def _features(model_modality: str, audio: np.ndarray, sample_rate: int, frames: np.ndarray, fcfg):
     from .features import extract
@@ -349,8 +259,9 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.log_path = self.out / "log.jsonl"
         self.corpus = corpus or Corpus(CorpusSpec(seed=cfg.corpus_seed, train_speakers=cfg.train_speakers,
-                                                  unseen_speakers=cfg.unseen_speakers))
-        self.fcfg = FeatureConfig()
+                                                  unseen_speakers=cfg.unseen_speakers, voices=cfg.voices,
+                                                  train_sentences=cfg.train_sentences))
+        self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm)
         self.decoder = BeamDecoder(self.corpus.grammar, beam=8)
         self.vocab = self.decoder.vocab
         items = self.corpus.items("train", "unseen")
@@ -362,6 +273,8 @@ class Trainer:
             self.train_items = self.train_items[:cfg.max_clips]
         self.bank = (NoiseBank(cfg.noise, "train", cfg.noise_bank, seed=cfg.seed)
                      if cfg.noise_train == "noisy" and cfg.modality != "video" else None)
+        self.rooms = (RoomBank(cfg.room_bank, seed=cfg.seed)
+                      if cfg.room_p > 0 and cfg.modality != "video" else None)
         self.quant = "hybrid" if cfg.qat else None
         self.step = 0
         self.epoch = 0
@@ -373,11 +286,13 @@ class Trainer:
             if resumed["extra"].get("train_config", {}).get("modality") != cfg.modality:
                 raise ValueError(f"{last} was trained for another modality; not resuming from it")
             self.model = build_model(resumed, source=str(last))
+            self.fcfg = FeatureConfig(**resumed["config"]["features"])
         elif cfg.qat:
             init = load_model_file(cfg.init)
             if init["config"].get("quant"):
                 raise ValueError(f"{cfg.init} is already quantized; QAT starts from a float checkpoint")
             self.model = build_model(init, source=str(cfg.init))
+            self.fcfg = FeatureConfig(**init["config"]["features"])
             from .nn.quant import prepare_qat
 
             # Calibrate on augmented training batches: the ranges must cover noisy inputs too.
@@ -410,8 +325,11 @@ class Trainer:
         feats, targets = [], []
         for it in items:
             clip = self.corpus.load(it)
-            audio, frames, _ = augment_clip(clip.audio, clip.frames, self.cfg, rng, self.bank)
+            audio, frames, _ = augment_clip(clip.audio, clip.frames, self.cfg, rng, self.bank, self.rooms,
+                                            clip.sample_rate)
             f = _features(self.cfg.modality, audio, clip.sample_rate, frames, self.fcfg)
+            if self.cfg.tempo_p > 0 and rng.random() < self.cfg.tempo_p:
+                f = stretch_tempo(f, float(np.exp(rng.uniform(*np.log(TEMPO_RANGE)))))
             if self.cfg.spec_p > 0 and f.spec is not None and rng.random() < self.cfg.spec_p:
                 f = with_spec(f, spec_augment(f.spec, rng, self.fcfg))
             feats.append(f)

@@ -10,22 +10,33 @@
 # config and wall time.  Measured on the 2-core development machine: see
 # docs/avsr/report.md.
 #
-# Recipe (why, in the notes of issue 3):
-#   corpus    40 training speakers (the default corpus has 20): lip shapes and
-#             voices of more speakers is what unseen-speaker accuracy needs.
+# Recipe (why: docs/avsr/recipe.md):
+#   corpus    400 training speakers of the `wide` voice set (espeak-ng at wider
+#             pitch and tempo, and flite's recorded voices for a quarter of them),
+#             46 sentences each: many voices, not many sentences per voice, is
+#             what unseen-voice accuracy needs.  Festival never enters training:
+#             it is the held-out engine of bench/heldout_engine.py.
+#   features  --spec-norm band: each mel band's mean removed per clip, so a
+#             microphone's or a synthesizer's fixed colouring cancels.
+#   speaker   tempo changes with pitch kept, vocal-tract warp + SpecAugment,
+#             random microphones (EQ, tilt, band limits), room reverberation.
+#   noise     machinery, multi-talker babble, white and pink, -15..+10 dB.
 #   audio     clean pre-training first: CTC on noisy-only audio from scratch
 #             never left the blank plateau.
 #   video     lip-appearance augmentation (--geom-p 0.8).
 #   warp      --spec-aug: vocal-tract warp and SpecAugment masks of the log-mel
 #             (unseen voices differ from the training ones mostly in formant scale).
 #   av        both float encoders, then noisy training (80 % of clips mixed
-#             with machinery noise at -15..0 dB), then QAT (8/4/4 + 4/4/4).
+#             with that noise) with camera faults, then QAT (8/4/4 + 4/4/4).
 #   audio     the noisy-trained audio-only model, the paper's comparison row.
 set -euo pipefail
 
 RUNS=${1:-runs/avsr}
 THREADS=${THREADS:-1}
-SPK=(--train-speakers 40)
+SPK=(--train-speakers 400 --voices wide --train-sentences 46)
+NOISE=(--noise machinery,babble,white,pink --train-snrs=-15,-10,-5,0,5,10)
+SPEAKER_AUG=(--spec-norm band --tempo-p 0.5 --spec-aug 0.8 --mic-p 0.5)
+command -v flite > /dev/null || { echo "the recipe's corpus needs flite: apt-get install flite" >&2; exit 1; }
 mkdir -p "$RUNS"
 export OMP_NUM_THREADS=$THREADS
 
@@ -45,23 +56,26 @@ train() {  # train NAME ARGS...: one resumable stage, its output in $RUNS/NAME.o
 
 navir corpus build "${SPK[@]}" --workers 2
 
-# 1. single-modality float encoders, side by side
-run_all "train audio_clean --modality audio --noise-train clean --epochs 3" \
-        "train video_float --modality video --epochs 3 --geom-p 0.8"
+# 1. single-modality float encoders, side by side (audio: clean speech, rooms and microphones)
+run_all "train audio_clean --modality audio --noise-train clean --epochs 2 ${SPEAKER_AUG[*]} --room-p 0.2" \
+        "train video_float --modality video --epochs 2 --geom-p 0.8 --tempo-p 0.5"
 
-# 2. audio-video: float on noise, then QAT; beside it the noisy audio-only model
-run_all "train av_float --modality av --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 --geom-p 0.8 --spec-aug 0.8 \
+# 2. audio-video: float on noise (camera faults teach it to lean on the audio), then QAT;
+#    beside it the noisy audio-only model
+run_all "train av_float --modality av --noise-train noisy --epochs 1 --lr 1e-3 --warmup 50 --geom-p 0.8 \
+            ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --video-fault-p 0.3 \
             --init-encoders $RUNS/video_float/last.pt --init-encoders $RUNS/audio_clean/last.pt" \
-        "train audio_noisy --modality audio --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 --spec-aug 0.8 \
-            --init-encoders $RUNS/audio_clean/last.pt"
+        "train audio_noisy --modality audio --noise-train noisy --epochs 1 --lr 1e-3 --warmup 50 \
+            ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --init-encoders $RUNS/audio_clean/last.pt"
 
-# 3. quantization-aware fine-tuning
+# 3. quantization-aware fine-tuning (the features' normalisation comes from the float checkpoint)
 run_all "train av_qat --modality av --noise-train noisy --qat --init $RUNS/av_float/last.pt --epochs 1 \
-            --epoch-clips 3600 --lr 3e-4 --warmup 20 --geom-p 0.8 --spec-aug 0.8" \
+            --epoch-clips 3600 --lr 3e-4 --warmup 20 --geom-p 0.8 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 \
+            --video-fault-p 0.3" \
         "train video_qat --modality video --qat --init $RUNS/video_float/last.pt --epochs 1 --epoch-clips 2400 \
-            --lr 3e-4 --warmup 20 --geom-p 0.8"
+            --lr 3e-4 --warmup 20 --geom-p 0.8 --tempo-p 0.5"
 train audio_qat --modality audio --noise-train noisy --qat --init "$RUNS/audio_noisy/last.pt" --epochs 1 \
-    --epoch-clips 2400 --lr 3e-4 --warmup 20 --spec-aug 0.8
+    --epoch-clips 2400 --lr 3e-4 --warmup 20 "${SPEAKER_AUG[@]}" "${NOISE[@]}" --room-p 0.3
 
 # 4. ship: fp16 weights + card with metrics measured on the shipped file (unseen speakers)
 ship() {  # ship NAME STAGE...: the last stage's checkpoint, the wall time of all of them

@@ -8,7 +8,8 @@ import torch
 
 from navir_avsr.grammar import SENTENCES
 from navir_avsr.recognizer import Recognizer
-from navir_avsr.train import NoiseBank, TrainConfig, Trainer, augment_clip, ctc_batch_loss
+from navir_avsr.augment import NoiseBank, augment_clip
+from navir_avsr.train import TrainConfig, Trainer, ctc_batch_loss
 
 from .avsr_helpers import TINY, tiny_corpus
 
@@ -155,7 +156,7 @@ def test_ship_writes_a_half_precision_model_and_sums_wall_time(run, tmp_path):
 
 
 def test_lip_appearance_warps_every_frame_alike():
-    from navir_avsr.train import lip_appearance
+    from navir_avsr.augment import lip_appearance
 
     frames = np.zeros((6, 44, 88), np.uint8)
     frames[:, 15:30, 20:70] = 200  # a bright "mouth" block
@@ -172,7 +173,7 @@ def test_lip_appearance_warps_every_frame_alike():
 
 
 def test_mel_warp_moves_a_formant_up_and_keeps_identity_at_one():
-    from navir_avsr.train import warp_mel
+    from navir_avsr.augment import warp_mel
 
     spec = np.full((112, 20), 40, np.uint8)
     spec[50] = 250  # one bright band
@@ -183,7 +184,7 @@ def test_mel_warp_moves_a_formant_up_and_keeps_identity_at_one():
 
 def test_spec_augment_changes_the_spectrogram_and_keeps_the_windows_aligned(tmp_path):
     from navir_avsr.features import extract, with_spec
-    from navir_avsr.train import spec_augment
+    from navir_avsr.augment import spec_augment
 
     from .avsr_helpers import lips, speechlike
 

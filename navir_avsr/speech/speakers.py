@@ -10,6 +10,17 @@ The ``unseen`` split therefore holds out whole accents *and* whole variants:
 its speakers use only :data:`UNSEEN_ACCENTS` and :data:`UNSEEN_VARIANTS`, the
 ``train`` split only the others, so no accent and no variant is shared.
 Faces are drawn from separate seed streams per split as well.
+
+Voice sets (:data:`VOICE_SETS`) say which voices a pool draws from:
+
+``espeak``  the first corpora's pools: espeak-ng only, pitch 25-75, rate
+            140-215 wpm (the shipped models up to 0.1 trained on it).
+``wide``    training speakers from every training engine: espeak-ng (its
+            training accents and variants, pitch 15-99, pitch range 20-80, rate
+            125-240 wpm) and, for a quarter of them, flite's five voices
+            (recorded speakers, pitch within half an octave of the voice's own,
+            rate 130-230 wpm).  The ``unseen`` pool is the same under both sets,
+            so test figures compare across them.
 """
 
 from __future__ import annotations
@@ -26,6 +37,8 @@ __all__ = [
     "TRAIN_VARIANTS",
     "UNSEEN_VARIANTS",
     "SPLITS",
+    "VOICE_SETS",
+    "FLITE_SHARE",
     "RATE_RANGE",
     "PITCH_RANGE",
     "MAX_CLIP_SECONDS",
@@ -66,6 +79,15 @@ UNSEEN_VARIANTS: tuple[str, ...] = VARIANTS[2::5]
 TRAIN_VARIANTS: tuple[str, ...] = tuple(v for v in VARIANTS if v not in UNSEEN_VARIANTS)
 
 SPLITS: tuple[str, ...] = ("train", "unseen")
+VOICE_SETS: tuple[str, ...] = ("espeak", "wide")
+#: Share of flite speakers in a ``wide`` training pool.
+FLITE_SHARE: float = 0.25
+_WIDE_ESPEAK = {"pitch": (15, 99), "pitch_range": (20, 80), "rate": (125.0, 240.0)}
+# libespeak-ng 1.52 segfaults on some variants at low pitch with a wide pitch range
+# (measured: Demonic at pitch 25 with range 99, or 15 with 80; Annie and rob at 0-20
+# with 99); within pitch 15-99 and range 20-80 only Demonic needs a higher floor.
+_PITCH_FLOOR = {"Demonic": 30}
+_WIDE_FLITE = {"pitch": (10, 90), "pitch_range": (10, 90), "rate": (130.0, 230.0)}
 
 # Some variants lengthen stressed syllables (espeak's stressAdd); their rate is
 # raised by this factor so that every speaker's tempo stays within RATE_RANGE.
@@ -202,6 +224,9 @@ class Speaker:
         rate: espeak rate (words per minute) after the variant's tempo correction.
         pitch_range: espeak pitch range 0-99 (intonation).
         face: what the lip renderer draws.
+        engine: the speech engine (:data:`navir_avsr.speech.engines.ENGINES`); for
+            ``flite`` and ``festival`` ``variant`` is the engine's voice name and
+            ``accent`` the voice's own accent.
     """
 
     id: str
@@ -211,11 +236,14 @@ class Speaker:
     rate: int
     pitch_range: int
     face: Face
+    engine: str = "espeak"
 
     @property
     def voice(self) -> str:
-        """The espeak voice name, e.g. ``"en-gb-scotland+m3"``."""
-        return f"{self.accent}+{self.variant}"
+        """The voice's name: ``"en-gb-scotland+m3"`` for espeak, ``"flite:slt"`` for other engines."""
+        if self.engine == "espeak":
+            return f"{self.accent}+{self.variant}"
+        return f"{self.engine}:{self.variant}"
 
     @classmethod
     def from_seed(cls, seed: int, split: str = "train") -> "Speaker":
@@ -244,15 +272,52 @@ class Speaker:
         )
 
 
-def speaker_pool(split: str, n: int, seed: int = 0) -> list[Speaker]:
-    """``n`` distinct speakers of ``split``, the same for the same arguments.
+    @classmethod
+    def wide(cls, seed: int) -> "Speaker":
+        """The training speaker of ``seed`` in the ``wide`` voice set (deterministic)."""
+        from .flite import FLITE_VOICES
+
+        if seed < 0:
+            raise ValueError(f"speaker seed must be >= 0, got {seed}")
+        rng = np.random.default_rng([int(seed), 0, 0x3EDE])
+        if rng.random() < FLITE_SHARE:
+            engine, accent, variant, ranges = "flite", "en-us", FLITE_VOICES[int(rng.integers(len(FLITE_VOICES)))], _WIDE_FLITE
+            tempo = 1.0
+        else:
+            engine, ranges = "espeak", _WIDE_ESPEAK
+            accent = TRAIN_ACCENTS[int(rng.integers(len(TRAIN_ACCENTS)))]
+            variant = TRAIN_VARIANTS[int(rng.integers(len(TRAIN_VARIANTS)))]
+            tempo = _TEMPO.get(variant, 1.0)
+        wpm = rng.uniform(*ranges["rate"])
+        pitch = int(rng.integers(ranges["pitch"][0], ranges["pitch"][1] + 1))
+        return cls(
+            id=f"train-{seed}",
+            accent=accent,
+            variant=variant,
+            pitch=max(pitch, _PITCH_FLOOR.get(variant, 0)),
+            rate=int(round(wpm * tempo)),
+            pitch_range=int(rng.integers(ranges["pitch_range"][0], ranges["pitch_range"][1] + 1)),
+            face=Face.random(rng),
+            engine=engine,
+        )
+
+
+def speaker_pool(split: str, n: int, seed: int = 0, voices: str = "espeak") -> list[Speaker]:
+    """``n`` distinct speakers of ``split`` from voice set ``voices``, the same for the same arguments.
 
     Speaker seeds are ``seed * 100000 + i``, so pools of different ``seed`` do
     not overlap (for ``n`` < 100000) and a pool's first speakers do not change
-    when ``n`` grows.
+    when ``n`` grows.  The ``unseen`` pool does not depend on ``voices``.
+
+    Raises:
+        ValueError: a bad size or an unknown voice set.
     """
     if n < 0:
         raise ValueError(f"pool size must be >= 0, got {n}")
     if n >= 100000:
         raise ValueError("at most 99999 speakers per pool")
+    if voices not in VOICE_SETS:
+        raise ValueError(f"unknown voice set {voices!r}; expected one of {VOICE_SETS}")
+    if split == "train" and voices == "wide":
+        return [Speaker.wide(seed * 100000 + i) for i in range(n)]
     return [Speaker.from_seed(seed * 100000 + i, split) for i in range(n)]

@@ -10,7 +10,8 @@ from ..media import resample
 from .clip import Clip, WordSpan
 from .lips import render_lips
 from .speakers import PAD_RANGE_S, Speaker
-from .tts import Phoneme, speakable, synthesize
+from .engines import synthesize_speaker
+from .tts import Phoneme
 
 __all__ = ["speak", "speak_with_timeline", "NOISE_FLOOR_DB"]
 
@@ -37,7 +38,7 @@ def speak(
 
     Raises:
         GrammarError: ``sentence`` is not in ``grammar`` (the word is named).
-        EspeakError: espeak-ng is unavailable.
+        SynthesisError: the speaker's engine is unavailable or failed.
     """
     return speak_with_timeline(sentence, speaker, seed=seed, sample_rate=sample_rate, fps=fps, size=size,
                                grammar=grammar)[0]
@@ -56,8 +57,7 @@ def speak_with_timeline(
     """:func:`speak`, also returning the phoneme timeline in clip time (seconds)."""
     words = grammar.validate(sentence)
     text = " ".join(words)
-    utt = synthesize(speakable(text), speaker.voice, rate=speaker.rate, pitch=speaker.pitch,
-                     pitch_range=speaker.pitch_range)
+    utt = synthesize_speaker(list(words), speaker)
     audio = resample(utt.audio, utt.sample_rate, sample_rate)
     # One stream per purpose, so e.g. a change of frame size leaves the audio alone.
     ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, _stable_hash(speaker.id), _stable_hash(text)])
@@ -89,7 +89,7 @@ def speak_with_timeline(
         speaker=speaker.id,
         noise=None,
         snr_db=None,
-        meta={"voice": speaker.voice, "rate": speaker.rate, "pitch": speaker.pitch, "seed": int(seed)},
+        meta={"voice": speaker.voice, "engine": speaker.engine, "rate": speaker.rate, "pitch": speaker.pitch, "seed": int(seed)},
     )
     return clip, phonemes
 

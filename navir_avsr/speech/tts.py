@@ -23,6 +23,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .clip import WordSpan
+from .errors import SynthesisError
 
 __all__ = [
     "EspeakError",
@@ -38,7 +39,7 @@ __all__ = [
 ]
 
 
-class EspeakError(RuntimeError):
+class EspeakError(SynthesisError):
     """The espeak-ng library or its data is missing or unusable, or synthesis failed."""
 
 

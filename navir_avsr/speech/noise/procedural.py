@@ -28,11 +28,11 @@ from scipy import signal
 
 from .base import NOISE_CLASSES, check_request, check_split, normalise, split_rng
 
-__all__ = ["ProceduralNoise", "MachineryNoise", "generate"]
+__all__ = ["ProceduralNoise", "MachineryNoise", "generate", "coloured"]
 
 
 # -- building blocks ----------------------------------------------------------
-def _coloured(n: int, alpha: float, sr: int, rng: np.random.Generator) -> np.ndarray:
+def coloured(n: int, alpha: float, sr: int, rng: np.random.Generator) -> np.ndarray:
     """Gaussian noise with a 1/f**alpha power spectrum (alpha 0 white, 1 pink)."""
     m = sfft.next_fast_len(n, real=True)  # FFT sizes with small factors only
     spec = sfft.rfft(rng.standard_normal(m))
@@ -114,7 +114,7 @@ def _pulse_train(n: int, sr: int, rate_hz: float, jitter: float, rng: np.random.
 
 # -- the four classes ---------------------------------------------------------
 def _air_conditioner(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
-    broad = _coloured(n, rng.uniform(0.3, 0.9), sr, rng)
+    broad = coloured(n, rng.uniform(0.3, 0.9), sr, rng)
     broad = _filt("bandpass", [rng.uniform(30, 60), rng.uniform(2500, 6000)], broad, sr)
     broad *= _slow(n, sr, rng.uniform(0.5, 3.0), rng, rng.uniform(0.03, 0.12))  # fan turbulence
     broad /= np.sqrt(np.mean(broad**2))
@@ -171,7 +171,7 @@ def _engine_idling(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
     pulses = _resonator(train, rng.uniform(50, 160), rng.uniform(2.0, 5.0), sr)
     pulses = _filt("lowpass", rng.uniform(300, 600), pulses, sr, order=4)
     pulses /= np.sqrt(np.mean(pulses**2))
-    rumble = _filt("lowpass", rng.uniform(150, 300), _coloured(n, 1.0, sr, rng), sr, order=4)
+    rumble = _filt("lowpass", rng.uniform(150, 300), coloured(n, 1.0, sr, rng), sr, order=4)
     rumble /= np.sqrt(np.mean(rumble**2))
     # Valve-train ticking: a faint high band keeps it from being a pure low tone.
     tick = _filt("bandpass", [1500, 4000], rng.standard_normal(n), sr) * _filt("lowpass", f_fire, train * 50, sr)

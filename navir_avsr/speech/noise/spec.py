@@ -8,12 +8,13 @@ from pathlib import Path
 from .base import NOISE_CLASSES, NoiseSource, check_split
 from .files import FileNoise, find_wavs
 from .procedural import MachineryNoise, ProceduralNoise
+from .speech_like import COLOURS, BabbleNoise, ColouredNoise
 from .urbansound import METADATA, UrbanSound8K
 
 __all__ = ["noise_source", "NOISE_NAMES"]
 
 #: Names :func:`noise_source` accepts besides paths.
-NOISE_NAMES: tuple[str, ...] = NOISE_CLASSES + ("machinery",)
+NOISE_NAMES: tuple[str, ...] = NOISE_CLASSES + ("machinery", "babble") + tuple(COLOURS)
 
 
 def _choices() -> str:
@@ -25,6 +26,8 @@ def noise_source(spec: str | os.PathLike, split: str = "train") -> NoiseSource:
 
     Args:
         spec: a class of :data:`NOISE_CLASSES` or ``"machinery"`` (procedural);
+            ``"babble"`` (:class:`BabbleNoise`, synthetic talkers); ``"white"`` or
+            ``"pink"`` (:class:`ColouredNoise`);
             a folder holding ``metadata/UrbanSound8K.csv`` (:class:`UrbanSound8K`,
             fold 1 for ``"test"``); a WAV file or a folder of WAVs
             (:class:`FileNoise`; user files have no split, so ``split`` only
@@ -45,6 +48,10 @@ def noise_source(spec: str | os.PathLike, split: str = "train") -> NoiseSource:
         return ProceduralNoise(spec, split)
     if spec == "machinery":
         return MachineryNoise(split)
+    if spec == "babble":
+        return BabbleNoise(split)
+    if spec in COLOURS:
+        return ColouredNoise(spec, split)
     path = Path(spec).expanduser()
     if not path.exists():
         raise ValueError(f"unknown noise {spec!r} (no such name or path): {_choices()}")
