@@ -102,7 +102,10 @@ def synthesize_festival(text: str, voice: str, *, rate: int = 175) -> Utterance:
     stretch = _NOMINAL_WPM / float(rate)
     with tempfile.TemporaryDirectory(prefix="navir-festival-") as tmp:
         wav, segs, wds = (os.path.join(tmp, n) for n in ("u.wav", "u.segs", "u.words"))
-        script = (f"(voice_{voice})\n(Parameter.set 'Duration_Stretch {stretch:.4f})\n"
+        # HTS voices ignore Duration_Stretch: their tempo is hts_engine's speed (-r, > 1 faster).
+        speed = (f"(set! hts_engine_params (append hts_engine_params (list (list \"-r\" {1.0 / stretch:.4f}))))\n"
+                 if voice.endswith("_hts") else "")
+        script = (f"(voice_{voice})\n{speed}(Parameter.set 'Duration_Stretch {stretch:.4f})\n"
                   f"(set! u (utt.synth (Utterance Text \"{' '.join(words)}\")))\n"
                   f"(utt.save.wave u \"{wav}\" 'riff)\n(utt.save.segs u \"{segs}\")\n(utt.save.words u \"{wds}\")\n")
         try:
