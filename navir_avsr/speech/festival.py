@@ -90,7 +90,7 @@ def synthesize_festival(text: str, voice: str, *, rate: int = 175) -> Utterance:
         rate: words per minute on espeak's scale (175 = the voice's own tempo).
 
     Raises:
-        FestivalError: festival or the voice missing, bad text, or a failed synthesis.
+        FestivalError: festival or the voice missing, bad text, a rate out of range or a failed synthesis.
     """
     import soundfile as sf
 
@@ -99,6 +99,8 @@ def synthesize_festival(text: str, voice: str, *, rate: int = 175) -> Utterance:
     words = text.split()
     if not words or not all(w.isalnum() for w in words):
         raise FestivalError(f"festival text must be plain words, got {text!r}")
+    if not 40 <= rate <= 500:
+        raise FestivalError(f"festival rate out of range: {rate} (40-500 words per minute)")
     stretch = _NOMINAL_WPM / float(rate)
     with tempfile.TemporaryDirectory(prefix="navir-festival-") as tmp:
         wav, segs, wds = (os.path.join(tmp, n) for n in ("u.wav", "u.segs", "u.words"))
