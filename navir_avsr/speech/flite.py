@@ -122,8 +122,9 @@ def synthesize_flite(text: str, voice: str, *, rate: int = 175, pitch: int = 50,
     if not segs:
         raise FliteError(f"flite printed no segment timings for {text!r}")
     duration = audio.size / sr
-    # The last segment's end is the end of the audio up to rounding in the printout.
-    segs[-1] = (segs[-1][0], max(segs[-1][1], duration))
+    # The last segment (the closing pause) ends with the audio: flite prints it up to
+    # 0.11 s past the samples it writes (kal), or short of them by rounding.
+    segs[-1] = (segs[-1][0], duration)
     phonemes = phonemes_from_segments(segs)
     spans = words_from_counts(phonemes, words, lambda w: _phone_count(voice, w))
     return Utterance(audio=audio, sample_rate=int(sr), phonemes=phonemes, words=spans)
