@@ -34,6 +34,8 @@ class FliteError(SynthesisError):
 
 #: The general-purpose English voices of Debian's flite 2.2 (``flite -lv``;
 #: ``awb_time`` only speaks clock times) and their measured median F0 in Hz.
+#: ``rms`` takes its F0 from its own accent/phrase model (flite's SPAM F0), which
+#: ignores the F0 target: ``pitch`` and ``pitch_range`` leave its F0 where it is.
 NATIVE_F0: dict[str, float] = {"kal": 100.0, "kal16": 100.0, "awb": 131.0, "rms": 108.0, "slt": 182.0}
 FLITE_VOICES: tuple[str, ...] = tuple(NATIVE_F0)
 #: espeak's default tempo: ``rate`` below is words per minute on espeak's scale.
@@ -89,8 +91,9 @@ def synthesize_flite(text: str, voice: str, *, rate: int = 175, pitch: int = 50,
         text: words separated by spaces.
         voice: one of :data:`FLITE_VOICES`.
         rate: words per minute on espeak's scale (175 = the voice's own tempo).
-        pitch: 0-99; 50 keeps the voice's F0, each 50 steps move it half an octave.
-        pitch_range: 0-99, the F0 spread (intonation) as a share of the mean.
+        pitch: 0-99; 50 keeps the voice's F0, each 50 steps move it half an octave
+            (no effect on ``rms``, see :data:`NATIVE_F0`).
+        pitch_range: 0-99, the F0 spread (intonation) as a share of the mean (not ``rms`` either).
 
     Raises:
         FliteError: flite missing, an unknown voice, bad parameters or a failed synthesis.

@@ -19,8 +19,9 @@ Voice sets (:data:`VOICE_SETS`) say which voices a pool draws from:
             training accents and variants, pitch 15-99, pitch range 20-80, rate
             125-240 wpm) and, for a quarter of them, flite's five voices
             (recorded speakers, pitch within half an octave of the voice's own,
-            rate 130-230 wpm).  The ``unseen`` pool is the same under both sets,
-            so test figures compare across them.
+            except ``rms``, whose F0 flite does not let move; rate 130-230
+            wpm).  The ``unseen`` pool is the same under both sets, so test
+            figures compare across them.
 """
 
 from __future__ import annotations
