@@ -90,7 +90,8 @@ def synthesize_flite(text: str, voice: str, *, rate: int = 175, pitch: int = 50,
     Args:
         text: words separated by spaces.
         voice: one of :data:`FLITE_VOICES`.
-        rate: words per minute on espeak's scale (175 = the voice's own tempo).
+        rate: words per minute on espeak's scale (175 = ``duration_stretch`` 1: the voice's
+            own tempo, except for ``kal`` and ``kal16``, whose own stretch is 1.1, rate 159).
         pitch: 0-99; 50 keeps the voice's F0, each 50 steps move it half an octave
             (no effect on ``rms``, see :data:`NATIVE_F0`).
         pitch_range: 0-99, the F0 spread (intonation) as a share of the mean (not ``rms`` either).
