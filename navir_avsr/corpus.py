@@ -42,16 +42,36 @@ from . import __version__
 from .grammar import NAVIR, Grammar
 from .speech.clip import Clip, WordSpan, atomic_write
 
-__all__ = ["CorpusSpec", "Corpus", "CorpusItem", "PROTOCOLS", "SPLITS", "default_cache_dir"]
+__all__ = ["CorpusSpec", "Corpus", "CorpusItem", "PROTOCOLS", "SPLITS", "default_cache_dir", "resolve_split",
+           "write_clip_file", "read_clip_file"]
 
 PROTOCOLS = ("unseen", "overlapped")
 #: Split names accepted by :meth:`Corpus.items`: ``train``/``test`` of a
-#: protocol, or a protocol's name as shorthand for its test split.
-SPLITS = ("train", "test") + PROTOCOLS
+#: protocol, a protocol's name as shorthand for its test split, or ``all``
+#: (every clip, whatever the protocol).
+SPLITS = ("train", "test") + PROTOCOLS + ("all",)
 
 #: Bumped whenever synthesis changes what a clip looks or sounds like, so
 #: stale caches are never mistaken for current ones.
 CLIP_FORMAT = 1
+
+
+def resolve_split(split: str, protocol: str = "unseen") -> tuple[str, str]:
+    """``(split, protocol)`` with a protocol's name read as its test split; every corpus's ``items`` uses it.
+
+    Returns:
+        ``("train" | "test" | "all", protocol)``.
+
+    Raises:
+        ValueError: an unknown split or protocol.
+    """
+    if split in PROTOCOLS:
+        protocol, split = split, "test"
+    if split not in ("train", "test", "all"):
+        raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; expected one of {PROTOCOLS}")
+    return split, protocol
 
 
 def default_cache_dir() -> Path:
@@ -175,15 +195,12 @@ class Corpus:
 
         Args:
             split: ``train`` or ``test`` of ``protocol``; ``unseen`` or
-                ``overlapped`` name that protocol's test split.
+                ``overlapped`` name that protocol's test split; ``all`` is every clip.
             protocol: ``unseen`` or ``overlapped`` (see the module docstring).
         """
-        if split in PROTOCOLS:
-            protocol, split = split, "test"
-        if split not in ("train", "test"):
-            raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
-        if protocol not in PROTOCOLS:
-            raise ValueError(f"unknown protocol {protocol!r}; expected one of {PROTOCOLS}")
+        split, protocol = resolve_split(split, protocol)
+        if split == "all":
+            return self.all_items()
         sentences = self.grammar.sentences
         if protocol == "unseen":
             pool = "train" if split == "train" else "unseen"
@@ -204,6 +221,10 @@ class Corpus:
         perm = np.random.default_rng([self.spec.seed, 0x5E7]).permutation(len(sentences))
         picked = {int(perm[(speaker_index * k + j) % len(sentences)]) for j in range(k)}
         return [s for i, s in enumerate(sentences) if i in picked]
+
+    def speaker_of(self, item: CorpusItem) -> str:
+        """The id of the speaker who says ``item``."""
+        return self.speakers[item.speaker_pool][item.speaker_index].id
 
     def all_items(self) -> list[CorpusItem]:
         """Every clip the corpus holds (both speaker pools, all sentences)."""
@@ -255,13 +276,10 @@ class Corpus:
         if not path.is_file():
             return self._synthesise_and_store(item)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                rec = json.loads(str(z["record"]))
-                audio, frames = z["audio"], z["frames"]
+            return read_clip_file(path)
         except Exception:  # a damaged file is rebuilt, never served
             path.unlink(missing_ok=True)
             return self._synthesise_and_store(item)
-        return _clip_from_record(audio, frames, rec)
 
     def iter_clips(self, items: Sequence[CorpusItem], *, progress: bool = False) -> Iterator[tuple[CorpusItem, Clip]]:
         from tqdm.auto import tqdm
@@ -286,11 +304,7 @@ class Corpus:
     def _synthesise_and_store(self, item: CorpusItem) -> Clip:
         clip = self.synthesise(item)
         self.clip_dir.mkdir(parents=True, exist_ok=True)
-        record = json.dumps(clip.record())
-        atomic_write(
-            self.path(item),
-            lambda p: _savez(p, audio=clip.audio, frames=clip.frames, record=np.array(record)),
-        )
+        write_clip_file(self.path(item), clip)
         return clip
 
     def _remove_stale_temporaries(self) -> None:
@@ -305,6 +319,27 @@ class Corpus:
         if not spec_path.is_file():
             blob = {"spec": asdict(self.spec), "clip_format": CLIP_FORMAT, "navir_avsr": __version__}
             atomic_write(spec_path, lambda p: Path(p).write_text(json.dumps(blob, indent=2) + "\n"))
+
+
+def write_clip_file(path: str | os.PathLike, clip: Clip) -> None:
+    """Write ``clip`` as one compressed ``.npz`` (audio, frames, its JSON record), atomically.
+
+    The cache's clip file; folder corpora (:mod:`navir_avsr.folder`) and the GRID cache use it too.
+    """
+    record = json.dumps(clip.record())
+    atomic_write(path, lambda p: _savez(p, audio=clip.audio, frames=clip.frames, record=np.array(record)))
+
+
+def read_clip_file(path: str | os.PathLike) -> Clip:
+    """The clip of a file written by :func:`write_clip_file`, frames exactly as written.
+
+    Raises:
+        OSError, ValueError or KeyError: a missing or damaged file (callers rebuild or report it).
+    """
+    with np.load(path, allow_pickle=False) as z:
+        rec = json.loads(str(z["record"]))
+        audio, frames = z["audio"], z["frames"]
+    return _clip_from_record(audio, frames, rec)
 
 
 def _savez(path: Path, **arrays: np.ndarray) -> None:

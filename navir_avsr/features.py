@@ -61,6 +61,7 @@ __all__ = [
     "to_uint8",
     "spec_to_uint8",
     "SPEC_NORMS",
+    "MAX_MISMATCH_S",
     "assemble",
     "normalise_frames",
     "window_layout",
@@ -76,6 +77,9 @@ class FeatureError(ValueError):
 #: Spectrogram normalisations: ``clip`` (standardise the whole log-mel) or ``band``
 #: (remove each band's mean over the clip first).
 SPEC_NORMS: tuple[str, ...] = ("clip", "band")
+#: The most the audio and the lip frames of one clip may differ in duration, in seconds
+#: (more would pair words with the wrong lips; see :func:`assemble`).
+MAX_MISMATCH_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -324,7 +328,7 @@ def _audio_windows(spec: np.ndarray, bin_start: np.ndarray, A: int) -> np.ndarra
 
 
 def extract(audio: np.ndarray | None = None, sample_rate: int = 16000, frames: np.ndarray | None = None,
-            cfg: FeatureConfig = FeatureConfig(), max_mismatch_s: float = 0.25) -> ClipFeatures:
+            cfg: FeatureConfig = FeatureConfig(), max_mismatch_s: float = MAX_MISMATCH_S) -> ClipFeatures:
     """Features and aligned windows of one clip; either stream may be absent.
 
     With both streams, the video frame count defines the windows and the
@@ -345,7 +349,7 @@ def extract(audio: np.ndarray | None = None, sample_rate: int = 16000, frames: n
 
 
 def assemble(spec: np.ndarray | None, frames: np.ndarray | None, cfg: FeatureConfig = FeatureConfig(),
-             max_mismatch_s: float = 0.25) -> ClipFeatures:
+             max_mismatch_s: float = MAX_MISMATCH_S) -> ClipFeatures:
     """Aligned windows over a normalised uint8 spectrogram and/or uint8 lip frames (see :func:`extract`).
 
     Raises:

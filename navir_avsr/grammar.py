@@ -29,6 +29,10 @@ __all__ = [
     "GrammarError",
     "NAVIR",
     "GRID",
+    "GRAMMARS",
+    "grammar_named",
+    "same_command",
+    "grammar_key",
     "SENTENCES",
     "COMMANDS",
     "VOCABULARY",
@@ -294,6 +298,9 @@ _NAVIR_TABLE = _navir_sentences()
 NAVIR = Grammar("NAVIR", sentences=_NAVIR_TABLE)
 GRID = Grammar("GRID", slots=GRID_SLOTS)
 
+#: The grammars a model file or a corpus may name, by the key they record (``config["grammar"]``).
+GRAMMARS: Mapping[str, Grammar] = {"navir": NAVIR, "grid": GRID}
+
 SENTENCES: tuple[str, ...] = NAVIR.sentences
 VOCABULARY: tuple[str, ...] = NAVIR.vocabulary
 COMMANDS: tuple[Command, ...] = tuple(dict.fromkeys(_NAVIR_TABLE.values()))
@@ -320,3 +327,43 @@ def sentences_for(command: Command) -> list[str]:
     if not out:
         raise GrammarError(f"no sentence expresses {command}")
     return out
+
+
+def grammar_named(key: str) -> Grammar:
+    """The grammar a model file or corpus records as ``key`` (``navir``, ``grid``; case-insensitive).
+
+    Raises:
+        GrammarError: an unknown key.
+    """
+    g = GRAMMARS.get(str(key).lower())
+    if g is None:
+        raise GrammarError(f"unknown grammar {key!r}; expected one of {', '.join(GRAMMARS)}")
+    return g
+
+
+def grammar_key(grammar: Grammar) -> str:
+    """The key :func:`grammar_named` maps back to ``grammar``.
+
+    Raises:
+        GrammarError: a grammar that is not one of :data:`GRAMMARS` (it could not be named in a model file).
+    """
+    for key, g in GRAMMARS.items():
+        if g is grammar:
+            return key
+    raise GrammarError(f"the {grammar.name} grammar is not one of {', '.join(GRAMMARS)}")
+
+
+def same_command(grammar: Grammar, hypothesis: str | None, reference: str) -> bool:
+    """Whether ``hypothesis`` asks for what ``reference`` does: the same :class:`Command` under NAVIR
+    (synonymous phrasings count as right), the same sentence word for word under any other grammar.
+
+    ``None``, an empty or an ungrammatical hypothesis is never right.
+    """
+    if not hypothesis:
+        return False
+    if grammar is not NAVIR:
+        return hypothesis.split() == reference.split()
+    try:
+        return parse(hypothesis) == parse(reference)
+    except GrammarError:
+        return False

@@ -68,15 +68,23 @@ Splits
 :func:`unseen_speaker_split` holds out speakers 1, 2, 20 and 22 for test, as LipNet
 (Assael et al., 2016) does; :func:`overlapped_split` keeps every speaker on both sides and
 the sentences (stems) disjoint.
+
+Training and evaluation
+-----------------------
+:class:`GridClipCorpus` is GRID as a :class:`navir_avsr.corpora.ClipCorpus`
+(``--corpus grid:ROOT``): the GRID grammar, those two splits as the ``unseen`` and
+``overlapped`` protocols, and lip crops made once and cached.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import random
 import re
 import warnings
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable, Generic, Iterable, Iterator, TypeVar
 
@@ -88,6 +96,7 @@ from .speech.clip import Clip, read_align
 
 __all__ = [
     "GridCorpus",
+    "GridClipCorpus",
     "GridItem",
     "IncompleteItem",
     "GridLayoutError",
@@ -163,6 +172,20 @@ class GridItem:
     video: Path
     audio: Path
     align: Path
+
+    @property
+    def clip_id(self) -> str:
+        """``<speaker>-<stem>``: unique in a corpus (a stem is a sentence, said by many speakers)."""
+        return f"{self.speaker}-{self.stem}"
+
+    @cached_property
+    def sentence(self) -> str:
+        """The words of the alignment (``sil``/``sp`` dropped), read once.
+
+        Raises:
+            MediaError: a malformed alignment line.
+        """
+        return " ".join(w.word for w in read_align(self.align))
 
 
 @dataclass(frozen=True)
@@ -626,3 +649,102 @@ def overlapped_split(items: Iterable[GridItem], seed: int = 0, *, test_fraction:
     n_test = min(len(stems) - 1, max(1, round(test_fraction * len(stems))))
     test_stems = set(stems[:n_test])
     return GridSplit([i for i in items if i.stem not in test_stems], [i for i in items if i.stem in test_stems])
+
+
+# --- GRID as a training / evaluation corpus ---------------------------------------------
+#: Bumped when :func:`load_clip` changes what a cached GRID clip holds.
+GRID_CLIP_FORMAT = 1
+
+
+class GridClipCorpus:
+    """GRID as a :class:`navir_avsr.corpora.ClipCorpus`: grammar, LipNet splits, cached lip crops.
+
+    ``items(split, protocol)``: the ``unseen`` protocol is :func:`unseen_speaker_split`
+    (test: s1, s2, s20, s22; train: every other speaker found), ``overlapped`` is
+    :func:`overlapped_split` with ``seed`` (every speaker on both sides, about 255 of each
+    speaker's 1000 utterances held out, no sentence on both sides); ``all`` is everything.
+
+    ``load(item)`` runs :func:`load_clip` once per utterance and caches the clip under
+    ``<cache>/grid/<root hash>/clips/<speaker>-<stem>.npz`` (atomic writes); a clip is read
+    from the source again when one of its three files changes size or modification time.
+
+    Args:
+        root: the GRID root (or a :class:`GridCorpus`).
+        cache_dir: cache root (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
+        seed: the overlapped split's seed.
+        sample_rate, size: the clips' audio rate and lip frame size (H, W).
+
+    Raises:
+        GridLayoutError: see :class:`GridCorpus`.
+    """
+
+    def __init__(self, root: str | os.PathLike | GridCorpus, *, cache_dir: str | os.PathLike | None = None,
+                 seed: int = 0, sample_rate: int = 16000, size: tuple[int, int] = (44, 88)) -> None:
+        from .corpus import default_cache_dir
+
+        self.corpus = root if isinstance(root, GridCorpus) else GridCorpus(root)
+        self.root = self.corpus.root
+        self.grammar = GRID
+        self.seed = int(seed)
+        self.sample_rate, self.size = int(sample_rate), (int(size[0]), int(size[1]))
+        key = f"{self.root.resolve()}|{self.sample_rate}|{self.size}|{GRID_CLIP_FORMAT}".encode()
+        self.clip_dir = (Path(cache_dir or default_cache_dir()) / "grid" / hashlib.sha1(key).hexdigest()[:10]
+                         / "clips")
+
+    @property
+    def speakers(self) -> tuple[str, ...]:
+        return self.corpus.speakers
+
+    @cached_property
+    def _overlapped(self) -> GridSplit[GridItem]:
+        return overlapped_split(self.corpus.items(), self.seed)
+
+    def items(self, split: str = "train", protocol: str = "unseen") -> list[GridItem]:
+        """The utterances of one split, by speaker number then stem (see the class docstring)."""
+        from .corpus import resolve_split
+
+        split, protocol = resolve_split(split, protocol)
+        if split == "all":
+            return self.corpus.items()
+        parts = unseen_speaker_split(self.corpus.items()) if protocol == "unseen" else self._overlapped
+        return list(parts.train if split == "train" else parts.test)
+
+    def speaker_of(self, item: GridItem) -> str:
+        return item.speaker
+
+    def load(self, item: GridItem) -> Clip:
+        """The clip of ``item`` (cached; see the class docstring).
+
+        Raises:
+            MediaError, GrammarError: as :func:`load_clip`.
+        """
+        from .corpus import read_clip_file, write_clip_file
+
+        path = self.clip_dir / f"{item.clip_id}.npz"
+        stat = _source_stat(item)
+        if path.is_file():
+            try:
+                clip = read_clip_file(path)
+                if clip.meta.get("source_stat") == stat:
+                    return clip
+            except Exception:  # a damaged cache file is rebuilt, never served
+                pass
+        clip = load_clip(item, sample_rate=self.sample_rate, size=self.size)
+        clip.meta["source_stat"] = stat
+        self.clip_dir.mkdir(parents=True, exist_ok=True)
+        write_clip_file(path, clip)
+        return clip
+
+    def __len__(self) -> int:
+        return len(self.corpus)
+
+    def __repr__(self) -> str:
+        return f"GridClipCorpus({str(self.root)!r}: {len(self)} utterances)"
+
+
+def _source_stat(item: GridItem) -> list[list[int]]:
+    out = []
+    for p in (item.video, item.audio, item.align):
+        st = os.stat(p)
+        out.append([int(st.st_size), int(st.st_mtime_ns)])
+    return out

@@ -17,7 +17,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["MediaError", "read_audio", "write_wav", "read_video", "write_video", "to_mono_float", "resample"]
+__all__ = ["MediaError", "read_audio", "read_any_audio", "write_wav", "read_video", "write_video", "to_mono_float",
+           "resample", "resample_frames"]
 
 
 class MediaError(ValueError):
@@ -70,6 +71,60 @@ def read_audio(path: str | os.PathLike, sample_rate: int = 16000) -> np.ndarray:
     if audio.size == 0:
         raise MediaError(f"{path}: audio file holds no samples")
     return resample(audio, int(rate), sample_rate)
+
+
+def read_any_audio(path: str | os.PathLike, sample_rate: int = 16000) -> np.ndarray:
+    """Like :func:`read_audio`, for anything FFmpeg reads too: what libsndfile cannot open (MP3,
+    M4A, the sound track of an MP4 or AVI) is decoded with PyAV.
+
+    Raises:
+        MediaError: the file is missing, neither library can read it, or it holds no usable samples.
+    """
+    try:
+        return read_audio(path, sample_rate)
+    except MediaError as first:
+        if not Path(path).is_file():
+            raise
+        sf_error = first
+    import av
+
+    chunks: list[np.ndarray] = []
+    rate = None
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.audio:
+                raise MediaError(f"{path}: no sound track ({sf_error})")
+            stream = container.streams.audio[0]
+            # One layout for every frame: planar float, mono, at the stream's own rate.
+            resampler = av.AudioResampler(format="fltp", layout="mono", rate=stream.rate or None)
+            for frame in container.decode(stream):
+                for out in resampler.resample(frame):
+                    rate = out.sample_rate
+                    chunks.append(out.to_ndarray()[0])
+            for out in resampler.resample(None):
+                chunks.append(out.to_ndarray()[0])
+    except av.error.FFmpegError as exc:
+        if not chunks:
+            raise MediaError(f"{path}: unreadable audio ({exc})") from exc
+    if not chunks or rate is None:
+        raise MediaError(f"{path}: audio file holds no samples")
+    audio = to_mono_float(np.concatenate(chunks), source=str(path))
+    if audio.size == 0:
+        raise MediaError(f"{path}: audio file holds no samples")
+    return resample(audio, int(rate), sample_rate)
+
+
+def resample_frames(frames: np.ndarray, fps: float, to_fps: float) -> np.ndarray:
+    """The frame nearest each ``to_fps`` instant (no blending, so lips stay sharp); identity at equal rates.
+
+    The output covers the same duration: ``round(len(frames) * to_fps / fps)`` frames, at least one.
+    """
+    if fps <= 0 or to_fps <= 0:
+        raise MediaError(f"frame rates must be positive, got {fps} -> {to_fps}")
+    if abs(fps - to_fps) <= 0.01 or len(frames) == 0:
+        return frames
+    n = max(1, int(round(len(frames) * to_fps / fps)))
+    return frames[np.minimum((np.arange(n) * fps / to_fps).round().astype(int), len(frames) - 1)]
 
 
 def write_wav(path: str | os.PathLike, audio: np.ndarray, sample_rate: int) -> None:
