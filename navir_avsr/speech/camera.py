@@ -11,18 +11,24 @@ their number and size, so audio and video stay aligned:
 ``turn``       the face turned 30 degrees from the camera: the crop squeezed to
                cos(30 deg) of its width towards one side and darkened on the far side.
 
-:data:`DEGRADATIONS` lists them; :func:`degrade` applies one, seeded.
+:data:`DEGRADATIONS` lists them; :func:`degrade` applies one, seeded, to frames and
+:func:`degrade_clip` to a :class:`~navir_avsr.speech.clip.Clip`.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["DEGRADATIONS", "degrade", "check_degradation"]
+from .clip import Clip
+
+__all__ = ["DEGRADATIONS", "degrade", "check_degradation", "degrade_clip", "DEGRADE_META"]
 
 DEGRADATIONS: tuple[str, ...] = ("blur", "occlusion", "drop", "turn")
+#: Key of :attr:`Clip.meta <navir_avsr.speech.clip.Clip.meta>` under which :func:`degrade_clip` notes the fault.
+DEGRADE_META = "video_degrade"
 
 
 def check_degradation(kind: str) -> str:
@@ -85,3 +91,20 @@ def degrade(frames: np.ndarray, kind: str, rng: np.random.Generator, strength: f
     shade = np.linspace(1.0 - 0.5 * math.sin(angle), 1.0, W)
     shade = shade if side == 0 else shade[::-1]
     return np.clip(out * shade[None, None, :], 0, 255).astype(np.uint8)
+
+
+def degrade_clip(clip: Clip, kind: str | None, rng: np.random.Generator, strength: float = 1.0) -> Clip:
+    """``clip`` with its lip frames as the camera fault ``kind`` leaves them (:func:`degrade`).
+
+    The one way a clip gets a camera fault: audio, words and the frame count are
+    unchanged, the fault is drawn from ``rng`` (same state, same frames) and its
+    name noted in ``meta[DEGRADE_META]`` (and so in :meth:`Clip.record`).
+    ``kind=None`` returns ``clip`` itself without touching ``rng``.
+
+    Raises:
+        ValueError: an unknown ``kind`` (:func:`check_degradation`).
+    """
+    if kind is None:
+        return clip
+    check_degradation(kind)
+    return replace(clip, frames=degrade(clip.frames, kind, rng, strength), meta={**clip.meta, DEGRADE_META: kind})

@@ -17,16 +17,24 @@ unit energy of its direct path, so reverberation keeps the speech level.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["RoomError", "room_impulse_response", "reverberate", "check_rt60", "RT60_RANGE"]
+from .clip import Clip
+
+__all__ = ["RoomError", "room_impulse_response", "reverberate", "check_rt60", "add_reverb", "RT60_RANGE", "REVERB_META"]
 
 #: RT60 (seconds) accepted by :func:`room_impulse_response`; the training mix draws from 0.15-1.0 s.
 RT60_RANGE: tuple[float, float] = (0.05, 2.0)
+#: Key of :attr:`Clip.meta <navir_avsr.speech.clip.Clip.meta>` under which :func:`add_reverb` notes the RT60 (s),
+#: the same name as the ``reverb`` keyword and field of the env, the evaluations and the export.
+REVERB_META = "reverb"
 # Image-source order cap: enough for the tail down to -60 dB in the rooms drawn,
 # without the cost of the full order for long RT60s (then the tail is shorter).
 _MAX_ORDER = 40
+# Shortest room side (m) when a room is shrunk to reach a short RT60.
+_MIN_SIDE = 1.6
 
 
 class RoomError(ValueError):
@@ -60,13 +68,16 @@ def room_impulse_response(rt60: float, rng: np.random.Generator, sample_rate: in
         raise RoomError("room reverberation needs pyroomacoustics (pip install pyroomacoustics)") from exc
     r = split_rng(split, rng)
     dims = np.array([r.uniform(3, 10), r.uniform(3, 8), r.uniform(2.5, 4.0)])
-    # A room too small for its RT60 cannot reach it with absorption >= 0: grow it.
+    # Sabine's absorption grows with volume / surface: a room too large for a short RT60
+    # would need absorption above 1 (inverse_sabine's ValueError), so shrink it until it fits,
+    # no side below _MIN_SIDE (room for the talker and the microphone inside the margins).
+    # A _MIN_SIDE cube reaches the shortest RT60 of RT60_RANGE, so the loop ends.
     while True:
         try:
             absorption, order = pra.inverse_sabine(rt60, dims)
             break
         except ValueError:
-            dims = dims * 1.25
+            dims = np.maximum(dims * 0.9, _MIN_SIDE)
     margin = 0.5
     for _ in range(100):
         src = np.array([r.uniform(margin, d - margin) for d in dims])
@@ -92,3 +103,38 @@ def reverberate(audio: np.ndarray, rir: np.ndarray) -> np.ndarray:
     a = np.asarray(audio, dtype=np.float32)
     out = fftconvolve(a, np.asarray(rir, dtype=np.float32), mode="full")[: a.size]
     return out.astype(np.float32)
+
+
+def add_reverb(clip: Clip, rt60: float | None, rng: np.random.Generator, split: str = "train") -> Clip:
+    """``clip`` spoken in a random room of ``rt60`` seconds: the one way a clip gets reverberation.
+
+    The room is drawn from ``rng`` (one draw, salted by ``split``: ``test`` for
+    evaluation and unseen speakers, as noise), so the same generator state gives
+    the same clip.  The audio keeps its length (:func:`reverberate`); a tail that
+    would leave [-1, 1] is scaled down as a whole to :data:`.noise.mixing.PEAK`,
+    as a noisy mix is.  Lip frames, words and timings are unchanged.  The RT60 is
+    noted in ``meta[REVERB_META]`` (and so in :meth:`Clip.record`).
+
+    ``rt60=None`` returns ``clip`` itself (dry) without touching ``rng``.
+
+    Raises:
+        RoomError: a bad RT60 (:func:`check_rt60`), or pyroomacoustics missing.
+        ValueError: ``clip`` already holds noise (reverberation acts on clean speech,
+            before noise is mixed) or was reverberated already.
+    """
+    from .noise.mixing import PEAK
+
+    if rt60 is None:
+        return clip
+    rt60 = check_rt60(rt60)
+    if clip.noise is not None:
+        raise ValueError(f"clip {clip.sentence!r} already holds {clip.noise} noise: reverberate the clean clip, "
+                         f"then mix the noise")
+    if REVERB_META in clip.meta:
+        raise ValueError(f"clip {clip.sentence!r} is reverberated already (RT60 {clip.meta[REVERB_META]} s)")
+    rir = room_impulse_response(rt60, rng, clip.sample_rate, split)
+    audio = reverberate(clip.audio, rir)
+    peak = float(np.max(np.abs(audio))) if audio.size else 0.0
+    if peak > 1.0:
+        audio = (audio * (PEAK / peak)).astype(np.float32)
+    return replace(clip, audio=audio, meta={**clip.meta, REVERB_META: rt60})

@@ -24,8 +24,9 @@ import functools
 
 import numpy as np
 from scipy import fft as sfft
-from scipy import signal
 
+# scipy.signal is imported where it is used: it costs seconds on a loaded machine, and the
+# noise package is imported by the command-line parsers (NOISE_NAMES) before any noise is made.
 from .base import NOISE_CLASSES, check_request, check_split, normalise, split_rng
 
 __all__ = ["ProceduralNoise", "MachineryNoise", "generate", "coloured"]
@@ -56,18 +57,24 @@ def _sos(kind: str, freq, sr: int, order: int = 2) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8192)
 def _butter_cached(kind: str, steps: tuple[int, ...], order: int) -> np.ndarray:
+    from scipy import signal
+
     f = [2.0 ** (k / _OCTAVE_STEPS) for k in steps]
     sos = signal.butter(order, f if len(f) > 1 else f[0], btype=kind, output="sos")
     return sos
 
 
 def _filt(kind: str, freq, x: np.ndarray, sr: int, order: int = 2) -> np.ndarray:
+    from scipy import signal
+
     # sosfilt's Cython kernel wants a writable buffer; the cached design is shared, so copy it.
     return signal.sosfilt(_sos(kind, freq, sr, order).copy(), x)
 
 
 def _resonator(x: np.ndarray, freq: float, q: float, sr: int) -> np.ndarray:
     """Ring ``x`` through a two-pole resonance (a body or pipe mode)."""
+    from scipy import signal
+
     freq = min(freq, 0.45 * sr)
     b, a = signal.iirpeak(freq, q, fs=sr)
     return signal.lfilter(b, a, x)
@@ -134,6 +141,8 @@ def _air_conditioner(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _drilling(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
+    from scipy import signal
+
     f0 = rng.uniform(250, 650)
     # Load changes: segments of 0.3-1.5 s, free-running or loaded (pitch sags 8-25 %).
     seg_len = (rng.uniform(0.3, 1.5, int(n / sr / 0.3) + 2) * sr).astype(int)
@@ -180,6 +189,8 @@ def _engine_idling(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _jackhammer(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
+    from scipy import signal
+
     rate = rng.uniform(10, 20)
     train, idx = _pulse_train(n, sr, rate, 0.02, rng)
     train[idx] *= rng.uniform(0.7, 1.0, idx.size)

@@ -14,13 +14,18 @@ disjoint speaker seed families and their mixtures from the salted streams of
 
 from __future__ import annotations
 
+import functools
 import threading
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .base import check_request, check_split, normalise, split_rng
 
-__all__ = ["BabbleNoise", "ColouredNoise", "COLOURS", "BABBLE_TALKERS"]
+if TYPE_CHECKING:
+    from ..speakers import Speaker
+
+__all__ = ["BabbleNoise", "ColouredNoise", "COLOURS", "BABBLE_TALKERS", "babble_talkers"]
 
 #: Talkers summed per babble draw (inclusive range).
 BABBLE_TALKERS: tuple[int, int] = (4, 7)
@@ -66,11 +71,11 @@ class BabbleNoise:
         if pool_size < 8:
             raise ValueError(f"a babble pool needs at least 8 utterances, got {pool_size}")
         self.pool_size = int(pool_size)
-        self._pool: list[np.ndarray] | None = None
+        self._pool: tuple[np.ndarray, ...] | None = None
         self._pool_rate: int | None = None
         self._lock = threading.Lock()
 
-    def _utterances(self, sample_rate: int) -> list[np.ndarray]:
+    def _utterances(self, sample_rate: int) -> tuple[np.ndarray, ...]:
         with self._lock:
             if self._pool is None or self._pool_rate != sample_rate:
                 self._pool = _synthesise_pool(self.split, self.pool_size, sample_rate)
@@ -103,15 +108,30 @@ class BabbleNoise:
         return f"BabbleNoise(split={self.split!r}, pool_size={self.pool_size})"
 
 
-def _synthesise_pool(split: str, count: int, sample_rate: int) -> list[np.ndarray]:
+def babble_talkers(split: str, count: int) -> list[Speaker]:
+    """The speakers a babble pool of ``count`` utterances of ``split`` draws on, in order, one
+    utterance each (``4 * count`` of them, so a pool still fills where flite is missing).
+
+    They are *training* voices (espeak-ng and flite), from a speaker seed family of
+    their own per split (the ``train`` and ``test`` pools are different talkers), and
+    none has a held-out accent or variant of the ``unseen`` speakers.
+    """
+    from ..speakers import speaker_pool
+
+    return speaker_pool("train", 4 * int(count), seed=_TALKER_POOL_SEED[check_split(split)], voices="wide")
+
+
+# One pool per (split, size, rate) per process: every BabbleNoise of a process (one per
+# env, per evaluation, per export) shares it instead of synthesising its own (seconds each).
+@functools.lru_cache(maxsize=4)
+def _synthesise_pool(split: str, count: int, sample_rate: int) -> tuple[np.ndarray, ...]:
     """``count`` clean utterances by babble talkers of ``split`` (seeded; flite voices only where installed)."""
     from ...grammar import GRID, NAVIR
     from ...media import resample
     from ..engines import synthesize_speaker
     from ..errors import SynthesisError
-    from ..speakers import speaker_pool
 
-    talkers = speaker_pool("train", 4 * count, seed=_TALKER_POOL_SEED[split], voices="wide")
+    talkers = babble_talkers(split, count)
     sentences = sorted(NAVIR.sentences) + sorted(GRID.sentences)[:: max(1, len(GRID.sentences) // 400)]
     rng = np.random.default_rng([_TALKER_POOL_SEED[split], count])
     out: list[np.ndarray] = []
@@ -128,4 +148,6 @@ def _synthesise_pool(split: str, count: int, sample_rate: int) -> list[np.ndarra
         out.append(resample(utt.audio, utt.sample_rate, sample_rate).astype(np.float32))
     if len(out) < count:
         raise ValueError(f"could synthesise only {len(out)} of {count} babble utterances")
-    return out
+    for u in out:
+        u.flags.writeable = False  # shared by every source of the process
+    return tuple(out)
