@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .grammar import Command
+from .grammar import NAVIR, Command, Grammar
 from .modelio import ModelFileError
 
 __all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "SHIPPED", "models_dir", "model_path"]
@@ -126,11 +126,12 @@ class Recognizer:
     card: dict = field(default_factory=dict)
     beam: int = 8
     backend: str = "torch"
+    grammar: Grammar = NAVIR
 
     def __post_init__(self) -> None:
         from .decode import BeamDecoder
 
-        self.decoder = BeamDecoder(beam=self.beam)
+        self.decoder = BeamDecoder(self.grammar, beam=self.beam)
         self._integer = None
         if self.backend == "integer":
             from .nn.integer import IntegerNavir
@@ -142,14 +143,17 @@ class Recognizer:
         elif self.backend != "torch":
             raise ValueError(f"backend must be 'torch' or 'integer', got {self.backend!r}")
         if self.model.vocab_size != len(self.decoder.vocab):
-            raise ModelFileError(f"{self.name}: model emits {self.model.vocab_size} logits, the NAVIR vocabulary "
-                                 f"needs {len(self.decoder.vocab)}")
+            raise ModelFileError(f"{self.name}: model emits {self.model.vocab_size} logits, the {self.grammar.name} "
+                                 f"vocabulary needs {len(self.decoder.vocab)}")
 
     # -- loading -------------------------------------------------------------------
     @classmethod
     def load(cls, name_or_path: str | os.PathLike = "av", *, beam: int = 8, threads: int | None = None,
              backend: str = "torch") -> "Recognizer":
         """A shipped model (``av``, ``audio``, ``video``) or a navir ``.pt`` file (checkpoints too).
+
+        The decoder searches the grammar the file records (``config["grammar"]``: NAVIR,
+        or GRID for a model trained on ``--corpus grid:ROOT``).
 
         Args:
             backend: ``torch`` (fake-quantized forward for QAT models) or ``integer``
@@ -163,6 +167,7 @@ class Recognizer:
         import torch
 
         from .features import FeatureConfig
+        from .grammar import GrammarError, grammar_named
         from .modelio import build_model, load_model_file
 
         if threads is not None:
@@ -177,6 +182,10 @@ class Recognizer:
             features = FeatureConfig(**fc)
         except (TypeError, ValueError) as exc:
             raise ModelFileError(f"{path}: feature config not understood: {exc}") from None
+        try:
+            grammar = grammar_named(blob["config"].get("grammar", "navir"))
+        except GrammarError as exc:
+            raise ModelFileError(f"{path}: {exc}") from None
         card_path = path.with_suffix(".json")
         card = {}
         if card_path.is_file():
@@ -185,7 +194,7 @@ class Recognizer:
             except (OSError, ValueError):
                 card = {}  # the card is documentation; the .pt's own config is what we trust
         name = os.fspath(name_or_path) if os.fspath(name_or_path) in SHIPPED else path.stem
-        return cls(model, features, name, path, card, beam, backend)
+        return cls(model, features, name, path, card, beam, backend, grammar)
 
     @property
     def modality(self) -> str:
@@ -268,6 +277,7 @@ class Recognizer:
     def info(self) -> dict:
         """Name, modality, quantization, parameter count, file size (for reports)."""
         return {"name": self.name, "path": None if self.path is None else str(self.path), "modality": self.modality,
+                "grammar": self.grammar.name,
                 "quant": "hybrid" if self.quantized else None, "backend": self.backend,
                 "params": int(sum(p.numel() for p in self.model.parameters())),
                 "file_bytes": None if self.path is None else self.path.stat().st_size}

@@ -12,6 +12,12 @@ The plot draws command accuracy against SNR (-20..+10 dB) for the audio,
 video and audio-video models, with OpenCV (matplotlib is not a dependency).
 The video model reads no audio, so its curve is measured once, on clean
 clips, and drawn flat (marked so in the legend).
+
+On a GRID corpus (``--corpus grid:ROOT``, models trained on GRID) the report
+takes the paper's GRID layout instead: the same rows, WER only (GRID
+sentences carry no robot command), on LipNet's unseen-speaker split, beside
+the paper's GRID QAT figures (:data:`PAPER_GRID_QAT`); the plot draws
+sentence accuracy.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["ROWS", "VARIANTS", "PAPER_QAT", "row_of_card", "markdown_table", "paper_table", "plot_snr_curves", "make_report"]
+__all__ = ["ROWS", "VARIANTS", "PAPER_QAT", "PAPER_GRID_QAT", "row_of_card", "markdown_table", "paper_table",
+           "grid_table", "paper_grid_table", "plot_snr_curves", "make_report"]
 
 ROWS: tuple[tuple[str, str], ...] = (
     ("audio_clean", "Clean audio"),
@@ -41,6 +48,17 @@ PAPER_QAT: Mapping[str, Mapping[str, tuple[float, float] | None]] = {
     "audio_noisy": {"clean": (12.1, 77.5), "noisy": (43.1, 47.9)},
     "video": {"clean": (0.7, 100.0), "noisy": (0.7, 100.0)},
     "av_noisy": {"clean": (0.6, 98.6), "noisy": (1.5, 98.6)},
+    "av_clean": {"clean": None, "noisy": None},
+}
+
+#: The paper's QAT GRID results on unseen speakers: row -> {"clean": WER %, "noisy": WER %}; None: not
+#: reported.  Noisy-trained audio + video 14.0 and noisy-trained audio 22.5 on the noisy test; video
+#: 35.3 (it hears nothing, so both columns).
+PAPER_GRID_QAT: Mapping[str, Mapping[str, float | None]] = {
+    "audio_clean": {"clean": None, "noisy": None},
+    "audio_noisy": {"clean": None, "noisy": 22.5},
+    "video": {"clean": 35.3, "noisy": 35.3},
+    "av_noisy": {"clean": None, "noisy": 14.0},
     "av_clean": {"clean": None, "noisy": None},
 }
 
@@ -75,6 +93,32 @@ def markdown_table(results: Mapping[str, Mapping[str, Mapping[str, dict]]], n_no
     return "\n".join(lines)
 
 
+def grid_table(results: Mapping[str, Mapping[str, Mapping[str, dict]]], n_note: str = "") -> str:
+    """The GRID layout of :func:`markdown_table`: WER only, per variant and condition."""
+    lines = ["| Model | Float clean WER % | Float -10 dB WER % | QAT clean WER % | QAT -10 dB WER % |",
+             "|" + "---|" * 5]
+    for key, label in ROWS:
+        cells = []
+        for v in VARIANTS:
+            for cond in ("clean", "noisy"):
+                r = results.get(key, {}).get(v, {}).get(cond)
+                cells.append("not trained" if r is None else f"{100 * r['wer']:.1f}")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    if n_note:
+        lines += ["", n_note]
+    return "\n".join(lines)
+
+
+def paper_grid_table() -> str:
+    """The paper's QAT GRID figures (unseen speakers) in the layout of :func:`grid_table` (QAT columns only)."""
+    lines = ["| Model (paper, QAT) | clean WER % | -10 dB WER % |", "|---|---|---|"]
+    for key, label in ROWS:
+        cells = ["not reported" if PAPER_GRID_QAT[key][c] is None else f"{PAPER_GRID_QAT[key][c]:.1f}"
+                 for c in ("clean", "noisy")]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def paper_table() -> str:
     """The paper's QAT NAVIR figures in the same layout (QAT columns only)."""
     lines = ["| Model (paper, QAT) | clean WER % | clean Cmd % | -10 dB WER % | -10 dB Cmd % |", "|---|---|---|---|---|"]
@@ -88,7 +132,8 @@ def paper_table() -> str:
 
 
 def plot_snr_curves(curves: Mapping[str, Sequence[tuple[float, float]]], path: str | os.PathLike,
-                    title: str = "Command accuracy vs SNR (unseen speakers, machinery noise)") -> Path:
+                    title: str = "Command accuracy vs SNR (unseen speakers, machinery noise)",
+                    ylabel: str = "command accuracy (%)") -> Path:
     """Draw ``curves[label] = [(snr_db, accuracy 0..1), ...]`` to a PNG with OpenCV."""
     import cv2
 
@@ -109,7 +154,7 @@ def plot_snr_curves(curves: Mapping[str, Sequence[tuple[float, float]]], path: s
         cv2.putText(img, f"{x:g}", (px(x, 0)[0] - 12, H - B + 22), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.rectangle(img, px(x0, 1), px(x1, 0), (0, 0, 0), 1)
     cv2.putText(img, "SNR (dB)", (L + (W - L - R) // 2 - 40, H - 20), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "command accuracy (%)", (8, T - 12), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, ylabel, (8, T - 12), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, title, (L, 25), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
     colours = [(200, 80, 30), (40, 140, 40), (30, 30, 210), (140, 40, 160), (0, 140, 200)]
     for i, (label, pts) in enumerate(curves.items()):
@@ -139,13 +184,21 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
         models: ``"row/variant" -> model name or path``, e.g. ``{"av_noisy/qat": "av"}``.
         curve_models: ``label -> model`` for the SNR plot (default: the QAT model, else
             the float one, of the audio_noisy, video and av_noisy rows that are given).
+        corpus: any :class:`navir_avsr.corpora.ClipCorpus`; a GRID one gives the GRID layout
+            (see the module docstring), and every model must decode the corpus's grammar.
+
+    Raises:
+        ValueError: a bad slot, or a model whose grammar is not the corpus's.
     """
     from .evaluate import evaluate, versions
+    from .grammar import GRID, NAVIR
     from .recognizer import Recognizer
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     valid = {k for k, _ in ROWS}
+    grammar = getattr(corpus, "grammar", NAVIR)
+    grid = grammar is GRID
     results: dict = {}
     cache: dict = {}
 
@@ -164,6 +217,9 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
             raise ValueError(f"bad report slot {spec!r}: expected ROW/VARIANT with ROW in {sorted(valid)} "
                              f"and VARIANT in {VARIANTS}")
         rec = Recognizer.load(model)
+        if rec.grammar is not grammar:
+            raise ValueError(f"model {model!r} decodes the {rec.grammar.name} grammar; the corpus speaks "
+                             f"{grammar.name}")
         clean = run(model, None, rec)
         # A video-only model hears nothing: its noisy-test figure is its clean one, measured once.
         noisy = clean if not rec.needs_audio else run(model, NOISY_SNR_DB, rec)
@@ -184,15 +240,26 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
         else:
             curves[label] = [(float(s), run(model, float(s), rec)["command_accuracy"]) for s in snrs]
     n = sorted({r["n"] for r in cache.values()})
-    note = (f"Unseen-speaker split, n = {', '.join(map(str, n))} clips per cell (seeded sample), machinery noise "
+    split_name = "LipNet's unseen-speaker split (test speakers s1, s2, s20, s22)" if grid else "Unseen-speaker split"
+    note = (f"{split_name}, n = {', '.join(map(str, n))} clips per cell (seeded sample), machinery noise "
             f"({noise}, test seed family) at -10 dB for the noisy column. 'not trained': no model was given for that slot.")
-    md = ["# NAVIR recognizer results (measured)", "", markdown_table(results, note), "",
-          "## The paper's figures (QAT, its NAVIR corpus: 2 speakers, 80/20 sentence split)", "", paper_table(), "",
-          "![command accuracy vs SNR](snr_curves.png)", "",
-          "Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items())]
+    if grid:
+        md = ["# GRID recognizer results (measured)", "", grid_table(results, note), "",
+              "## The paper's figures (QAT, GRID, unseen speakers)", "", paper_grid_table(), "",
+              "![sentence accuracy vs SNR](snr_curves.png)", ""]
+    else:
+        md = ["# NAVIR recognizer results (measured)", "", markdown_table(results, note), "",
+              "## The paper's figures (QAT, its NAVIR corpus: 2 speakers, 80/20 sentence split)", "", paper_table(), "",
+              "![command accuracy vs SNR](snr_curves.png)", ""]
+    md.append("Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
     (out / "report.md").write_text("\n".join(md) + "\n")
     if curves:
-        plot_snr_curves(curves, out / "snr_curves.png")
-    blob = {"models": dict(models), "table": results, "curves": curves, "count": count, "noise": noise, "seed": seed}
+        if grid:
+            plot_snr_curves(curves, out / "snr_curves.png", ylabel="sentence accuracy (%)",
+                            title="GRID sentence accuracy vs SNR (unseen speakers, machinery noise)")
+        else:
+            plot_snr_curves(curves, out / "snr_curves.png")
+    blob = {"models": dict(models), "layout": "grid" if grid else "navir", "table": results, "curves": curves,
+            "count": count, "noise": noise, "seed": seed}
     (out / "results.json").write_text(json.dumps(blob, indent=2, default=str) + "\n")
     return blob

@@ -32,6 +32,13 @@ Recipe (paper Sections III and V, DESIGN.md sections 4-5):
 * ``qat=True`` fine-tunes a float checkpoint (``init``) with the hybrid
   8/4/4 + 4/4/4 scheme: activation ranges calibrated on training batches,
   then fake quantization (:func:`navir_avsr.nn.quant.prepare_qat`).
+* ``finetune=MODEL`` continues from a whole model file, float or QAT (a
+  shipped model is QAT): its weights, feature config and quantization are
+  kept, so a QAT model goes on training with the activation ranges it was
+  calibrated with (adapting to new speakers, :mod:`navir_avsr.finetune`).
+* Any :class:`navir_avsr.corpora.ClipCorpus` can be trained on (``corpus``:
+  a folder corpus or ``grid:ROOT``; default the synthetic corpus); the model
+  emits that corpus's grammar's vocabulary and records the grammar.
 
 Everything is resumable: a checkpoint (atomic write) after every epoch and
 every ``save_every`` steps holds the model, optimizer and step; the clip order
@@ -95,6 +102,11 @@ class TrainConfig:
             spectrogram; whichever they have and this model shares) start this
             float run, e.g. an ``av`` model from trained ``video`` and ``audio``
             models; the head always starts fresh.
+        corpus: ``--corpus`` spec of the training corpus (:func:`navir_avsr.corpora.open_corpus`:
+            a folder corpus or ``grid:ROOT``); None: the synthetic corpus of the fields above.
+        protocol: the split protocol whose ``train`` split is trained on (``unseen`` or ``overlapped``).
+        finetune: a model file (shipped name or path, float or QAT) this run continues from,
+            keeping its quantization and features (``modality`` must be its modality).
     """
 
     modality: str = "av"
@@ -136,6 +148,9 @@ class TrainConfig:
     threads: int = 2
     model_kwargs: dict = field(default_factory=dict)
     init_encoders: tuple[str, ...] = ()
+    corpus: str | None = None
+    protocol: str = "unseen"
+    finetune: str | None = None
 
     def __post_init__(self) -> None:
         if self.modality not in ("audio", "video", "av"):
@@ -154,6 +169,11 @@ class TrainConfig:
         self.init_encoders = tuple(str(p) for p in self.init_encoders)
         if self.qat and self.init_encoders:
             raise ValueError("init_encoders starts a float run; QAT starts from one whole float checkpoint (init)")
+        if self.finetune and (self.qat or self.init_encoders):
+            raise ValueError("finetune continues one whole model file as it is (float or QAT); "
+                             "it takes neither qat nor init_encoders")
+        if self.protocol not in ("unseen", "overlapped"):
+            raise ValueError(f"protocol must be unseen or overlapped, got {self.protocol!r}")
 
 
 # --- data ----------------------------------------------------------------------
@@ -193,9 +213,13 @@ def ctc_batch_loss(logits: torch.Tensor, counts: Sequence[int], targets: Sequenc
                       blank=0, reduction="mean", zero_infinity=True)
 
 
-def model_config(model, fcfg, quant: str | None) -> dict:
-    """The JSON config stored in every checkpoint and model file."""
-    return {"model": dict(model.config), "features": fcfg.to_dict(), "quant": quant, "grammar": "navir"}
+def model_config(model, fcfg, quant: str | None, grammar=None) -> dict:
+    """The JSON config stored in every checkpoint and model file (``grammar``: the language the model
+    emits, NAVIR by default, recorded by its :data:`navir_avsr.grammar.GRAMMARS` key)."""
+    from .grammar import NAVIR, grammar_key
+
+    return {"model": dict(model.config), "features": fcfg.to_dict(), "quant": quant,
+            "grammar": grammar_key(grammar or NAVIR)}
 
 
 ENCODERS = ("image_encoder", "video_encoder", "spec_encoder")
@@ -233,6 +257,15 @@ def load_encoders(model, path: str) -> list[str]:
     return parts
 
 
+def _check_grammar(blob: dict, grammar, source) -> None:
+    """A model file that starts a run must emit the corpus's language."""
+    from .grammar import grammar_key
+
+    have, want = blob["config"].get("grammar", "navir"), grammar_key(grammar)
+    if have != want:
+        raise ValueError(f"{source} decodes the {have!r} grammar; this corpus speaks {want!r}")
+
+
 def _lr_at(step: int, total: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
@@ -258,13 +291,19 @@ class Trainer:
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.log_path = self.out / "log.jsonl"
+        if corpus is None and cfg.corpus:
+            from .corpora import open_corpus
+
+            corpus = open_corpus(cfg.corpus, needs_video=cfg.modality != "audio")
         self.corpus = corpus or Corpus(CorpusSpec(seed=cfg.corpus_seed, train_speakers=cfg.train_speakers,
                                                   unseen_speakers=cfg.unseen_speakers, voices=cfg.voices,
                                                   train_sentences=cfg.train_sentences))
         self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm)
         self.decoder = BeamDecoder(self.corpus.grammar, beam=8)
         self.vocab = self.decoder.vocab
-        items = self.corpus.items("train", "unseen")
+        items = self.corpus.items("train", cfg.protocol)
+        if not items:
+            raise ValueError(f"the corpus's {cfg.protocol}/train split is empty: nothing to train on")
         order = np.random.default_rng([cfg.corpus_seed, 0x5A1]).permutation(len(items))
         n_val = min(cfg.val_count, max(0, len(items) - 1))
         self.val_items = [items[i] for i in order[:n_val]]
@@ -287,12 +326,15 @@ class Trainer:
                 raise ValueError(f"{last} was trained for another modality; not resuming from it")
             self.model = build_model(resumed, source=str(last))
             self.fcfg = FeatureConfig(**resumed["config"]["features"])
+            self.quant = resumed["config"].get("quant")
+            _check_grammar(resumed, self.corpus.grammar, last)
         elif cfg.qat:
             init = load_model_file(cfg.init)
             if init["config"].get("quant"):
                 raise ValueError(f"{cfg.init} is already quantized; QAT starts from a float checkpoint")
             self.model = build_model(init, source=str(cfg.init))
             self.fcfg = FeatureConfig(**init["config"]["features"])
+            _check_grammar(init, self.corpus.grammar, cfg.init)
             from .nn.quant import prepare_qat
 
             # Calibrate on augmented training batches: the ranges must cover noisy inputs too.
@@ -300,6 +342,17 @@ class Trainer:
             calib = [self._batch(self.train_items[i:i + cfg.batch], rng)[0] for i in
                      range(0, min(len(self.train_items), 8 * cfg.batch), cfg.batch)]
             prepare_qat(self.model, calib, self.quant)
+        elif cfg.finetune:
+            from .recognizer import model_path
+
+            start = load_model_file(model_path(cfg.finetune))
+            if start["config"]["model"].get("modality") != cfg.modality:
+                raise ValueError(f"{cfg.finetune} is a {start['config']['model'].get('modality')!r} model; "
+                                 f"fine-tuning keeps its modality (set modality to match)")
+            self.model = build_model(start, source=str(cfg.finetune))
+            self.fcfg = FeatureConfig(**start["config"]["features"])
+            self.quant = start["config"].get("quant")
+            _check_grammar(start, self.corpus.grammar, cfg.finetune)
         else:
             self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
             for path in cfg.init_encoders:
@@ -353,7 +406,8 @@ class Trainer:
 
         extra = {"optimizer": self.opt.state_dict(), "step": self.step, "epoch": self.epoch, "best": self.best,
                  "train_config": json.loads(json.dumps(asdict(self.cfg)))}
-        return save_model_file(self.out / name, self.model, model_config(self.model, self.fcfg, self.quant), extra=extra)
+        return save_model_file(self.out / name, self.model,
+                               model_config(self.model, self.fcfg, self.quant, self.corpus.grammar), extra=extra)
 
     # -- validation -----------------------------------------------------------------
     @torch.no_grad()
@@ -361,6 +415,7 @@ class Trainer:
         """Loss, WER and command accuracy on the held-out training-speaker clips (beam search)."""
         import jiwer
 
+        from .grammar import same_command
         from .speech.noise import mix
 
         if not self.val_items:
@@ -388,9 +443,7 @@ class Trainer:
                     o += n
                     refs.append(it.sentence)
                     hyps.append(d.sentence)
-                    from .grammar import parse
-
-                    correct += int(d.command == parse(it.sentence))
+                    correct += int(same_command(self.corpus.grammar, d.sentence, it.sentence))
         finally:
             self.model.train(was)
         return {"val_loss": sum(losses) / len(self.val_items), "val_wer": float(jiwer.wer(refs, hyps)),
