@@ -20,7 +20,7 @@ import re
 import sys
 from pathlib import Path
 
-from navir_avsr.cli import UserError, _positive_int
+from navir_avsr.cli import UserError, _positive_int, add_condition_args, noise_help
 
 __all__ = ["add_commands", "UserError"]
 
@@ -69,9 +69,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--snr-db", default=None,
                    help="noise SNR in dB, or 'clean'; with --sweep a comma list (default -10; sweep default "
                         "-20,-15,-10,-5,0,5,10)")
-    e.add_argument("--noise", default="machinery",
-                   help="air_conditioner, drilling, engine_idling, jackhammer, machinery (a mix), or a path to a "
-                        "WAV file, a folder of WAVs or an UrbanSound8K folder (default machinery)")
+    e.add_argument("--noise", default="machinery", help=noise_help())
+    add_condition_args(e, video_degrade=True)
     e.add_argument("--speakers", default="unseen", choices=_SPEAKERS, help="speaker pool (default unseen)")
     e.add_argument("--verbs", default=None, help="comma list of verbs to cover (default all: move,pick,place,goto,rotate)")
     e.add_argument("--episodes", type=_positive_int, default=50, help="episodes (per cell with --sweep; default 50)")
@@ -100,7 +99,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="episode seed; the command is the one episode SEED of 'navir eval --seed 0' speaks (default 0)")
     r.add_argument("--sentence", default=None, help="speak this sentence instead (must be in the grammar)")
     r.add_argument("--snr-db", default="-10", help="noise SNR in dB, or 'clean' (default -10)")
-    r.add_argument("--noise", default="machinery", help="noise class, 'machinery', or a WAV/folder/UrbanSound8K path")
+    r.add_argument("--noise", default="machinery", help=noise_help())
+    add_condition_args(r, video_degrade=True)
     r.add_argument("--speakers", default="unseen", choices=_SPEAKERS)
     r.add_argument("--camera", default="front", help="front, overhead or wrist (default front)")
     r.add_argument("--modality", default="av", help="av, audio, video or oracle (default av)")
@@ -169,6 +169,11 @@ def _check_out_file(path: Path | None, flag: str, suffix: str | None = None) -> 
         raise UserError(f"{flag}: {path.parent} cannot be created ({parent} is a file)")
 
 
+def _condition_kwargs(args: argparse.Namespace) -> dict:
+    """The env keywords of --reverb and --video-degrade that are set (both were checked by argparse)."""
+    return {k: v for k, v in (("reverb", args.reverb), ("video_degrade", args.video_degrade)) if v is not None}
+
+
 def _versions(summary: dict) -> dict:
     import gymnasium
     import numpy
@@ -202,7 +207,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     try:
         summary = ev.evaluate(args.episodes, modality=args.modality, snr_db=snr, noise=args.noise,
                               speakers=args.speakers, verbs=verbs, workers=args.workers, seed=args.seed,
-                              progress=not args.no_progress, out_jsonl=args.out, policy=args.policy)
+                              progress=not args.no_progress, out_jsonl=args.out, policy=args.policy,
+                              **_condition_kwargs(args))
     except ev.ModelUnavailableError as exc:  # the file is there but does not load
         raise UserError(str(exc)) from None
     except ValueError as exc:  # evaluate validates everything before its first episode
@@ -224,7 +230,10 @@ def _pct(x) -> str:
 def _human(s: dict) -> str:
     lines = [
         f"{s['episodes']} episodes, policy {s['policy']}, modality {s['modality']} ({s['model']}), "
-        f"SNR {s['snr_db'] if s['snr_db'] is not None else 'clean'} dB {s['noise']}, {s['speakers']} speakers",
+        f"SNR {s['snr_db'] if s['snr_db'] is not None else 'clean'} dB {s['noise']}"
+        + (f", RT60 {s['reverb']:g} s" if s.get("reverb") is not None else "")
+        + (f", {s['video_degrade']} lips" if s.get("video_degrade") is not None else "")
+        + f", {s['speakers']} speakers",
         f"success rate {_pct(s['success_rate'])}   command accuracy {_pct(s['command_accuracy'])}   "
         f"success | correct decode {_pct(s['success_given_correct_decode'])}   errors {s['errors']}",
     ]
@@ -266,7 +275,7 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
     try:
         result = run_sweep(out_dir, snrs, modalities, args.episodes, noise=args.noise, speakers=args.speakers,
                            verbs=verbs, workers=args.workers, seed=args.seed, policy=args.policy,
-                           progress=not args.no_progress, resume=args.resume, log=log)
+                           progress=not args.no_progress, resume=args.resume, log=log, **_condition_kwargs(args))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for m, why in result["unavailable"].items():
@@ -296,7 +305,7 @@ def _video_path(args: argparse.Namespace, default: Path) -> Path | None:
 def _record_one(path: Path, summary: dict, modality: str, snr, args: argparse.Namespace) -> dict:
     """Re-run one episode of a finished run on camera: its first failure, else its first episode.
 
-    The same seed, command and env settings replay the same episode (layout, phrasing, speaker, noise).
+    The same seed, command and env settings replay the same episode (layout, phrasing, speaker, room, noise, lips).
     """
     from navir_avsr.grammar import Command
 
@@ -309,7 +318,7 @@ def _record_one(path: Path, summary: dict, modality: str, snr, args: argparse.Na
     else:
         seed, command, why = args.seed, ev.episode_commands(summary.get("verbs"))[0], "first episode"
     facts = render_episode(path, seed=seed, snr_db=snr, noise=args.noise, speakers=args.speakers,
-                           modality=modality, policy=args.policy, command=command)
+                           modality=modality, policy=args.policy, command=command, env_kwargs=_condition_kwargs(args))
     facts["chosen"] = why
     return facts
 
@@ -369,7 +378,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     try:
         facts = render_episode(args.out, seed=args.seed, snr_db=snr, noise=args.noise, speakers=args.speakers,
                                camera=args.camera, modality=args.modality, policy=args.policy, command=command,
-                               width=args.width, height=args.height, fps=args.fps)
+                               width=args.width, height=args.height, fps=args.fps, env_kwargs=_condition_kwargs(args))
     except ev.ModelUnavailableError as exc:
         raise UserError(str(exc)) from None
     print(json.dumps(facts, default=str))

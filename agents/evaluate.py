@@ -251,7 +251,7 @@ def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: Policy
         ``sentence``, ``decoded_sentence``, ``decoded_command``,
         ``decoded_correct``, ``success``, ``steps``, ``terminated``, ``truncated``,
         ``reason``, ``physics_fault``, ``disturbed``, ``speaker``, ``noise``,
-        ``snr_db``, ``wall_s`` (reset + decoding + control, without ``env_build_s``, the
+        ``snr_db``, ``reverb``, ``video_degrade``, ``wall_s`` (reset + decoding + control, without ``env_build_s``, the
         one-off env construction of a fresh process) and ``error`` (None, or ``"Type: message"`` when the
         episode raised; it then counts as failed).
     """
@@ -277,7 +277,8 @@ def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: Policy
                       decoded_sentence=info.get("decoded_sentence"),
                       decoded_command=_command_dict(info.get("decoded_command")),
                       decoded_correct=bool(info.get("decoded_correct")),
-                      speaker=info.get("speaker"), noise=info.get("noise"), snr_db=info.get("snr_db"))
+                      speaker=info.get("speaker"), noise=info.get("noise"), snr_db=info.get("snr_db"),
+                      reverb=info.get("reverb"), video_degrade=info.get("video_degrade"))
         steps, terminated, truncated = 0, False, False
         while not (terminated or truncated):
             obs, _, terminated, truncated, info = env.step(act(obs))
@@ -316,13 +317,15 @@ def _check_count(name: str, value: Any) -> int:
 def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple[float, float] | None = None,
              noise: str = "machinery", speakers: str = "unseen", verbs: Sequence[str] | None = None,
              workers: int = 1, seed: int = 0, progress: bool = True, out_jsonl: str | os.PathLike | None = None,
-             policy: PolicySpec = "scripted", env_kwargs: Mapping[str, Any] | None = None) -> dict:
+             policy: PolicySpec = "scripted", env_kwargs: Mapping[str, Any] | None = None,
+             reverb: float | None = None, video_degrade: str | None = None) -> dict:
     """Run ``n_episodes`` seeded episodes and summarise them (see the module docstring).
 
     Args:
         n_episodes: number of episodes (>= 1).
         modality: ``oracle`` (reference upper bound), ``av``, ``audio`` or ``video``.
-        snr_db, noise, speakers: the operator's noise and speaker pool (see ``NavirCellEnv``).
+        snr_db, noise, speakers, reverb, video_degrade: the operator's noise, speaker pool, room
+            RT60 and camera fault (see ``NavirCellEnv``).
         verbs: restrict the round-robin commands to these verbs (default: all).
         workers: worker processes (1 = in this process).
         seed: episode ``i`` uses ``seed + i``.
@@ -335,7 +338,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
         The summary of :func:`summarize` plus the run's settings.
 
     Raises:
-        ValueError: bad names, counts, verbs, noise or speakers, before any episode runs.
+        ValueError: bad names, counts, verbs, noise, speakers, RT60 or camera fault, before any episode runs.
         ModelUnavailableError: the modality's model cannot be loaded, before any episode runs.
     """
     n = _check_count("n_episodes", n_episodes)
@@ -346,7 +349,9 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     recognizer = recognizer_factory(modality)  # a missing model fails here, not in every worker
     model = model_name(modality, recognizer)
     kwargs = {"snr_db": snr_db, "noise": noise, "speakers": speakers, **dict(env_kwargs or {})}
-    # Building the env here checks the noise path, speakers and SNR before any work;
+    # Only when set, so an env_kwargs clip_source (tests, custom speech) still works without them.
+    kwargs.update({k: v for k, v in (("reverb", reverb), ("video_degrade", video_degrade)) if v is not None})
+    # Building the env here checks the noise path, speakers, SNR, RT60 and fault before any work;
     # with one worker this env is the one the episodes use.
     _cached_env(kwargs, modality, recognizer)
     if workers > 1:
@@ -387,7 +392,8 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     summary = summarize(records)
     summary.update(
         policy=policy if isinstance(policy, str) else getattr(policy, "__qualname__", repr(policy)),
-        modality=modality, model=model, snr_db=snr_db, noise=noise, speakers=speakers,
+        modality=modality, model=model, snr_db=snr_db, noise=noise, speakers=speakers, reverb=reverb,
+        video_degrade=video_degrade,
         verbs=sorted({c.verb for c in commands}, key=VERBS.index), seed=seed, workers=workers,
         coverage=f"round-robin over {len(commands)} commands (verbs interleaved), phrasing drawn by the env",
         total_wall_s=round(time.perf_counter() - t0, 3), mujoco_version=mujoco.__version__,

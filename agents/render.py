@@ -78,5 +78,6 @@ def render_episode(out: str | os.PathLike, *, seed: int = 0, snr_db: float | Non
     facts.update(seed=int(seed), modality=modality, sentence=first.get("sentence"),
                  command=first["command"].to_dict(), decoded_sentence=first.get("decoded_sentence"),
                  decoded_correct=bool(first.get("decoded_correct")), speaker=first.get("speaker"),
-                 snr_db=first.get("snr_db"), noise=first.get("noise"), path=str(Path(out)))
+                 snr_db=first.get("snr_db"), noise=first.get("noise"), reverb=first.get("reverb"),
+                 video_degrade=first.get("video_degrade"), path=str(Path(out)))
     return facts

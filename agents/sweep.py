@@ -34,7 +34,9 @@ import numpy as np
 
 __all__ = ["run_sweep", "markdown_table", "plot_success", "wilson"]
 
-_KEY_FIELDS = ("modality", "snr_db", "episodes_requested", "seed", "noise", "speakers", "verbs", "policy", "model")
+# reverb and video_degrade read None from rows written before they existed, which is what they were.
+_KEY_FIELDS = ("modality", "snr_db", "episodes_requested", "seed", "noise", "speakers", "verbs", "policy", "model",
+               "reverb", "video_degrade")
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -71,7 +73,7 @@ def _cell_name(modality: str, snr: float) -> str:
 def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Sequence[str], episodes: int, *,
               noise: str = "machinery", speakers: str = "unseen", verbs: Sequence[str] | None = None,
               workers: int = 1, seed: int = 0, policy: str = "scripted", progress: bool = True,
-              resume: bool = False, log=None) -> dict:
+              resume: bool = False, log=None, reverb: float | None = None, video_degrade: str | None = None) -> dict:
     """Run every (modality, SNR) cell and write the results folder (see the module docstring).
 
     Args:
@@ -79,7 +81,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         snrs: SNRs in dB.
         modalities: any of ``oracle``, ``av``, ``audio``, ``video``.
         episodes: episodes per cell.
-        noise, speakers, verbs, workers, seed, policy: as in :func:`agents.evaluate.evaluate`.
+        noise, speakers, verbs, workers, seed, policy, reverb, video_degrade: as in
+            :func:`agents.evaluate.evaluate` (the same in every cell).
         progress: tqdm bars per cell.
         resume: reuse matching finished cells of an existing ``results.jsonl``.
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
@@ -89,7 +92,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         ``cells`` the headline figures per cell, ``rows`` the full lines of this sweep's cells.
 
     Raises:
-        ValueError: bad modalities, SNRs, counts, verbs, noise or policy, before any episode runs.
+        ValueError: bad modalities, SNRs, counts, verbs, noise, RT60, camera fault or policy, before any
+            episode runs.
     """
     from . import evaluate as ev
 
@@ -111,7 +115,12 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     verbs_list = sorted({c.verb for c in ev.episode_commands(verbs)}, key=ev.VERBS.index)
     from navir_avsr.speech.noise import noise_source
 
+    from navir_avsr.speech.camera import check_degradation
+    from navir_avsr.speech.room import check_rt60
+
     noise_source(noise)  # a bad noise spec fails here, before any cell
+    reverb = None if reverb is None else check_rt60(reverb)
+    video_degrade = None if video_degrade is None else check_degradation(video_degrade)
 
     # Which models exist and load, once, before any episode: a missing one becomes
     # "not available" rows instead of an error half-way through the sweep.
@@ -129,7 +138,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     out = Path(out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     settings = {"snrs": snrs, "modalities": modalities, "episodes": episodes, "noise": noise, "speakers": speakers,
-                "verbs": verbs_list, "workers": workers, "seed": seed, "policy": policy}
+                "verbs": verbs_list, "workers": workers, "seed": seed, "policy": policy, "reverb": reverb,
+                "video_degrade": video_degrade}
     versions = _versions(models)
     _atomic_write(out / "versions.json", json.dumps({"settings": settings, **versions}, indent=2).encode())
 
@@ -163,7 +173,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         publish()
 
     common = {"noise": noise, "speakers": speakers, "verbs": verbs_list, "seed": seed, "policy": policy,
-              "episodes_requested": episodes}
+              "episodes_requested": episodes, "reverb": reverb, "video_degrade": video_degrade}
     try:
         for m in modalities:
             for snr in snrs:
@@ -181,7 +191,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                 try:
                     s = ev.evaluate(episodes, modality=m, snr_db=snr, noise=noise, speakers=speakers,
                                     verbs=verbs_list, workers=workers, seed=seed, progress=progress,
-                                    out_jsonl=episodes_path, policy=policy)
+                                    out_jsonl=episodes_path, policy=policy, reverb=reverb,
+                                    video_degrade=video_degrade)
                 except (ev.ModelUnavailableError, ValueError, OSError, RuntimeError) as exc:
                     emit({**base, "status": "error", "episodes": 0, "error": f"{type(exc).__name__}: {exc}"})
                     continue
@@ -208,6 +219,16 @@ def _key(row: Mapping[str, Any]) -> tuple:
 
 
 # -- table ------------------------------------------------------------------------------
+def _conditions(settings: Mapping) -> str:
+    """``", RT60 0.6 s, blur lips"`` for a sweep with a room and a camera fault; empty without."""
+    out = ""
+    if settings.get("reverb") is not None:
+        out += f", RT60 {settings['reverb']:g} s"
+    if settings.get("video_degrade") is not None:
+        out += f", {settings['video_degrade']} lips"
+    return out
+
+
 def _pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.1f}"
 
@@ -225,8 +246,9 @@ def markdown_table(cells: Sequence[Mapping], settings: Mapping, versions: Mappin
     out = [
         "# Closed-loop success against SNR",
         "",
-        f"Policy `{settings['policy']}`, {settings['speakers']} speakers, `{settings['noise']}` noise, "
-        f"{settings['episodes']} episodes per cell (seed {settings['seed']}: the same episodes in every cell), "
+        f"Policy `{settings['policy']}`, {settings['speakers']} speakers, `{settings['noise']}` noise"
+        f"{_conditions(settings)}, {settings['episodes']} episodes per cell "
+        f"(seed {settings['seed']}: the same episodes in every cell), "
         f"verbs {', '.join(settings['verbs'])}. mujoco {versions['mujoco']}, gymnasium {versions['gymnasium']}, "
         f"navir {versions['navir']}. `oracle` gives the policy the true command (a control-side reference, "
         f"not a recognizer).",
@@ -287,8 +309,8 @@ def plot_success(cells: Sequence[Mapping], path: str | os.PathLike, settings: Ma
     cv2.rectangle(img, px(x0, 1), px(x1, 0), black, 1)
     cv2.putText(img, "SNR (dB)", ((L + W - R) // 2 - 40, H - 20), font, 0.55, black, 1, aa)
     cv2.putText(img, "success rate (%)", (8, T - 12), font, 0.5, black, 1, aa)
-    title = (f"Closed-loop success vs SNR ({settings['speakers']} speakers, {settings['noise']} noise, "
-             f"{settings['episodes']} episodes/point)")
+    title = (f"Closed-loop success vs SNR ({settings['speakers']} speakers, {settings['noise']} noise"
+             f"{_conditions(settings)}, {settings['episodes']} episodes/point)")
     cv2.putText(img, title, (L, 25), font, 0.52, black, 1, aa)
 
     n_mod = len(settings["modalities"])

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli import UserError, _count, _positive_int, _snr
+from .cli import UserError, _count, _positive_int, _snr, add_condition_args, noise_help
 from .features import SPEC_NORMS
 from .speech.speakers import VOICE_SETS
 
@@ -128,7 +128,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--split", default="unseen", help="train, test, unseen or overlapped (default unseen)")
     e.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"))
     e.add_argument("--snr-db", type=_snr, default=None, help="noise SNR in dB (default: clean)")
-    e.add_argument("--noise", default="machinery", help="noise class, 'machinery', or a WAV/folder/UrbanSound8K path")
+    e.add_argument("--noise", default="machinery", help=noise_help())
+    add_condition_args(e, video_degrade=True)
     e.add_argument("--count", type=_positive_int, default=None, help="clips (seeded sample; default all)")
     e.add_argument("--seed", type=int, default=0, help="clip sample and noise draws")
     e.add_argument("--threads", type=_positive_int, default=None)
@@ -146,7 +147,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "models in the slots their cards name")
     r.add_argument("--out", type=Path, required=True, help="folder for report.md, results.json, snr_curves.png")
     r.add_argument("--count", type=_positive_int, default=200, help="clips per cell (default 200)")
-    r.add_argument("--noise", default="machinery")
+    r.add_argument("--noise", default="machinery", help=noise_help())
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--snrs", default="-20,-15,-10,-5,0,5,10", help="SNRs of the plot, dB (write --snrs=-20,-10 so the minus is not read as an option)")
     r.add_argument("--threads", type=_positive_int, default=None)
@@ -219,7 +220,8 @@ def _cmd_eval(args) -> int:
     if args.count is not None and args.count > len(items):
         raise UserError(f"split {args.split!r} holds {len(items)} clips; cannot evaluate {args.count}")
     out = evaluate(rec, corpus, split=args.split, protocol=args.protocol, snr_db=args.snr_db, noise=args.noise,
-                   count=args.count, seed=args.seed, progress=not args.no_progress)
+                   count=args.count, seed=args.seed, progress=not args.no_progress, reverb=args.reverb,
+                   video_degrade=args.video_degrade)
     print(json.dumps(out) if args.json else json.dumps(out, indent=2))
     return 0
 

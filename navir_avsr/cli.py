@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .speech.speakers import VOICE_SETS
 
-__all__ = ["UserError", "add_commands"]
+__all__ = ["UserError", "add_commands", "noise_help", "rt60_arg", "add_condition_args"]
 
 
 class UserError(Exception):
@@ -28,6 +28,42 @@ def _snr(text: str) -> float:
     if math.isnan(value):
         raise argparse.ArgumentTypeError("SNR must not be NaN")
     return value
+
+
+def noise_help() -> str:
+    """The ``--noise`` help of every command: the names :func:`.speech.noise.noise_source` takes, or a path."""
+    from .speech.noise import NOISE_NAMES
+
+    return (f"{', '.join(NOISE_NAMES)} ('machinery' mixes the machinery classes, 'babble' is synthetic "
+            f"talkers), or a path to a WAV file, a folder of WAVs or an UrbanSound8K folder (default machinery)")
+
+
+def rt60_arg(text: str) -> float:
+    """argparse type of ``--reverb``: an RT60 in seconds (:func:`navir_avsr.speech.room.check_rt60`)."""
+    from .speech.room import RoomError, check_rt60
+
+    try:
+        return check_rt60(text)
+    except RoomError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_condition_args(p: argparse.ArgumentParser, *, video_degrade: bool = False) -> None:
+    """Add ``--reverb RT60`` (and with ``video_degrade``, ``--video-degrade KIND``) to a parser.
+
+    Both are checked by argparse (a bad value exits 2 before any work) and default
+    to None: dry speech, clean lips.
+    """
+    from .speech.camera import DEGRADATIONS
+    from .speech.room import RT60_RANGE
+
+    p.add_argument("--reverb", type=rt60_arg, default=None, metavar="RT60",
+                   help=f"reverberate the clean speech in a room drawn per clip with this RT60 in seconds "
+                        f"({RT60_RANGE[0]:g}-{RT60_RANGE[1]:g}), before the noise is mixed (default: dry)")
+    if video_degrade:
+        p.add_argument("--video-degrade", choices=DEGRADATIONS, default=None, metavar="KIND",
+                       help=f"camera fault on the lip frames of each clip: {', '.join(DEGRADATIONS)} "
+                            f"(default: none)")
 
 
 def _positive_int(text: str) -> int:
@@ -96,11 +132,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     export.add_argument("--count", type=_positive_int, required=True, help="number of clips")
     export.add_argument("--out", type=Path, required=True, help="output folder")
     export.add_argument("--snr-db", type=_snr, default=None, help="mix noise at this SNR in dB (default: clean)")
-    export.add_argument(
-        "--noise", default="machinery",
-        help="noise class (air_conditioner, drilling, engine_idling, jackhammer), 'machinery' for a mix, "
-        "or a path to a WAV file, a folder of WAVs or an UrbanSound8K folder (default machinery)",
-    )
+    export.add_argument("--noise", default="machinery", help=noise_help())
+    add_condition_args(export)
     export.add_argument("--seed", type=int, default=0, help="which clips, and which noise realisations (default 0)")
     export.set_defaults(func=_cmd_export)
 
@@ -153,7 +186,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
             raise UserError(str(exc)) from exc
     manifest = export_split(
         corpus, args.split, args.count, args.out, protocol=args.protocol,
-        snr_db=args.snr_db, noise=args.noise, seed=args.seed,
+        snr_db=args.snr_db, noise=args.noise, seed=args.seed, reverb=args.reverb,
     )
     print(json.dumps({"manifest": str(manifest), "clips": args.count, "contact_sheet": str(args.out / "contact_sheet.png")}))
     return 0

@@ -2,8 +2,10 @@
 
 Noise for evaluation comes from the *test* seed family of the noise source
 (training uses the train family), mixed at a fixed SNR over the whole clip.
-The clip sample (``count``) and every noise draw are seeded, so two runs with
-the same arguments score the same clips under the same noise.
+Optionally the clean speech is first reverberated in a room of a given RT60
+(test seed family too) and the lip frames get a camera fault.  The clip sample
+(``count``) and every room, noise and fault draw are seeded, so two runs with
+the same arguments score the same clips under the same conditions.
 
 Input the recognizer refuses (:class:`RecognitionError`) is scored as wrong:
 an empty hypothesis (all words deleted) and no command.  The ground truth is
@@ -89,34 +91,53 @@ def versions() -> dict[str, str]:
 
 def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unseen", snr_db: float | None = None,
              noise: str = "machinery", count: int | None = None, seed: int = 0, progress: bool = False,
-             items: Iterable | None = None) -> dict[str, Any]:
+             items: Iterable | None = None, reverb: float | None = None,
+             video_degrade: str | None = None) -> dict[str, Any]:
     """Recognise ``count`` clips of ``split`` with noise at ``snr_db`` (None: clean) and score them.
 
     Args:
         recognizer: anything with ``recognize(audio, sample_rate, frames)`` returning an
             object with ``sentence`` and ``command`` (a :class:`navir_avsr.Recognizer`).
         corpus: a :class:`navir_avsr.corpus.Corpus` (``items``/``load``).
-        noise: noise spec (class name, ``machinery``, or a path); its test family is used.
+        noise: noise spec (a name of :data:`~navir_avsr.speech.noise.NOISE_NAMES`, or a path);
+            its test family is used.
+        reverb: RT60 in seconds of a room drawn per clip (test family) around the clean
+            speech before the noise (:func:`navir_avsr.speech.room.add_reverb`); None: dry.
+        video_degrade: a camera fault of :data:`navir_avsr.speech.camera.DEGRADATIONS`
+            applied to each clip's lip frames after the noise; None: none.
 
     Returns:
         a JSON-able dict: ``wer``, ``command_accuracy``, ``sentence_accuracy``, ``n``,
-        ``rejected`` (inputs the recognizer refused), ``fallbacks``, the settings,
-        the model's info and the versions.
+        ``rejected`` (inputs the recognizer refused), ``fallbacks``, the settings
+        (``snr_db``, ``noise``, ``reverb``, ``video_degrade``, ...), the model's info and
+        the versions.
+
+    Raises:
+        ValueError: an unknown noise spec or camera fault, or a bad RT60
+            (:class:`~navir_avsr.speech.room.RoomError`), before any clip is scored.
     """
     from tqdm.auto import tqdm
 
     from .grammar import parse
     from .recognizer import RecognitionError
+    from .speech.camera import check_degradation, degrade_clip
     from .speech.noise import add_noise, noise_source
+    from .speech.room import add_reverb, check_rt60
 
+    reverb = None if reverb is None else check_rt60(reverb)
+    video_degrade = None if video_degrade is None else check_degradation(video_degrade)
     chosen = list(items) if items is not None else sample_items(corpus.items(split, protocol), count, seed)
     source = noise_source(noise, "test") if snr_db is not None else None
     refs, hyps, ok, rejected, fallbacks = [], [], [], 0, 0
     t0 = time.perf_counter()
     for i, it in enumerate(tqdm(chosen, desc="eval", unit="clip", disable=not progress)):
-        clip = corpus.load(it)
+        # One generator per clip for room, noise and fault, in that order; a condition that is
+        # off draws nothing, so dry, clean-lipped runs score the clips earlier versions scored.
+        rng = np.random.default_rng([seed, i, 0xD0])
+        clip = add_reverb(corpus.load(it), reverb, rng, split="test")
         if source is not None:
-            clip = add_noise(clip, source, snr_db, np.random.default_rng([seed, i, 0xD0]))
+            clip = add_noise(clip, source, snr_db, rng)
+        clip = degrade_clip(clip, video_degrade, rng)
         try:
             r = recognizer.recognize(clip.audio, clip.sample_rate, clip.frames)
         except RecognitionError:
@@ -133,6 +154,7 @@ def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unse
         "wer": s.wer, "command_accuracy": s.command_accuracy, "sentence_accuracy": s.sentence_accuracy,
         "n": s.n, "words": s.words, "word_errors": s.errors, "rejected": rejected, "fallbacks": fallbacks,
         "split": split, "protocol": protocol, "snr_db": snr_db, "noise": noise if snr_db is not None else None,
+        "reverb": reverb, "video_degrade": video_degrade,
         "seed": seed, "corpus": {"seed": corpus.spec.seed, "fingerprint": corpus.spec.fingerprint} if hasattr(corpus, "spec") else None,
         "model": info, "versions": versions(), "seconds": round(time.perf_counter() - t0, 2),
     }

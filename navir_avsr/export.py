@@ -19,6 +19,7 @@ import numpy as np
 from .corpus import Corpus
 from .grammar import GrammarError, parse
 from .speech.clip import Clip
+from .speech.room import REVERB_META, add_reverb, check_rt60
 
 __all__ = ["export_split", "contact_sheet"]
 
@@ -35,23 +36,31 @@ def export_split(
     seed: int = 0,
     progress: bool = True,
     sheet: bool = True,
+    reverb: float | None = None,
 ) -> Path:
     """Write ``count`` clips of ``split`` to ``out`` with noise at ``snr_db``.
 
-    The clips are a seeded sample of the split; noise comes from the test seed
-    family for test splits and the training family otherwise.  Clips missing
-    from the cache are synthesised (and cached) on the way.
+    The clips are a seeded sample of the split; noise and rooms come from the
+    test seed family for test splits and the training family otherwise.  With
+    ``reverb`` (an RT60 in seconds) each clip's clean speech is first
+    reverberated in a room drawn from the clip's generator
+    (:func:`navir_avsr.speech.room.add_reverb`), then the noise is mixed.  Clips
+    missing from the cache are synthesised (and cached) on the way.
 
     Returns:
         the path of ``manifest.jsonl``.
 
     Raises:
-        ValueError: ``count`` is not positive or exceeds the split, or the noise spec is unknown.
+        ValueError: ``count`` is not positive or exceeds the split, the noise spec is
+            unknown, or the RT60 is bad (:class:`~navir_avsr.speech.room.RoomError`),
+            before any clip is written.
     """
     from tqdm.auto import tqdm
 
     from .speech.noise import add_noise, noise_source
 
+    if reverb is not None:
+        reverb = check_rt60(reverb)
     items = corpus.items(split, protocol)
     if snr_db is not None and (np.isnan(snr_db) or snr_db == -np.inf):
         raise ValueError(f"SNR must be a number of dB or +inf (clean), got {snr_db}")
@@ -62,7 +71,8 @@ def export_split(
     if count > len(items):
         raise ValueError(f"split {split!r} holds {len(items)} clips; cannot export {count}")
     is_test = split != "train"
-    source = None if snr_db is None else noise_source(noise, split="test" if is_test else "train")
+    family = "test" if is_test else "train"
+    source = None if snr_db is None else noise_source(noise, split=family)
     order = np.random.default_rng(seed).permutation(len(items))[:count]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -72,7 +82,8 @@ def export_split(
         for n, idx in enumerate(tqdm(order, desc=f"export {split}", unit="clip", disable=not progress)):
             item = items[int(idx)]
             rng = np.random.default_rng([seed, int(idx)])
-            clip = add_noise(corpus.load(item), source, snr_db, rng)
+            clip = add_reverb(corpus.load(item), reverb, rng, split=family)
+            clip = add_noise(clip, source, snr_db, rng)
             clip.save(out, item.clip_id)
             f.write(json.dumps(_manifest_line(item.clip_id, clip)) + "\n")
             f.flush()  # a crash later loses nothing already written
@@ -95,6 +106,7 @@ def _manifest_line(clip_id: str, clip: Clip) -> dict:
         "speaker": clip.speaker,
         "snr_db": clip.snr_db,
         "noise": clip.noise,
+        "reverb": clip.meta.get(REVERB_META),
         "duration": round(clip.duration, 4),
         "n_frames": int(len(clip.frames)),
         "files": {ext: f"{clip_id}.{ext}" for ext in ("wav", "mp4", "align", "json")},
@@ -120,6 +132,8 @@ def contact_sheet(clips: Sequence[Clip], path: str | os.PathLike, *, scale: int 
     for r, clip in enumerate(clips):
         y0 = margin + r * row_h
         snr = "clean" if clip.snr_db is None else f"{clip.noise} {clip.snr_db:+g} dB"
+        if clip.meta.get(REVERB_META) is not None:
+            snr += f", RT60 {clip.meta[REVERB_META]:g} s"
         cv2.putText(sheet, f"{clip.speaker}  |  {snr}", (margin, y0 + 10), font, 0.35, (60, 60, 60), 1, cv2.LINE_AA)
         for c, word in enumerate(clip.words):
             t = 0.5 * (word.start + word.end)

@@ -7,9 +7,11 @@ sentence. The clip goes into ``obs["command"]``; the true command only reaches
 ``info`` and the task's success check.
 
 The spoken clip comes from an :class:`~navir_env.operator.Operator` built from
-``speakers``, ``noise`` and ``snr_db``: a speaker drawn from the chosen pool
-says the sentence (clean clips are cached on disk per sentence and speaker,
-so resets stay fast) and machinery noise is mixed in at the chosen SNR.
+``speakers``, ``noise``, ``snr_db``, ``reverb`` and ``video_degrade``: a speaker
+drawn from the chosen pool says the sentence (clean clips are cached on disk per
+sentence and speaker, so resets stay fast), optionally in a room of the chosen
+RT60, noise is mixed in at the chosen SNR, and optionally a camera fault spoils
+the lip frames.
 
 Any other callable ``(sentence, rng) -> (audio, frames[, meta])`` can stand in
 as ``clip_source``:
@@ -17,7 +19,7 @@ as ``clip_source``:
 - ``audio``: float32, 1-D, 16 kHz, at most ``max_audio_samples`` long;
 - ``frames``: uint8 ``(T, H, W)`` lip frames at 25 fps, ``T <= max_video_frames``,
   ``(H, W) = lip_shape`` (default 44 x 88);
-- ``meta``: optional dict merged into ``info`` (speaker, noise, snr_db, ...).
+- ``meta``: optional dict merged into ``info`` (speaker, noise, snr_db, reverb, video_degrade, ...).
 
 It must draw all its randomness (speaker, noise, SNR) from ``rng`` so a seed
 fixes the clip.
@@ -73,14 +75,16 @@ class NavirCellEnv(gym.Env):
     """Spoken-command manipulation with the xArm 6 (see the module docstring).
 
     Args:
-        snr_db: machinery-noise SNR in dB: a number, a ``(low, high)`` range drawn per
+        snr_db: noise SNR in dB: a number, a ``(low, high)`` range drawn per
             episode, or None for clean speech.
-        noise: noise class (``air_conditioner``, ``drilling``, ``engine_idling``,
-            ``jackhammer``), ``machinery`` for a mix, or a path to a WAV file, a folder
-            of WAVs or an UrbanSound8K folder.
+        noise: a name of :data:`navir_avsr.speech.noise.NOISE_NAMES` (the machinery
+            classes, ``machinery`` for their mix, ``babble``, ``white``, ``pink``), or a
+            path to a WAV file, a folder of WAVs or an UrbanSound8K folder.
         speakers: ``unseen`` (held-out accents and voices) or ``seen`` (training speakers).
         cache_dir: root of the clip cache (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
-        clip_source: replaces the operator (see the module docstring).
+        clip_source: replaces the operator (see the module docstring); ``speakers``,
+            ``noise`` and ``snr_db`` are then unused, and ``reverb`` / ``video_degrade``
+            must stay None (the clip source makes its own clips).
         control: ``"ee"`` (end-effector deltas through mink IK) or ``"joint"``.
         control_hz: control rate; physics runs at 500 Hz underneath.
         reward_type: ``"sparse"`` or ``"dense"`` (see :mod:`navir_env.tasks`).
@@ -92,6 +96,10 @@ class NavirCellEnv(gym.Env):
         max_audio_samples, max_video_frames: padded lengths of ``obs["command"]``.
         lip_shape: (height, width) of the lip frames the clip source produces.
         ee_limits: action scale and TCP workspace of ``ee`` control.
+        reverb: RT60 in seconds of a room drawn per episode around the clean speech
+            (before the noise), or None for dry speech; see :mod:`navir_avsr.speech.room`.
+        video_degrade: a camera fault of :data:`navir_avsr.speech.camera.DEGRADATIONS`
+            applied to the lip frames each episode, or None.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
@@ -116,6 +124,8 @@ class NavirCellEnv(gym.Env):
         max_video_frames: int = MAX_VIDEO_FRAMES,
         lip_shape: tuple[int, int] = LIP_SHAPE,
         ee_limits: EELimits = EELimits(),
+        reverb: float | None = None,
+        video_degrade: str | None = None,
     ):
         if control not in ("ee", "joint"):
             raise ValueError(f"unknown control {control!r}; expected 'ee' or 'joint'")
@@ -134,8 +144,12 @@ class NavirCellEnv(gym.Env):
             raise ValueError(f"control_hz={control_hz} outside [1, 100]")
 
         if clip_source is None:
-            # Built before the model so a bad noise path or speaker split fails first and fast.
-            clip_source = Operator(speakers=speakers, noise=noise, snr_db=snr_db, cache_dir=cache_dir)
+            # Built before the model so a bad noise path, speaker split, RT60 or fault fails first and fast.
+            clip_source = Operator(speakers=speakers, noise=noise, snr_db=snr_db, reverb=reverb,
+                                   video_degrade=video_degrade, cache_dir=cache_dir)
+        elif reverb is not None or video_degrade is not None:
+            raise ValueError("reverb and video_degrade configure the operator; a custom clip_source makes its own "
+                             "clips (apply navir_avsr.speech.room.add_reverb / camera.degrade_clip there)")
         self.clip_source: ClipSource = clip_source
         self.control = control
         self.reward_type = reward_type

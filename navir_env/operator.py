@@ -2,12 +2,16 @@
 
 The clean clip of a (speaker, sentence) pair comes from a :class:`navir_avsr.corpus.Corpus`
 cache (synthesised once, on first use, then read back from disk and kept in
-memory), so resets stay fast.  Noise is mixed per episode from the episode's
-random generator, so the same seed gives the same clip.
+memory), so resets stay fast.  Per episode, from the episode's random generator
+(so the same seed gives the same clip): a speaker, the SNR, optionally a room of
+the chosen RT60 (:func:`navir_avsr.speech.room.add_reverb`, on the clean speech),
+the noise (:func:`navir_avsr.speech.noise.add_noise`), optionally a camera fault on
+the lips (:func:`navir_avsr.speech.camera.degrade_clip`).  Without reverb or a camera
+fault nothing extra is drawn, so those clips are the ones earlier versions made.
 
 Speaker pools: ``seen`` is the corpus's training-speaker pool, ``unseen`` its
 held-out pool (whole accents and voice variants the recognizer never heard).
-Noise for ``unseen`` speakers comes from the test seed family by default.
+Noise and rooms for ``unseen`` speakers come from the test seed family by default.
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ class Utterance:
     speaker: str
     noise: str | None
     snr_db: float | None
+    reverb: float | None = None
+    video_degrade: str | None = None
 
 
 class Operator:
@@ -55,15 +61,21 @@ class Operator:
 
     Args:
         speakers: ``seen`` or ``unseen``.
-        noise: a noise class, ``machinery`` for a mix, or a path (WAV file, folder, UrbanSound8K root).
+        noise: a name of :data:`navir_avsr.speech.noise.NOISE_NAMES` (``machinery`` is a mix of the
+            machinery classes, ``babble`` synthetic talkers), or a path (WAV file, folder, UrbanSound8K root).
         snr_db: a fixed SNR in dB, a ``(low, high)`` range drawn uniformly per episode, or None for clean.
-        noise_split: noise seed family (``train``/``test``); default ``test`` for unseen speakers.
+        reverb: RT60 in seconds of a room drawn per episode and applied to the clean speech before
+            the noise (:data:`navir_avsr.speech.room.RT60_RANGE`), or None for dry speech.
+        video_degrade: a camera fault of :data:`navir_avsr.speech.camera.DEGRADATIONS` applied to the
+            lip frames per episode, or None.
+        noise_split: noise and room seed family (``train``/``test``); default ``test`` for unseen speakers.
         corpus_spec: the corpus whose speakers and cache are used.
         cache_dir: corpus cache root (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
         memory_clips: clean clips kept in memory per process.
 
     Raises:
-        ValueError: an unknown speaker split, noise spec or malformed SNR, before any synthesis.
+        ValueError: an unknown speaker split, noise spec, camera fault, a malformed SNR or a bad
+            RT60 (:class:`~navir_avsr.speech.room.RoomError`), before any synthesis.
     """
 
     def __init__(
@@ -72,16 +84,22 @@ class Operator:
         noise: str = "machinery",
         snr_db: SnrSpec = None,
         *,
+        reverb: float | None = None,
+        video_degrade: str | None = None,
         noise_split: str | None = None,
         corpus_spec: CorpusSpec | None = None,
         cache_dir: str | None = None,
         memory_clips: int = 512,
     ):
+        from navir_avsr.speech.camera import check_degradation
         from navir_avsr.speech.noise import noise_source
+        from navir_avsr.speech.room import check_rt60
 
         if speakers not in SPEAKER_SPLITS:
             raise ValueError(f"unknown speakers {speakers!r}; expected one of {SPEAKER_SPLITS}")
         self.snr_range = _check_snr(snr_db)
+        self.reverb = None if reverb is None else check_rt60(reverb)
+        self.video_degrade = None if video_degrade is None else check_degradation(video_degrade)
         self.speakers = speakers
         self.corpus = Corpus(corpus_spec, cache_dir=cache_dir)
         if (self.corpus.spec.sample_rate, self.corpus.spec.fps) != (SAMPLE_RATE, FPS):
@@ -115,8 +133,15 @@ class Operator:
         return clip
 
     def say(self, sentence: str, rng: np.random.Generator) -> Utterance:
-        """Draw a speaker and an SNR from ``rng`` and return the noisy clip of ``sentence``."""
+        """Draw a speaker, a room, an SNR and a camera fault from ``rng`` and return the clip of ``sentence``.
+
+        Order: the speaker, then the SNR, then the room (on the clean speech), the noise,
+        the camera fault; a condition that is off draws nothing, so a dry run's speaker
+        and SNR are those of the same seed with reverb.
+        """
+        from navir_avsr.speech.camera import degrade_clip
         from navir_avsr.speech.noise import add_noise
+        from navir_avsr.speech.room import add_reverb
 
         speaker_index = int(rng.integers(self.n_speakers))
         clip = self.clean_clip(sentence, speaker_index)
@@ -124,13 +149,21 @@ class Operator:
         if self.snr_range is not None:
             lo, hi = self.snr_range
             snr = lo if lo == hi else float(rng.uniform(lo, hi))
+        clip = add_reverb(clip, self.reverb, rng, split=self.noise_split)
+        if snr is not None:
             clip = add_noise(clip, self.noise, snr, rng)
-        return Utterance(clip, clip.speaker, clip.noise, snr)
+        clip = degrade_clip(clip, self.video_degrade, rng)
+        return Utterance(clip, clip.speaker, clip.noise, snr, self.reverb, self.video_degrade)
 
     def __call__(self, sentence: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict]:
-        """The env's clip-source interface: ``(audio, frames, info)`` for ``sentence``."""
+        """The env's clip-source interface: ``(audio, frames, info)`` for ``sentence``.
+
+        ``info`` holds ``speaker``, ``noise``, ``snr_db``, ``reverb`` (RT60 s or None) and
+        ``video_degrade`` (a camera fault or None).
+        """
         u = self.say(sentence, rng)
-        return u.clip.audio, u.clip.frames, {"speaker": u.speaker, "noise": u.noise, "snr_db": u.snr_db}
+        return u.clip.audio, u.clip.frames, {"speaker": u.speaker, "noise": u.noise, "snr_db": u.snr_db,
+                                             "reverb": u.reverb, "video_degrade": u.video_degrade}
 
 
 def _check_snr(snr_db: SnrSpec) -> tuple[float, float] | None:
