@@ -25,7 +25,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from navir_avsr.cli import UserError, _positive_int
+from navir_avsr.cli import UserError, _positive_int, noise_help
 
 from .commands import _allow_negative_values, _names, _snr_value
 
@@ -66,7 +66,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "(the true command: a control-side reference only) (default av)")
     t.add_argument("--snr-db", default="-15,0",
                    help="training noise: LO,HI (drawn per episode), one number, or 'clean' (default -15,0)")
-    t.add_argument("--noise", default="machinery", help="noise class, 'machinery', or a WAV/folder/UrbanSound8K path")
+    t.add_argument("--noise", default="machinery", help=noise_help())
     t.add_argument("--speakers", default="seen", choices=("seen", "unseen"),
                    help="training speaker pool (default seen: the recognizer's training speakers)")
     t.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<verbs>_<modality>)")

@@ -106,14 +106,15 @@ def _subparser(parser: argparse.ArgumentParser, *path: str) -> argparse.Argument
     return parser
 
 
-@pytest.mark.parametrize("path", [("eval",), ("render",), ("avsr", "eval"), ("avsr", "report"), ("corpus", "export")])
+@pytest.mark.parametrize("path", [("eval",), ("render",), ("avsr", "eval"), ("avsr", "report"), ("corpus", "export"),
+                                  ("train-policy",)])
 def test_every_noise_flag_names_every_noise(path):
     from agents.cli import build_parser
 
     p = _subparser(build_parser(), *path)
     flags = {opt: a for a in p._actions for opt in a.option_strings}
     assert all(name in flags["--noise"].help for name in NOISE_NAMES)
-    assert "--reverb" in flags or path == ("avsr", "report")
+    assert "--reverb" in flags or path in (("avsr", "report"), ("train-policy",))
     if path in (("eval",), ("render",), ("avsr", "eval")):
         assert tuple(flags["--video-degrade"].choices) == DEGRADATIONS
 
