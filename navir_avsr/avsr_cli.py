@@ -1,4 +1,4 @@
-"""``navir avsr ...`` sub-commands: train, eval, report, recognize, energy.
+"""``navir avsr ...`` sub-commands: train, eval, report, recognize, energy, finetune (:mod:`.finetune_cli`).
 
 Heavy imports (torch, the model) happen inside the handlers so that
 ``navir --help`` stays fast.  Bad input raises :class:`navir_avsr.cli.UserError`
@@ -31,11 +31,23 @@ def _corpus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--train-sentences", type=_count, default=0,
                    help="sentences per training speaker, spread evenly over the grammar (default 0: all)")
     g.add_argument("--cache", type=Path, default=None, help="cache root (default $NAVIR_CACHE or ~/.cache/navir)")
+    g.add_argument("--corpus", default=None, metavar="SPEC",
+                   help="another corpus instead of the synthetic one: a folder written by 'navir corpus import', "
+                        "or grid:ROOT for the GRID corpus (GRID grammar, LipNet splits); the options above "
+                        "then do not apply")
 
 
-def _corpus(args):
+def _corpus(args, needs_video: bool = False):
+    """The corpus ``--corpus`` names (video-less clips dropped if ``needs_video``), else the synthetic one."""
     from .corpus import Corpus, CorpusSpec
 
+    if getattr(args, "corpus", None):
+        from .corpora import CorpusError, open_corpus
+
+        try:
+            return open_corpus(args.corpus, cache_dir=args.cache, needs_video=needs_video)
+        except CorpusError as exc:
+            raise UserError(str(exc)) from exc
     spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers,
                       voices=args.voices, train_sentences=args.train_sentences)
     return Corpus(spec, cache_dir=args.cache)
@@ -84,6 +96,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "e.g. av from a video and an audio model")
     t.add_argument("--out", type=Path, required=True, help="run folder: last.pt, best.pt, log.jsonl")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
+    t.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"),
+                   help="train on this protocol's train split (default unseen)")
     t.add_argument("--epochs", type=_positive_int, default=6)
     t.add_argument("--epoch-clips", type=int, default=0, help="clips per epoch (default 0: all)")
     t.add_argument("--batch", type=_positive_int, default=8)
@@ -125,7 +139,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
     e = asub.add_parser("eval", help="WER and command accuracy on a corpus split under noise (JSON)")
     e.add_argument("--model", default="av", help="shipped name (av, audio, video) or a .pt path")
-    e.add_argument("--split", default="unseen", help="train, test, unseen or overlapped (default unseen)")
+    e.add_argument("--split", default="unseen", help="train, test, unseen, overlapped or all (default unseen)")
     e.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"))
     e.add_argument("--snr-db", type=_snr, default=None, help="noise SNR in dB (default: clean)")
     e.add_argument("--noise", default="machinery", help=noise_help())
@@ -171,6 +185,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     _corpus_args(n)
     n.set_defaults(func=_cmd_energy)
 
+    from .finetune_cli import add_command as add_finetune
+
+    add_finetune(asub)
+
 
 # --- handlers -------------------------------------------------------------------------
 
@@ -196,10 +214,11 @@ def _cmd_train(args) -> int:
                           unseen_speakers=args.unseen_speakers, voices=args.voices,
                           train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
                           model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
-                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
+                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm, corpus=args.corpus,
+                          protocol=args.protocol,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
-                       corpus=_corpus(args))
+                       corpus=_corpus(args, needs_video=args.modality != "audio"))
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     print(json.dumps({**result, "wall_s": round(result["wall_s"], 1), "command": " ".join(sys.argv)}))
@@ -212,7 +231,10 @@ def _cmd_eval(args) -> int:
     if args.snr_db is not None:
         _check_noise(args.noise)
     rec = _load(args.model, args.threads, args.backend)
-    corpus = _corpus(args)
+    corpus = _corpus(args, needs_video=rec.needs_video)
+    if rec.grammar is not corpus.grammar:
+        raise UserError(f"model {rec.name!r} decodes the {rec.grammar.name} grammar; this corpus speaks "
+                        f"{corpus.grammar.name}")
     try:
         items = corpus.items(args.split, args.protocol)
     except ValueError as exc:

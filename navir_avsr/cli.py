@@ -137,6 +137,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     export.add_argument("--seed", type=int, default=0, help="which clips, and which noise realisations (default 0)")
     export.set_defaults(func=_cmd_export)
 
+    from .recordings_cli import add_commands as add_recording_commands
+
+    add_recording_commands(csub)  # import, record: users' own recordings
+
 
 def _cmd_build(args: argparse.Namespace) -> int:
     corpus = _corpus(args)

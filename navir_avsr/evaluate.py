@@ -98,7 +98,9 @@ def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unse
     Args:
         recognizer: anything with ``recognize(audio, sample_rate, frames)`` returning an
             object with ``sentence`` and ``command`` (a :class:`navir_avsr.Recognizer`).
-        corpus: a :class:`navir_avsr.corpus.Corpus` (``items``/``load``).
+        corpus: a :class:`navir_avsr.corpora.ClipCorpus` (``items``/``load``/``grammar``); under a
+            grammar other than NAVIR (GRID) ``command_accuracy`` is the share of sentences
+            decoded word for word.
         noise: noise spec (a name of :data:`~navir_avsr.speech.noise.NOISE_NAMES`, or a path);
             its test family is used.
         reverb: RT60 in seconds of a room drawn per clip (test family) around the clean
@@ -118,7 +120,8 @@ def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unse
     """
     from tqdm.auto import tqdm
 
-    from .grammar import parse
+    from .corpora import describe_corpus
+    from .grammar import NAVIR, parse, same_command
     from .recognizer import RecognitionError
     from .speech.camera import check_degradation, degrade_clip
     from .speech.noise import add_noise, noise_source
@@ -129,6 +132,7 @@ def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unse
     chosen = list(items) if items is not None else sample_items(corpus.items(split, protocol), count, seed)
     source = noise_source(noise, "test") if snr_db is not None else None
     refs, hyps, ok, rejected, fallbacks = [], [], [], 0, 0
+    grammar = getattr(corpus, "grammar", NAVIR)
     t0 = time.perf_counter()
     for i, it in enumerate(tqdm(chosen, desc="eval", unit="clip", disable=not progress)):
         # One generator per clip for room, noise and fault, in that order; a condition that is
@@ -147,7 +151,9 @@ def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unse
         fallbacks += int(getattr(r, "fallback", None) is not None)
         refs.append(it.sentence)
         hyps.append(r.sentence)
-        ok.append(r.command is not None and r.command == parse(it.sentence))
+        # NAVIR: the decoded Command (synonyms count); other grammars have no command: the sentence.
+        ok.append(r.command is not None and r.command == parse(it.sentence) if grammar is NAVIR
+                  else same_command(grammar, r.sentence, it.sentence))
     s = score(refs, hyps, ok)
     info = recognizer.info() if hasattr(recognizer, "info") else {"name": type(recognizer).__name__}
     return {
@@ -155,7 +161,7 @@ def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unse
         "n": s.n, "words": s.words, "word_errors": s.errors, "rejected": rejected, "fallbacks": fallbacks,
         "split": split, "protocol": protocol, "snr_db": snr_db, "noise": noise if snr_db is not None else None,
         "reverb": reverb, "video_degrade": video_degrade,
-        "seed": seed, "corpus": {"seed": corpus.spec.seed, "fingerprint": corpus.spec.fingerprint} if hasattr(corpus, "spec") else None,
+        "seed": seed, "corpus": describe_corpus(corpus),
         "model": info, "versions": versions(), "seconds": round(time.perf_counter() - t0, 2),
     }
 

@@ -37,7 +37,7 @@ from .grammar import Grammar, GrammarError, grammar_key, grammar_named
 from .speech.clip import Clip, atomic_write
 
 __all__ = ["FolderCorpus", "FolderItem", "FolderCorpusWriter", "FORMAT", "FORMAT_VERSION", "HELDOUT_FRACTION",
-           "clip_id_for"]
+           "clip_id_for", "safe_name"]
 
 FORMAT = "navir-folder-corpus"
 FORMAT_VERSION = 1
@@ -48,9 +48,14 @@ _SPLIT_SEED = 0
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
+def safe_name(text: str) -> str:
+    """``text`` as a file name: letters, digits, ``_``, ``.`` and ``-`` kept, anything else ``_``."""
+    return _UNSAFE.sub("_", text).strip("._") or "clip"
+
+
 def clip_id_for(speaker: str, name: str) -> str:
-    """A file-safe clip id ``<speaker>-<name>`` (other characters become ``_``)."""
-    return _UNSAFE.sub("_", f"{speaker}-{name}").strip("._") or "clip"
+    """A file-safe clip id ``<speaker>-<name>`` (see :func:`safe_name`)."""
+    return safe_name(f"{speaker}-{name}")
 
 
 @dataclass(frozen=True)

@@ -11,12 +11,19 @@ fault nothing extra is drawn, so those clips are the ones earlier versions made.
 
 Speaker pools: ``seen`` is the corpus's training-speaker pool, ``unseen`` its
 held-out pool (whole accents and voice variants the recognizer never heard).
+``speakers`` may instead be the path of a folder corpus of real recordings
+(``navir corpus import``, :mod:`navir_avsr.folder`): each episode plays one of its
+recordings of the sentence, or, where none was recorded, of another phrasing of
+the same command (``info["sentence"]`` then says which); a command nobody recorded
+raises ValueError, so record the commands the episodes will use (``navir corpus
+record --count 183`` prompts the whole grammar).
 Noise and rooms for ``unseen`` speakers come from the test seed family by default.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Sequence
@@ -24,6 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from navir_avsr.corpus import Corpus, CorpusItem, CorpusSpec
+from navir_avsr.grammar import parse
 from navir_avsr.speech.clip import Clip
 
 __all__ = ["Operator", "Utterance", "SPEAKER_SPLITS", "MAX_AUDIO_SAMPLES", "MAX_VIDEO_FRAMES", "SnrSpec"]
@@ -60,7 +68,8 @@ class Operator:
     """Speaks commands for the environment.
 
     Args:
-        speakers: ``seen`` or ``unseen``.
+        speakers: ``seen``, ``unseen``, or the path of a folder corpus of recordings (see the module
+            docstring; their noise comes from the test seed family by default).
         noise: a name of :data:`navir_avsr.speech.noise.NOISE_NAMES` (``machinery`` is a mix of the
             machinery classes, ``babble`` synthetic talkers), or a path (WAV file, folder, UrbanSound8K root).
         snr_db: a fixed SNR in dB, a ``(low, high)`` range drawn uniformly per episode, or None for clean.
@@ -95,8 +104,14 @@ class Operator:
         from navir_avsr.speech.noise import noise_source
         from navir_avsr.speech.room import check_rt60
 
-        if speakers not in SPEAKER_SPLITS:
-            raise ValueError(f"unknown speakers {speakers!r}; expected one of {SPEAKER_SPLITS}")
+        self.recordings = None
+        if isinstance(speakers, os.PathLike) or (isinstance(speakers, str) and speakers not in SPEAKER_SPLITS
+                                                 and os.path.isdir(speakers)):
+            self.recordings = _open_recordings(speakers)
+            speakers = os.fspath(speakers)
+        elif speakers not in SPEAKER_SPLITS:
+            raise ValueError(f"unknown speakers {speakers!r}; expected one of {SPEAKER_SPLITS} or the path of a "
+                             f"folder corpus (navir corpus import)")
         self.snr_range = _check_snr(snr_db)
         self.reverb = None if reverb is None else check_rt60(reverb)
         self.video_degrade = None if video_degrade is None else check_degradation(video_degrade)
@@ -104,7 +119,7 @@ class Operator:
         self.corpus = Corpus(corpus_spec, cache_dir=cache_dir)
         if (self.corpus.spec.sample_rate, self.corpus.spec.fps) != (SAMPLE_RATE, FPS):
             raise ValueError("the operator's observation sizes assume 16 kHz audio and 25 fps video")
-        self.noise_split = noise_split or ("test" if speakers == "unseen" else "train")
+        self.noise_split = noise_split or ("train" if speakers == "seen" else "test")
         self.noise_name = noise
         # Resolve the noise now, so a bad path fails at construction, not mid-episode.
         self.noise = None if self.snr_range is None else noise_source(noise, split=self.noise_split)
@@ -114,6 +129,8 @@ class Operator:
 
     @property
     def n_speakers(self) -> int:
+        if self.recordings is not None:
+            return len(self.recordings.corpus.speakers)
         return len(self.corpus.speakers[self._pool])
 
     def item(self, sentence: str, speaker_index: int) -> CorpusItem:
@@ -143,8 +160,11 @@ class Operator:
         from navir_avsr.speech.noise import add_noise
         from navir_avsr.speech.room import add_reverb
 
-        speaker_index = int(rng.integers(self.n_speakers))
-        clip = self.clean_clip(sentence, speaker_index)
+        if self.recordings is not None:
+            clip = self.recorded_clip(sentence, rng)
+        else:
+            speaker_index = int(rng.integers(self.n_speakers))
+            clip = self.clean_clip(sentence, speaker_index)
         snr = None
         if self.snr_range is not None:
             lo, hi = self.snr_range
@@ -162,8 +182,60 @@ class Operator:
         ``video_degrade`` (a camera fault or None).
         """
         u = self.say(sentence, rng)
-        return u.clip.audio, u.clip.frames, {"speaker": u.speaker, "noise": u.noise, "snr_db": u.snr_db,
-                                             "reverb": u.reverb, "video_degrade": u.video_degrade}
+        meta = {"speaker": u.speaker, "noise": u.noise, "snr_db": u.snr_db, "reverb": u.reverb,
+                "video_degrade": u.video_degrade}
+        if self.recordings is not None:
+            meta["sentence"] = u.clip.sentence  # the phrasing the recording says
+        return u.clip.audio, u.clip.frames, meta
+
+    def recorded_clip(self, sentence: str, rng: np.random.Generator) -> Clip:
+        """One recording of ``sentence`` (else of a phrasing of its command), drawn with ``rng`` (cached).
+
+        Raises:
+            ValueError: no recording says that command.
+        """
+        rec = self.recordings
+        items = rec.by_sentence.get(sentence) or rec.by_command.get(parse(sentence), [])
+        if not items:
+            raise ValueError(f"the recordings in {rec.corpus.root} hold no phrasing of {sentence!r} "
+                             f"({parse(sentence)}); record it with navir corpus record and import again")
+        item = items[int(rng.integers(len(items)))]
+        clip = self._memory.get(item.clip_id)
+        if clip is None:
+            clip = rec.corpus.load(item)
+            self._memory[item.clip_id] = clip
+            if len(self._memory) > self._memory_clips:
+                self._memory.popitem(last=False)
+        else:
+            self._memory.move_to_end(item.clip_id)
+        return clip
+
+
+@dataclass(frozen=True)
+class _Recordings:
+    corpus: "FolderCorpus"
+    by_sentence: dict
+    by_command: dict
+
+
+def _open_recordings(path) -> _Recordings:
+    """A folder corpus of NAVIR recordings with lip video at the observation's rates, indexed for ``say``."""
+    from navir_avsr.folder import FolderCorpus
+    from navir_avsr.grammar import NAVIR
+
+    corpus = FolderCorpus(path, needs_video=True)  # CorpusError is a ValueError
+    if corpus.grammar is not NAVIR:
+        raise ValueError(f"{path}: the operator speaks NAVIR commands; these recordings are {corpus.grammar.name}")
+    meta = corpus.meta
+    if (meta.get("sample_rate"), float(meta.get("fps", 0))) != (SAMPLE_RATE, FPS):
+        raise ValueError(f"{path}: recordings at {meta.get('sample_rate')} Hz / {meta.get('fps')} fps; the "
+                         f"observation needs {SAMPLE_RATE} Hz / {FPS:g} fps (import them with navir corpus import)")
+    by_sentence: dict = {}
+    by_command: dict = {}
+    for it in corpus.items("all"):
+        by_sentence.setdefault(it.sentence, []).append(it)
+        by_command.setdefault(parse(it.sentence), []).append(it)
+    return _Recordings(corpus, by_sentence, by_command)
 
 
 def _check_snr(snr_db: SnrSpec) -> tuple[float, float] | None:
