@@ -215,7 +215,7 @@ def open_devices(*, camera: int | str | None = 0, device: int | str | None = Non
 
 
 def record_session(out: str | Path, sentences: Sequence[str], *, speaker: str, microphone: Microphone,
-                   camera: Camera | None, seconds: float = 3.0, ask: Callable[[str], str] = input,
+                   camera: Camera | None, seconds: float = 3.0, ask: Callable[[str], str] | None = None,
                    say: Callable[[str], None] = print) -> dict[str, Any]:
     """Prompt each sentence, record it, write it (see the module docstring); returns a summary.
 
@@ -227,6 +227,7 @@ def record_session(out: str | Path, sentences: Sequence[str], *, speaker: str, m
 
     if seconds <= 0:
         raise ValueError(f"seconds must be positive, got {seconds}")
+    ask = ask or input  # looked up now, so a replaced builtins.input is used
     folder = Path(out) / safe_name(speaker)
     folder.mkdir(parents=True, exist_ok=True)
     recorded, skipped, done_before = [], [], 0
