@@ -230,10 +230,10 @@ def warp_mel(spec: np.ndarray, alpha: float, fcfg=None) -> np.ndarray:
     return (1 - w) * x[lo] + w * x[hi]
 
 
-def spec_augment(spec: np.ndarray, rng: np.random.Generator, fcfg=None) -> np.ndarray:
-    """One random :func:`warp_mel` (alpha 0.88-1.12) and SpecAugment masks of a uint8 log-mel (uint8 out)."""
+def spec_augment(spec: np.ndarray, rng: np.random.Generator, fcfg=None, warp: float = 0.12) -> np.ndarray:
+    """One random :func:`warp_mel` (alpha in 1 -+ ``warp``) and SpecAugment masks of a uint8 log-mel (uint8 out)."""
     n_mels, n_bins = spec.shape
-    out = warp_mel(spec, float(rng.uniform(0.88, 1.12)), fcfg)
+    out = warp_mel(spec, float(rng.uniform(1.0 - warp, 1.0 + warp)), fcfg)
     fill = float(out.mean())
     for _ in range(2):
         f = int(rng.integers(0, 11))

@@ -123,6 +123,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--spec-norm", choices=SPEC_NORMS, default="clip",
                    help="log-mel normalisation of a new model: clip (whole log-mel) or band (per-band mean removed "
                         "first); default clip")
+    t.add_argument("--warp", type=float, default=0.12, metavar="W",
+                   help="with --spec-aug: vocal-tract warp factors in 1 -+ W (default 0.12)")
+    t.add_argument("--spec-lifter", type=_count, default=0, metavar="K",
+                   help="keep K cepstral coefficients of each log-mel frame: the envelope without the pitch "
+                        "harmonics (default 0: all)")
     t.add_argument("--geom-p", type=float, default=0.0,
                    help="probability of the lip-appearance augmentation (affine warp, gamma, noise; not in the paper)")
     t.add_argument("--spec-aug", type=float, default=0.0, metavar="P",
@@ -214,7 +219,8 @@ def _cmd_train(args) -> int:
                           unseen_speakers=args.unseen_speakers, voices=args.voices,
                           train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
                           model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
-                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm, corpus=args.corpus,
+                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
+                          spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,

@@ -21,6 +21,8 @@ Both streams enter the network as uint8, the AKD1000's input type: the log-mel
 to ``clip(round(128 + 32*z), 0, 255)`` (+-4 standard deviations).  Per-clip
 standardisation removes the recording level, the speaker's skin tone and the
 lighting; it is what the first layer's ``uint8/255`` rescaling then sees.
+With ``spec_lifter=K`` each frame keeps only its first K cepstral coefficients
+(the envelope without the pitch-harmonic ripple) before normalisation.
 With ``spec_norm="band"`` (the models trained on many voices) each mel band
 first has its mean over the clip removed (cepstral mean normalisation on the
 mel axis): a fixed colouring of the signal (a microphone's response, a
@@ -60,6 +62,7 @@ __all__ = [
     "log_mel",
     "to_uint8",
     "spec_to_uint8",
+    "lifter",
     "SPEC_NORMS",
     "MAX_MISMATCH_S",
     "assemble",
@@ -99,10 +102,13 @@ class FeatureConfig:
     audio_window: int = 60  # A, spectrogram bins
     silence_rms: float = 1e-5  # below this (-100 dBFS) the audio is called silent
     spec_norm: str = "clip"  # one of SPEC_NORMS
+    spec_lifter: int = 0  # keep this many cepstral coefficients of each log-mel frame (0: all)
 
     def __post_init__(self) -> None:
         if self.spec_norm not in SPEC_NORMS:
             raise ValueError(f"spec_norm must be one of {SPEC_NORMS}, got {self.spec_norm!r}")
+        if not 0 <= self.spec_lifter <= self.n_mels:
+            raise ValueError(f"spec_lifter must lie in 0..n_mels ({self.n_mels}), got {self.spec_lifter}")
         object.__setattr__(self, "frame_size", tuple(int(x) for x in self.frame_size))
         bins_per_frame = self.sample_rate / self.hop / self.fps
         if abs(bins_per_frame - round(bins_per_frame)) > 1e-9:
@@ -253,9 +259,25 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
     return np.rint(z, out=z).astype(np.uint8)
 
 
+def lifter(log_mel_db: np.ndarray, keep: int) -> np.ndarray:
+    """Each frame's log-mel smoothed along frequency: its first ``keep`` cepstral coefficients only.
+
+    An orthonormal DCT-II over the mel axis, the higher coefficients zeroed, and
+    back.  What goes is the fine ripple of the voice's pitch harmonics; the
+    spectral envelope (formants) stays.
+    """
+    import scipy.fft
+
+    c = scipy.fft.dct(np.asarray(log_mel_db, dtype=np.float32), type=2, axis=0, norm="ortho")
+    c[keep:] = 0.0
+    return scipy.fft.idct(c, type=2, axis=0, norm="ortho").astype(np.float32)
+
+
 def spec_to_uint8(log_mel_db: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
     """A (n_mels, n_bins) log-mel in dB as the model's uint8 input, normalised as ``cfg.spec_norm`` says."""
     x = np.asarray(log_mel_db, dtype=np.float32)
+    if cfg.spec_lifter:
+        x = lifter(x, cfg.spec_lifter)
     if cfg.spec_norm == "band":
         x = x - x.mean(axis=1, keepdims=True, dtype=np.float64).astype(np.float32)
     return to_uint8(x)

@@ -94,6 +94,9 @@ class TrainConfig:
         spec_norm: the log-mel normalisation of a new model (``clip`` or ``band``,
             :data:`navir_avsr.features.SPEC_NORMS`); QAT and resumed runs keep
             their checkpoint's.
+        warp: the vocal-tract warp factor of ``spec_p`` lies in 1 -+ ``warp``.
+        spec_lifter: cepstral coefficients a new model's log-mel keeps (0: all;
+            :class:`navir_avsr.features.FeatureConfig`).
         val_snr_db: SNR of the validation clips for noisy training (None: clean).
         save_every: steps between mid-epoch checkpoints (0: epoch ends only).
         threads: torch threads.
@@ -141,6 +144,8 @@ class TrainConfig:
     video_fault_p: float = 0.0
     room_bank: int = 96
     spec_norm: str = "clip"
+    spec_lifter: int = 0
+    warp: float = 0.12
     val_snr_db: float | None = -10.0
     noise_bank: int = 256
     save_every: int = 200
@@ -298,7 +303,7 @@ class Trainer:
         self.corpus = corpus or Corpus(CorpusSpec(seed=cfg.corpus_seed, train_speakers=cfg.train_speakers,
                                                   unseen_speakers=cfg.unseen_speakers, voices=cfg.voices,
                                                   train_sentences=cfg.train_sentences))
-        self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm)
+        self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm, spec_lifter=cfg.spec_lifter)
         self.decoder = BeamDecoder(self.corpus.grammar, beam=8)
         self.vocab = self.decoder.vocab
         items = self.corpus.items("train", cfg.protocol)
@@ -384,7 +389,7 @@ class Trainer:
             if self.cfg.tempo_p > 0 and rng.random() < self.cfg.tempo_p:
                 f = stretch_tempo(f, float(np.exp(rng.uniform(*np.log(TEMPO_RANGE)))))
             if self.cfg.spec_p > 0 and f.spec is not None and rng.random() < self.cfg.spec_p:
-                f = with_spec(f, spec_augment(f.spec, rng, self.fcfg))
+                f = with_spec(f, spec_augment(f.spec, rng, self.fcfg, self.cfg.warp))
             feats.append(f)
             targets.append(self.vocab.encode(it.sentence))
         x, counts = model_inputs(self.model, feats)
