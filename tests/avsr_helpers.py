@@ -22,12 +22,15 @@ def tiny_corpus(root: Path) -> Corpus:
     return Corpus(SPEC, cache_dir=root)
 
 
-def tiny_model_file(path: Path, modality: str = "av", seed: int = 0, quant: str | None = None) -> Path:
+def tiny_model_file(path: Path, modality: str = "av", seed: int = 0, quant: str | None = None, grammar=None) -> Path:
+    """A random tiny model emitting ``grammar``'s vocabulary (NAVIR by default)."""
     import torch
 
+    from navir_avsr.grammar import NAVIR
+
     torch.manual_seed(seed)
-    m = NavirAVSR(len(Vocab()), modality, **TINY)
-    return save_model_file(path, m, model_config(m, FeatureConfig(), quant))
+    m = NavirAVSR(len(Vocab(grammar or NAVIR)), modality, **TINY)
+    return save_model_file(path, m, model_config(m, FeatureConfig(), quant, grammar))
 
 
 def speechlike(seconds: float = 1.5, sr: int = 16000, seed: int = 0) -> np.ndarray:
