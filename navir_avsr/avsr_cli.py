@@ -170,6 +170,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--snrs", default="-20,-15,-10,-5,0,5,10", help="SNRs of the plot, dB (write --snrs=-20,-10 so the minus is not read as an option)")
     r.add_argument("--threads", type=_positive_int, default=None)
+    r.add_argument("--no-conditions", action="store_true",
+                   help="skip the fusion table (audio, video and av under babble, rooms and camera faults)")
     _corpus_args(r)
     r.set_defaults(func=_cmd_report)
 
@@ -294,7 +296,8 @@ def _cmd_report(args) -> int:
         torch.set_num_threads(args.threads)
     try:
         blob = make_report(slots, _corpus(args), args.out, count=args.count, snrs=snrs, noise=args.noise,
-                           seed=args.seed, log=lambda m: print(m, file=sys.stderr, flush=True))
+                           seed=args.seed, log=lambda m: print(m, file=sys.stderr, flush=True),
+                           conditions=not args.no_conditions)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     print(json.dumps({"report": str(args.out / "report.md"), "plot": str(args.out / "snr_curves.png"),

@@ -63,6 +63,42 @@ PAPER_GRID_QAT: Mapping[str, Mapping[str, float | None]] = {
 }
 
 
+#: The conditions of the fusion table: (label, noise, SNR dB or None, RT60 s or None, camera fault or None).
+#: The audio-visual model must score at least the better of audio and video in every one.
+CONDITIONS: tuple[tuple[str, str, float | None, float | None, str | None], ...] = (
+    ("clean", "machinery", None, None, None),
+    ("machinery -10 dB", "machinery", -10.0, None, None),
+    ("machinery -15 dB", "machinery", -15.0, None, None),
+    ("babble -5 dB", "babble", -5.0, None, None),
+    ("pink -5 dB", "pink", -5.0, None, None),
+    ("room RT60 0.6 s", "machinery", None, 0.6, None),
+    ("room 0.6 s + machinery -10 dB", "machinery", -10.0, 0.6, None),
+    ("lips blurred, clean audio", "machinery", None, None, "blur"),
+    ("lips occluded, clean audio", "machinery", None, None, "occlusion"),
+    ("frames dropped, clean audio", "machinery", None, None, "drop"),
+    ("face turned 30 deg, clean audio", "machinery", None, None, "turn"),
+)
+FUSION_ROWS: tuple[tuple[str, str], ...] = (("audio_noisy", "audio"), ("video", "video"), ("av_noisy", "av"))
+
+
+def conditions_table(results: Mapping[str, Mapping[str, dict]]) -> str:
+    """results[condition label][audio|video|av] -> evaluate() dict, as Markdown with an "av >= max" column."""
+    lines = ["| condition | audio Cmd % | video Cmd % | av Cmd % | av >= max(audio, video) |", "|---|---|---|---|---|"]
+    for label, *_ in CONDITIONS:
+        row = results.get(label)
+        if not row:
+            continue
+        acc = {k: (row[k]["command_accuracy"] if k in row else None) for k in ("audio", "video", "av")}
+        cells = ["-" if v is None else f"{100 * v:.1f}" for v in acc.values()]
+        others = [v for k, v in acc.items() if k != "av" and v is not None]
+        if acc["av"] is None or not others:
+            verdict = "-"
+        else:
+            verdict = "yes" if acc["av"] >= max(others) else f"**no** ({100 * (acc['av'] - max(others)):+.1f})"
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {verdict} |")
+    return "\n".join(lines)
+
+
 def row_of_card(modality: str, noise_train: str | None) -> str:
     """The table row a model belongs to, from its modality and training noise."""
     if modality == "video":
@@ -177,13 +213,16 @@ def plot_snr_curves(curves: Mapping[str, Sequence[tuple[float, float]]], path: s
 def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, count: int | None = 200,
                 snrs: Sequence[float] = (-20, -15, -10, -5, 0, 5, 10), noise: str = "machinery", seed: int = 0,
                 curve_models: Mapping[str, str] | None = None, progress: bool = False,
-                log: Callable[[str], None] = lambda s: None) -> dict:
+                log: Callable[[str], None] = lambda s: None, conditions: bool = True) -> dict:
     """Evaluate every given model and write ``report.md``, ``results.json`` and ``snr_curves.png`` to ``out``.
 
     Args:
         models: ``"row/variant" -> model name or path``, e.g. ``{"av_noisy/qat": "av"}``.
         curve_models: ``label -> model`` for the SNR plot (default: the QAT model, else
             the float one, of the audio_noisy, video and av_noisy rows that are given).
+        conditions: on NAVIR corpora, also measure the audio, video and audio-visual models
+            (QAT, else float) under every one of :data:`CONDITIONS` and write the fusion
+            table with its "av >= max(audio, video)" column.
         corpus: any :class:`navir_avsr.corpora.ClipCorpus`; a GRID one gives the GRID layout
             (see the module docstring), and every model must decode the corpus's grammar.
 
@@ -239,6 +278,28 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
             curves[f"{label} (no audio: flat)"] = [(float(s), acc) for s in snrs]
         else:
             curves[label] = [(float(s), run(model, float(s), rec)["command_accuracy"]) for s in snrs]
+    fusion: dict = {}
+    fusion_models = {}
+    for row, short in FUSION_ROWS:
+        for variant in VARIANTS[::-1]:
+            if f"{row}/{variant}" in models:
+                fusion_models[short] = models[f"{row}/{variant}"]
+                break
+    if not grid and conditions and len(fusion_models) >= 2:
+        for label, cnoise, snr, rt60, fault in CONDITIONS:
+            for short, model in fusion_models.items():
+                rec = Recognizer.load(model)
+                if not rec.needs_audio and fault is None:
+                    r = run(model, None, rec)  # no audio, intact lips: the clean figure
+                elif not rec.needs_video and fault is not None and snr is None and rt60 is None:
+                    r = run(model, None, rec)  # no lips: a camera fault changes nothing
+                elif fault is None and rt60 is None and cnoise == noise:
+                    r = run(model, snr, rec)  # a cell the main table measured already
+                else:
+                    r = evaluate(rec, corpus, split="unseen", snr_db=snr, noise=cnoise, count=count, seed=seed,
+                                 reverb=rt60, video_degrade=fault, progress=progress)
+                fusion.setdefault(label, {})[short] = r
+            log(f"condition {label}: " + ", ".join(f"{k} {v['command_accuracy']:.3f}" for k, v in fusion[label].items()))
     n = sorted({r["n"] for r in cache.values()})
     split_name = "LipNet's unseen-speaker split (test speakers s1, s2, s20, s22)" if grid else "Unseen-speaker split"
     note = (f"{split_name}, n = {', '.join(map(str, n))} clips per cell (seeded sample), machinery noise "
@@ -251,6 +312,11 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
         md = ["# NAVIR recognizer results (measured)", "", markdown_table(results, note), "",
               "## The paper's figures (QAT, its NAVIR corpus: 2 speakers, 80/20 sentence split)", "", paper_table(), "",
               "![command accuracy vs SNR](snr_curves.png)", ""]
+        if fusion:
+            md += ["## Fusion: audio + video against the better stream, condition by condition", "",
+                   "Models: " + ", ".join(f"{k} = `{v}`" for k, v in fusion_models.items()) +
+                   f"; unseen speakers, same clips in every cell (n = {count or 'all'}); noise and rooms from the "
+                   "test seed family; camera faults as in docs/avsr/voices.md.", "", conditions_table(fusion), ""]
     md.append("Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
     (out / "report.md").write_text("\n".join(md) + "\n")
     if curves:
@@ -260,6 +326,7 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
         else:
             plot_snr_curves(curves, out / "snr_curves.png")
     blob = {"models": dict(models), "layout": "grid" if grid else "navir", "table": results, "curves": curves,
+            "conditions": fusion,
             "count": count, "noise": noise, "seed": seed}
     (out / "results.json").write_text(json.dumps(blob, indent=2, default=str) + "\n")
     return blob

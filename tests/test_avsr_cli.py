@@ -98,5 +98,26 @@ def test_energy_and_report(env, capsys):
                  *CORPUS) == 0
     md = (root / "rep" / "report.md").read_text()
     assert md.count("not trained") >= 2 * 5 and (root / "rep" / "results.json").is_file()
+    from navir_avsr.report import CONDITIONS
+
+    blob = json.loads((root / "rep" / "results.json").read_text())
+    assert set(blob["conditions"]) == {c[0] for c in CONDITIONS}
+    assert all(set(r) == {"audio", "av"} for r in blob["conditions"].values())
+    assert "av >= max(audio, video)" in md
+    # The audio-only model hears no lips: a camera fault leaves its score as it is clean.
+    faults = [c[0] for c in CONDITIONS if c[4] is not None]
+    assert all(blob["conditions"][f]["audio"] == blob["conditions"]["clean"]["audio"] for f in faults)
     with pytest.raises(UserError, match="ROW/VARIANT"):
         navir("avsr", "report", "--model", "nonsense", "--out", str(root / "rep2"))
+
+
+def test_conditions_table_flags_a_fusion_below_the_better_stream():
+    from navir_avsr.report import CONDITIONS, conditions_table
+
+    clean, babble = CONDITIONS[0][0], CONDITIONS[3][0]
+    res = {clean: {"audio": {"command_accuracy": 0.9}, "video": {"command_accuracy": 0.8}, "av": {"command_accuracy": 0.95}},
+           babble: {"audio": {"command_accuracy": 0.1}, "video": {"command_accuracy": 0.8}, "av": {"command_accuracy": 0.7}}}
+    rows = {line.split(" | ")[0].strip("| "): line for line in conditions_table(res).splitlines()[2:]}
+    assert set(rows) == {clean, babble}
+    assert rows[clean].endswith("| yes |")
+    assert "**no** (-10.0)" in rows[babble]
