@@ -66,25 +66,24 @@ def add_condition_args(p: argparse.ArgumentParser, *, video_degrade: bool = Fals
                             f"(default: none)")
 
 
-def _positive_int(text: str) -> int:
+def _int_at_least(text: str, minimum: int) -> int:
     try:
         value = int(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from exc
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"expected at least {minimum}, got {value}")
     return value
+
+
+def _positive_int(text: str) -> int:
+    """A whole number >= 1."""
+    return _int_at_least(text, 1)
 
 
 def _count(text: str) -> int:
     """A whole number >= 0."""
-    try:
-        value = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from exc
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected 0 or more, got {value}")
-    return value
+    return _int_at_least(text, 0)
 
 
 def _add_spec_args(p: argparse.ArgumentParser) -> None:

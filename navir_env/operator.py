@@ -138,10 +138,13 @@ class Operator:
 
     def clean_clip(self, sentence: str, speaker_index: int) -> Clip:
         """The clean clip of ``sentence`` by speaker ``speaker_index`` of the pool (cached)."""
-        item = self.item(sentence, speaker_index)
+        return self._remembered(self.item(sentence, speaker_index), self.corpus)
+
+    def _remembered(self, item, corpus) -> Clip:
+        """``corpus.load(item)``, kept in the in-memory LRU of :attr:`_memory`."""
         clip = self._memory.get(item.clip_id)
         if clip is None:
-            clip = self.corpus.load(item)
+            clip = corpus.load(item)
             self._memory[item.clip_id] = clip
             if len(self._memory) > self._memory_clips:
                 self._memory.popitem(last=False)
@@ -199,16 +202,7 @@ class Operator:
         if not items:
             raise ValueError(f"the recordings in {rec.corpus.root} hold no phrasing of {sentence!r} "
                              f"({parse(sentence)}); record it with navir corpus record and import again")
-        item = items[int(rng.integers(len(items)))]
-        clip = self._memory.get(item.clip_id)
-        if clip is None:
-            clip = rec.corpus.load(item)
-            self._memory[item.clip_id] = clip
-            if len(self._memory) > self._memory_clips:
-                self._memory.popitem(last=False)
-        else:
-            self._memory.move_to_end(item.clip_id)
-        return clip
+        return self._remembered(items[int(rng.integers(len(items)))], rec.corpus)
 
 
 @dataclass(frozen=True)
