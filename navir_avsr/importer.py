@@ -22,9 +22,10 @@ files sit in (``DIR/alice/001.wav`` is said by ``alice``), else ``speaker=`` (de
 Each clip
 ---------
 The transcript is lower-cased, punctuation dropped, and checked against the grammar
-(NAVIR by default).  Audio is down-mixed and resampled to the model's rate; video is
-brought to the model's frame rate (nearest frame) after checking that audio and video
-last the same (within :data:`navir_avsr.features.MAX_MISMATCH_S`).  A face video's lips
+(NAVIR by default).  Audio is down-mixed and resampled to the synthetic corpus's rate
+(16 kHz); video is brought to its frame rate (25 fps, nearest frame) after checking
+that audio and video last the same (within :data:`navir_avsr.features.MAX_MISMATCH_S`),
+and lips to its lip frame size (44 x 88), so the environment can play the clips.  A face video's lips
 are cropped with the GRID reader's detector (:func:`navir_avsr.grid.crop_lips`); a video
 no larger than twice the lip frame (``video="auto"``), or any video with ``video="lips"``,
 is taken as a lip crop already and only resized.

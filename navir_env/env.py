@@ -80,7 +80,8 @@ class NavirCellEnv(gym.Env):
         noise: a name of :data:`navir_avsr.speech.noise.NOISE_NAMES` (the machinery
             classes, ``machinery`` for their mix, ``babble``, ``white``, ``pink``), or a
             path to a WAV file, a folder of WAVs or an UrbanSound8K folder.
-        speakers: ``unseen`` (held-out accents and voices) or ``seen`` (training speakers).
+        speakers: ``unseen`` (held-out accents and voices), ``seen`` (training speakers), or the path of
+            a folder corpus of real recordings (``navir corpus import``; see :class:`~navir_env.operator.Operator`).
         cache_dir: root of the clip cache (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
         clip_source: replaces the operator (see the module docstring); ``speakers``,
             ``noise`` and ``snr_db`` are then unused, and ``reverb`` / ``video_degrade``
