@@ -65,7 +65,7 @@ run_all "train audio_clean --modality audio --noise-train clean --epochs 2 ${SPE
 run_all "train av_float --modality av --noise-train noisy --epochs 1 --lr 1e-3 --warmup 50 --geom-p 0.8 \
             ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --video-fault-p 0.3 \
             --init-encoders $RUNS/video_float/last.pt --init-encoders $RUNS/audio_clean/last.pt" \
-        "train audio_noisy --modality audio --noise-train noisy --epochs 1 --lr 1e-3 --warmup 50 \
+        "train audio_noisy --modality audio --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 \
             ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --init-encoders $RUNS/audio_clean/last.pt"
 
 # 3. quantization-aware fine-tuning (the features' normalisation comes from the float checkpoint)
