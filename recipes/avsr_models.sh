@@ -62,15 +62,15 @@ run_all "train audio_clean --modality audio --noise-train clean --epochs 2 ${SPE
 
 # 2. audio-video: float on noise (camera faults teach it to lean on the audio), then QAT;
 #    beside it the noisy audio-only model
-run_all "train av_float --modality av --noise-train noisy --epochs 1 --lr 1e-3 --warmup 50 --geom-p 0.8 \
+run_all "train av_float --modality av --noise-train noisy --epochs 1 --epoch-clips 9600 --lr 1e-3 --warmup 50 --geom-p 0.8 \
             ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --video-fault-p 0.3 \
             --init-encoders $RUNS/video_float/last.pt --init-encoders $RUNS/audio_clean/last.pt" \
-        "train audio_noisy --modality audio --noise-train noisy --epochs 2 --lr 1e-3 --warmup 50 \
+        "train audio_noisy --modality audio --noise-train noisy --epochs 1 --lr 1e-3 --warmup 50 \
             ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --init-encoders $RUNS/audio_clean/last.pt"
 
 # 3. quantization-aware fine-tuning (the features' normalisation comes from the float checkpoint)
 run_all "train av_qat --modality av --noise-train noisy --qat --init $RUNS/av_float/last.pt --epochs 1 \
-            --epoch-clips 3600 --lr 3e-4 --warmup 20 --geom-p 0.8 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 \
+            --epoch-clips 2400 --lr 3e-4 --warmup 20 --geom-p 0.8 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 \
             --video-fault-p 0.3" \
         "train video_qat --modality video --qat --init $RUNS/video_float/last.pt --epochs 1 --epoch-clips 2400 \
             --lr 3e-4 --warmup 20 --geom-p 0.8 --tempo-p 0.5"
