@@ -285,8 +285,17 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
             if f"{row}/{variant}" in models:
                 fusion_models[short] = models[f"{row}/{variant}"]
                 break
+    skipped: dict = {}
     if not grid and conditions and len(fusion_models) >= 2:
+        from .speech.noise import noise_source
+
         for label, cnoise, snr, rt60, fault in CONDITIONS:
+            try:
+                noise_source(cnoise, "test")
+            except ValueError as exc:  # e.g. babble without flite: say so, measure the rest
+                skipped[label] = str(exc)
+                log(f"condition {label}: skipped ({exc})")
+                continue
             for short, model in fusion_models.items():
                 rec = Recognizer.load(model)
                 if not rec.needs_audio and fault is None:
@@ -317,6 +326,7 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
                    "Models: " + ", ".join(f"{k} = `{v}`" for k, v in fusion_models.items()) +
                    f"; unseen speakers, same clips in every cell (n = {count or 'all'}); noise and rooms from the "
                    "test seed family; camera faults as in docs/avsr/voices.md.", "", conditions_table(fusion), ""]
+            md += [f"Not measured: {label} ({why})." for label, why in skipped.items()] + ([""] if skipped else [])
     md.append("Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
     (out / "report.md").write_text("\n".join(md) + "\n")
     if curves:
@@ -326,7 +336,7 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
         else:
             plot_snr_curves(curves, out / "snr_curves.png")
     blob = {"models": dict(models), "layout": "grid" if grid else "navir", "table": results, "curves": curves,
-            "conditions": fusion,
+            "conditions": fusion, "conditions_skipped": skipped,
             "count": count, "noise": noise, "seed": seed}
     (out / "results.json").write_text(json.dumps(blob, indent=2, default=str) + "\n")
     return blob

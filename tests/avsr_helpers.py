@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from navir_avsr.corpus import Corpus, CorpusSpec
 from navir_avsr.decode import Vocab
@@ -44,3 +46,9 @@ def speechlike(seconds: float = 1.5, sr: int = 16000, seed: int = 0) -> np.ndarr
 def lips(seconds: float = 1.5, size=(44, 88), seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     return rng.integers(0, 256, (int(round(seconds * 25)), *size), dtype=np.uint8)
+
+
+#: Babble talkers (and the wide voice set) speak with Debian's flite too; without it they are refused.
+needs_flite = pytest.mark.skipif(shutil.which("flite") is None, reason="needs Debian's flite (babble talkers, wide voices)")
+#: A noise for tests of plumbing, where which noise does not matter: babble where it can be made.
+PLUMBING_NOISE = "babble" if shutil.which("flite") else "pink"

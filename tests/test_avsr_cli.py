@@ -101,7 +101,8 @@ def test_energy_and_report(env, capsys):
     from navir_avsr.report import CONDITIONS
 
     blob = json.loads((root / "rep" / "results.json").read_text())
-    assert set(blob["conditions"]) == {c[0] for c in CONDITIONS}
+    assert set(blob["conditions"]) | set(blob["conditions_skipped"]) == {c[0] for c in CONDITIONS}
+    assert set(blob["conditions_skipped"]) <= {c[0] for c in CONDITIONS if c[1] == "babble"}
     assert all(set(r) == {"audio", "av"} for r in blob["conditions"].values())
     assert "av >= max(audio, video)" in md
     # The audio-only model hears no lips: a camera fault leaves its score as it is clean.

@@ -41,6 +41,8 @@ def sphinx():
 
 @pytest.fixture(scope="module")
 def festival_ready():
+    if shutil.which("flite") is None:
+        pytest.skip("the bench's babble condition needs flite (its talkers speak with it)")
     if shutil.which("festival") is None or VOICE not in festival_voices_installed():
         pytest.skip(f"festival with the {VOICE} voice is not installed")
 

@@ -15,11 +15,12 @@ from navir_avsr.speech.camera import DEGRADATIONS, DEGRADE_META, check_degradati
 from navir_avsr.speech.clip import Clip, WordSpan
 from navir_avsr.speech.noise import NOISE_NAMES, BabbleNoise, ColouredNoise, add_noise, noise_source
 from navir_avsr.speech.noise.speech_like import babble_talkers
+
 from navir_avsr.speech.room import (REVERB_META, RT60_RANGE, RoomError, add_reverb, check_rt60, reverberate,
                                     room_impulse_response)
 from navir_avsr.speech.speakers import UNSEEN_ACCENTS, UNSEEN_VARIANTS, speaker_pool
 
-from .avsr_helpers import lips, speechlike
+from .avsr_helpers import lips, needs_flite, speechlike
 
 SR = 16000
 
@@ -37,12 +38,14 @@ def babble():
     return {split: BabbleNoise(split, pool_size=8) for split in ("train", "test")}
 
 
+@needs_flite
 def test_noise_names_cover_babble_and_colours():
     assert {"babble", "white", "pink", "machinery"} <= set(NOISE_NAMES)
     assert isinstance(noise_source("babble", "test"), BabbleNoise) and noise_source("babble", "test").split == "test"
     assert isinstance(noise_source("pink"), ColouredNoise)
 
 
+@needs_flite
 def test_babble_is_seeded_and_train_and_test_draws_differ(babble):
     n = 2 * SR
     a = babble["test"].sample(n, SR, np.random.default_rng(0))
@@ -54,6 +57,7 @@ def test_babble_is_seeded_and_train_and_test_draws_differ(babble):
     assert abs(np.corrcoef(a, train)[0, 1]) < 0.2  # same seed, other split: another mixture of other talkers
 
 
+@needs_flite
 def test_babble_is_speech_like_not_stationary(babble):
     """Talkers pause and stress: the 50 ms envelope of babble fluctuates far more than white noise's."""
     def envelope_spread(x):

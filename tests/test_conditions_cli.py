@@ -2,7 +2,8 @@
 
 The library side (sources, rooms, faults) is in tests/test_conditions.py.  Every
 run here is tiny (one clip, one episode); the babble pool is synthesised once
-per process and shared.
+per process and shared.  The noise is babble where flite is installed (its talkers
+need it) and pink noise elsewhere: the plumbing under test is the same for any name.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import pytest
 from navir_avsr.speech.camera import DEGRADATIONS
 from navir_avsr.speech.noise import NOISE_NAMES
 from navir_avsr.speech.room import REVERB_META, RoomError
+
+from .avsr_helpers import PLUMBING_NOISE as NOISE
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -43,7 +46,7 @@ def resets():
 
     out = {}
     for name, kw in {"wet": dict(reverb=0.6), "dry": {}, "lips": dict(video_degrade="occlusion")}.items():
-        env = gym.make("NavirCell-v0", snr_db=0.0, noise="babble", **kw)
+        env = gym.make("NavirCell-v0", snr_db=0.0, noise=NOISE, **kw)
         try:
             out[name] = [env.reset(seed=SEED) for _ in range(2 if name == "wet" else 1)]
         finally:
@@ -60,7 +63,7 @@ def _same(a, b) -> bool:
 def test_env_reverb_and_babble_are_seeded(resets):
     (o1, i1), (o2, i2) = resets["wet"]
     assert _same(o1, o2)
-    assert (i1["noise"], i1["snr_db"], i1["reverb"], i1["video_degrade"]) == ("babble", 0.0, 0.6, None)
+    assert (i1["noise"], i1["snr_db"], i1["reverb"], i1["video_degrade"]) == (NOISE, 0.0, 0.6, None)
     assert i1["speaker"].startswith("unseen")
 
 
@@ -129,13 +132,13 @@ def corpus_args(tmp_path_factory):
 
 def test_corpus_export_with_babble_and_reverb(tmp_path, capsys, corpus_args):
     out = tmp_path / "wet"
-    assert navir("corpus", "export", "--split", "unseen", "--count", "1", "--snr-db", "0", "--noise", "babble",
+    assert navir("corpus", "export", "--split", "unseen", "--count", "1", "--snr-db", "0", "--noise", NOISE,
                  "--reverb", "0.5", "--out", str(out), *corpus_args) == 0
     capsys.readouterr()
     line = json.loads((out / "manifest.jsonl").read_text())
-    assert (line["noise"], line["snr_db"], line["reverb"]) == ("babble", 0.0, 0.5)
+    assert (line["noise"], line["snr_db"], line["reverb"]) == (NOISE, 0.0, 0.5)
     clip_record = json.loads((out / f"{line['id']}.json").read_text())
-    assert clip_record["meta"][REVERB_META] == 0.5 and clip_record["noise"] == "babble"
+    assert clip_record["meta"][REVERB_META] == 0.5 and clip_record["noise"] == NOISE
     assert navir("corpus", "export", "--split", "unseen", "--count", "1", "--out", str(tmp_path / "dry"),
                  *corpus_args) == 0
     capsys.readouterr()
@@ -191,11 +194,11 @@ def test_avsr_eval_cli_records_the_conditions(tmp_path, capsys, corpus_args):
 
     model = tiny_model_file(tmp_path / "av.pt", "av")
     assert navir("avsr", "eval", "--model", str(model), "--split", "unseen", "--count", "1", "--snr-db", "0",
-                 "--noise", "babble", "--reverb", "0.4", "--video-degrade", "drop", "--json", "--no-progress",
+                 "--noise", NOISE, "--reverb", "0.4", "--video-degrade", "drop", "--json", "--no-progress",
                  "--threads", "1", *corpus_args) == 0
     out = json.loads(capsys.readouterr().out)
     got = (out["n"], out["noise"], out["snr_db"], out["reverb"], out["video_degrade"])
-    assert got == (1, "babble", 0.0, 0.4, "drop")
+    assert got == (1, NOISE, 0.0, 0.4, "drop")
     assert navir("avsr", "eval", "--model", str(model), "--video-degrade", "smudge") == 2
     assert "smudge" in capsys.readouterr().err
 
@@ -203,13 +206,13 @@ def test_avsr_eval_cli_records_the_conditions(tmp_path, capsys, corpus_args):
 # -- navir eval / render -----------------------------------------------------------------
 def test_navir_eval_records_the_conditions_per_episode(tmp_path, capsys):
     eps = tmp_path / "eps.jsonl"
-    assert navir("eval", "--modality", "oracle", "--snr-db", "0", "--noise", "babble", "--reverb", "0.6",
+    assert navir("eval", "--modality", "oracle", "--snr-db", "0", "--noise", NOISE, "--reverb", "0.6",
                  "--video-degrade", "turn", "--episodes", "1", "--seed", str(SEED), "--verbs", "goto",
                  "--out", str(eps), "--json", "--no-progress") == 0
     s = json.loads(capsys.readouterr().out)
-    assert (s["noise"], s["snr_db"], s["reverb"], s["video_degrade"]) == ("babble", 0.0, 0.6, "turn")
+    assert (s["noise"], s["snr_db"], s["reverb"], s["video_degrade"]) == (NOISE, 0.0, 0.6, "turn")
     rec = json.loads(eps.read_text())
-    assert (rec["noise"], rec["reverb"], rec["video_degrade"], rec["error"]) == ("babble", 0.6, "turn", None)
+    assert (rec["noise"], rec["reverb"], rec["video_degrade"], rec["error"]) == (NOISE, 0.6, "turn", None)
 
 
 @pytest.fixture

@@ -70,6 +70,13 @@ class BabbleNoise:
         self.split = check_split(split)
         if pool_size < 8:
             raise ValueError(f"a babble pool needs at least 8 utterances, got {pool_size}")
+        from ..flite import FliteError, flite_binary
+
+        try:
+            flite_binary()
+        except FliteError as exc:
+            # Without flite the talkers would be others, and so would the noise: refuse.
+            raise ValueError(f"noise 'babble' speaks with espeak-ng and flite voices; {exc}") from None
         self.pool_size = int(pool_size)
         self._pool: tuple[np.ndarray, ...] | None = None
         self._pool_rate: int | None = None
@@ -110,7 +117,7 @@ class BabbleNoise:
 
 def babble_talkers(split: str, count: int) -> list[Speaker]:
     """The speakers a babble pool of ``count`` utterances of ``split`` draws on, in order, one
-    utterance each (``4 * count`` of them, so a pool still fills where flite is missing).
+    utterance each (the first ``count`` of ``4 * count`` drawn).
 
     They are *training* voices (espeak-ng and flite), from a speaker seed family of
     their own per split (the ``train`` and ``test`` pools are different talkers), and
@@ -125,7 +132,7 @@ def babble_talkers(split: str, count: int) -> list[Speaker]:
 # env, per evaluation, per export) shares it instead of synthesising its own (seconds each).
 @functools.lru_cache(maxsize=4)
 def _synthesise_pool(split: str, count: int, sample_rate: int) -> tuple[np.ndarray, ...]:
-    """``count`` clean utterances by babble talkers of ``split`` (seeded; flite voices only where installed)."""
+    """``count`` clean utterances by babble talkers of ``split`` (seeded; :class:`BabbleNoise` checks flite)."""
     from ...grammar import GRID, NAVIR
     from ...media import resample
     from ..engines import synthesize_speaker
@@ -139,12 +146,7 @@ def _synthesise_pool(split: str, count: int, sample_rate: int) -> tuple[np.ndarr
         if len(out) == count:
             break
         words = sentences[int(rng.integers(len(sentences)))].split()
-        try:
-            utt = synthesize_speaker(words, speaker)
-        except SynthesisError:
-            if speaker.engine == "espeak":
-                raise
-            continue  # flite missing: the espeak talkers carry the babble
+        utt = synthesize_speaker(words, speaker)
         out.append(resample(utt.audio, utt.sample_rate, sample_rate).astype(np.float32))
     if len(out) < count:
         raise ValueError(f"could synthesise only {len(out)} of {count} babble utterances")
