@@ -91,6 +91,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--noise-train", choices=("clean", "noisy"), default="noisy")
     t.add_argument("--qat", action="store_true", help="quantization-aware fine-tuning (hybrid 8/4/4 + 4/4/4) of --init")
     t.add_argument("--init", default=None, help="float checkpoint QAT starts from")
+    t.add_argument("--continue-from", default=None, metavar="MODEL",
+                   help="continue training one whole model file as it is (float or QAT; a shipped name or a .pt), "
+                        "e.g. a longer float run after a first one")
     t.add_argument("--init-encoders", action="append", default=[], metavar="CHECKPOINT",
                    help="start a float run from the encoders of these float checkpoints (repeatable), "
                         "e.g. av from a video and an audio model")
@@ -220,6 +223,7 @@ def _cmd_train(args) -> int:
                           threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
                           unseen_speakers=args.unseen_speakers, voices=args.voices,
                           train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
+                          finetune=args.continue_from,
                           model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
                           video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,

@@ -68,14 +68,18 @@ run_all "train av_float --modality av --noise-train noisy --epochs 1 --epoch-cli
         "train audio_noisy --modality audio --noise-train noisy --epochs 1 --lr 1e-3 --warmup 50 \
             ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --init-encoders $RUNS/audio_clean/last.pt"
 
-# 3. quantization-aware fine-tuning (the features' normalisation comes from the float checkpoint)
-run_all "train av_qat --modality av --noise-train noisy --qat --init $RUNS/av_float/last.pt --epochs 1 \
-            --epoch-clips 2400 --lr 3e-4 --warmup 20 --geom-p 0.8 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 \
-            --video-fault-p 0.3" \
+# 3. a second av float run (another draw of 14400 clips: the first one stops short of video
+#    alone), beside the single-modality QATs; then the av QAT, alone on both cores
+run_all "train av_more --modality av --noise-train noisy --continue-from $RUNS/av_float/last.pt --epochs 1 \
+            --epoch-clips 14400 --seed 1 --lr 1e-3 --warmup 50 --geom-p 0.8 ${SPEAKER_AUG[*]} ${NOISE[*]} \
+            --room-p 0.3 --video-fault-p 0.3" \
         "train video_qat --modality video --qat --init $RUNS/video_float/last.pt --epochs 1 --epoch-clips 2400 \
-            --lr 3e-4 --warmup 20 --geom-p 0.8 --tempo-p 0.5"
-train audio_qat --modality audio --noise-train noisy --qat --init "$RUNS/audio_noisy/last.pt" --epochs 1 \
-    --epoch-clips 2400 --lr 3e-4 --warmup 20 "${SPEAKER_AUG[@]}" "${NOISE[@]}" --room-p 0.3
+            --lr 3e-4 --warmup 20 --geom-p 0.8 --tempo-p 0.5 && \
+         train audio_qat --modality audio --noise-train noisy --qat --init $RUNS/audio_noisy/last.pt --epochs 1 \
+            --epoch-clips 2400 --lr 3e-4 --warmup 20 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3"
+THREADS=2 train av_qat --modality av --noise-train noisy --qat --init "$RUNS/av_more/last.pt" --epochs 1 \
+    --epoch-clips 2400 --lr 3e-4 --warmup 20 --geom-p 0.8 "${SPEAKER_AUG[@]}" "${NOISE[@]}" --room-p 0.3 \
+    --video-fault-p 0.3
 
 # 4. ship: fp16 weights + card with metrics measured on the shipped file (unseen speakers)
 ship() {  # ship NAME STAGE...: the last stage's checkpoint, the wall time of all of them
@@ -88,6 +92,6 @@ ship() {  # ship NAME STAGE...: the last stage's checkpoint, the wall time of al
     python -m navir_avsr.ship "$RUNS/${*: -1}/last.pt" "$name" "${logs[@]}" "${cmds[@]}" \
         --recipe "bash recipes/avsr_models.sh $RUNS"
 }
-ship av audio_clean video_float av_float av_qat
+ship av audio_clean video_float av_float av_more av_qat
 ship video video_float video_qat
 ship audio audio_clean audio_noisy audio_qat
