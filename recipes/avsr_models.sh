@@ -28,6 +28,8 @@
 #             (unseen voices differ from the training ones mostly in formant scale).
 #   av        both float encoders, then noisy training (80 % of clips mixed
 #             with that noise) with camera faults, then QAT (8/4/4 + 4/4/4).
+#   video QAT 7200 clips: on 2400 the 400-speaker video model lost 7 points to
+#             quantization (96 -> 89 % on unseen speakers), on 7200 it keeps 91.7 %.
 #   audio     the noisy-trained audio-only model, the paper's comparison row.
 set -euo pipefail
 
@@ -73,7 +75,7 @@ run_all "train av_float --modality av --noise-train noisy --epochs 1 --epoch-cli
 run_all "train av_more --modality av --noise-train noisy --continue-from $RUNS/av_float/last.pt --epochs 1 \
             --epoch-clips 14400 --seed 1 --lr 1e-3 --warmup 50 --geom-p 0.8 ${SPEAKER_AUG[*]} ${NOISE[*]} \
             --room-p 0.3 --video-fault-p 0.3" \
-        "train video_qat --modality video --qat --init $RUNS/video_float/last.pt --epochs 1 --epoch-clips 2400 \
+        "train video_qat --modality video --qat --init $RUNS/video_float/last.pt --epochs 1 --epoch-clips 7200 \
             --lr 3e-4 --warmup 20 --geom-p 0.8 --tempo-p 0.5 && \
          train audio_qat --modality audio --noise-train noisy --qat --init $RUNS/audio_noisy/last.pt --epochs 1 \
             --epoch-clips 2400 --lr 3e-4 --warmup 20 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3"
