@@ -28,8 +28,8 @@
 #             (unseen voices differ from the training ones mostly in formant scale).
 #   av        both float encoders, then noisy training (80 % of clips mixed
 #             with that noise) with camera faults, then QAT (8/4/4 + 4/4/4).
-#   video QAT 7200 clips: on 2400 the 400-speaker video model lost 7 points to
-#             quantization (96 -> 89 % on unseen speakers), on 7200 it keeps 91.7 %.
+#   QAT       7200 clips for video and av: on 2400 the 400-speaker video model lost
+#             7 points to quantization (96 -> 89 % on unseen speakers) and av 7 at -10 dB.
 #   audio     the noisy-trained audio-only model, the paper's comparison row.
 set -euo pipefail
 
@@ -80,7 +80,7 @@ run_all "train av_more --modality av --noise-train noisy --continue-from $RUNS/a
          train audio_qat --modality audio --noise-train noisy --qat --init $RUNS/audio_noisy/last.pt --epochs 1 \
             --epoch-clips 2400 --lr 3e-4 --warmup 20 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3"
 THREADS=2 train av_qat --modality av --noise-train noisy --qat --init "$RUNS/av_more/last.pt" --epochs 1 \
-    --epoch-clips 2400 --lr 3e-4 --warmup 20 --geom-p 0.8 "${SPEAKER_AUG[@]}" "${NOISE[@]}" --room-p 0.3 \
+    --epoch-clips 7200 --lr 3e-4 --warmup 20 --geom-p 0.8 "${SPEAKER_AUG[@]}" "${NOISE[@]}" --room-p 0.3 \
     --video-fault-p 0.3
 
 # 4. ship: fp16 weights + card with metrics measured on the shipped file (unseen speakers)
