@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Iterable, Protocol, runtime_checkable
+from typing import Any, Iterable, Iterator, Protocol, runtime_checkable
 
 from .grammar import Grammar
 from .speech.clip import Clip
 
-__all__ = ["ClipCorpus", "CorpusError", "GRID_PREFIX", "open_corpus", "speakers_in", "describe_corpus"]
+__all__ = ["ClipCorpus", "CorpusError", "GRID_PREFIX", "open_corpus", "speakers_in", "describe_corpus", "jsonl_objects"]
 
 #: ``--corpus grid:ROOT`` names a GRID root.
 GRID_PREFIX = "grid:"
@@ -39,6 +39,30 @@ GRID_PREFIX = "grid:"
 class CorpusError(ValueError):
     """A corpus that cannot be used: a bad ``--corpus`` spec, a missing or malformed corpus
     folder, a split it cannot make (too few speakers or sentences), or a clip ``import`` rejects."""
+
+
+def jsonl_objects(path: Path) -> Iterator[tuple[int, dict]]:
+    """``(line number, object)`` for every non-blank line of a JSON-lines file.
+
+    Raises:
+        CorpusError: the file cannot be read, or a line is not a JSON object (file and line named).
+    """
+    import json
+
+    try:
+        lines = Path(path).read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CorpusError(f"{path}: unreadable ({exc})") from exc
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except ValueError as exc:
+            raise CorpusError(f"{path}:{n}: not a JSON line ({exc})") from exc
+        if not isinstance(row, dict):
+            raise CorpusError(f"{path}:{n}: expected a JSON object, got {type(row).__name__}")
+        yield n, row
 
 
 @runtime_checkable

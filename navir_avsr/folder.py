@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from . import __version__
-from .corpora import CorpusError
+from .corpora import CorpusError, jsonl_objects
 from .corpus import CorpusSpec, read_clip_file, resolve_split, write_clip_file
 from .grammar import Grammar, GrammarError, grammar_key, grammar_named
 from .speech.clip import Clip, atomic_write
@@ -106,18 +106,11 @@ class FolderCorpus:
     def _read_manifest(self, needs_video: bool) -> list[FolderItem]:
         path = self.root / "manifest.jsonl"
         items: list[FolderItem] = []
-        try:
-            lines = path.read_text().splitlines()
-        except OSError as exc:
-            raise CorpusError(f"{path}: unreadable ({exc})") from exc
-        for n, line in enumerate(lines, 1):
-            if not line.strip():
-                continue
+        for n, row in jsonl_objects(path):
             try:
-                row = json.loads(line)
                 items.append(FolderItem(str(row["id"]), str(row["sentence"]), str(row["speaker"]),
                                         bool(row.get("video", True))))
-            except (ValueError, KeyError, TypeError) as exc:
+            except (KeyError, TypeError) as exc:
                 raise CorpusError(f"{path}:{n}: not a manifest line ({exc})") from exc
         if needs_video:
             items = [it for it in items if it.has_video]

@@ -40,7 +40,6 @@ which makes it readable only once every clip is in.
 from __future__ import annotations
 
 import csv
-import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -49,7 +48,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from .corpora import CorpusError
+from .corpora import CorpusError, jsonl_objects
 from .corpus import CorpusSpec
 from .features import MAX_MISMATCH_S, FeatureConfig
 from .grammar import NAVIR, Grammar, GrammarError
@@ -139,19 +138,7 @@ def find_sources(src: str | os.PathLike, *, speaker: str | None = None) -> list[
 
 
 def _jsonl_rows(path: Path) -> Iterator[tuple[str, dict]]:
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CorpusError(f"{path}: unreadable ({exc})") from exc
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except ValueError as exc:
-            raise CorpusError(f"{path}:{n}: not a JSON line ({exc})") from exc
-        if not isinstance(row, dict):
-            raise CorpusError(f"{path}:{n}: expected a JSON object, got {type(row).__name__}")
+    for n, row in jsonl_objects(path):
         files = row.get("files")
         if isinstance(files, dict):  # navir corpus export's manifest
             row = {**{"audio": files.get("wav"), "video": files.get("mp4")}, **row}
