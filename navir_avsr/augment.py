@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-__all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "lip_appearance", "warp_mel", "spec_augment",
+__all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel", "spec_augment",
            "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60"]
 
 TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
@@ -169,14 +169,14 @@ def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg, rng: np.random.Gene
     from .speech.noise import mix
 
     snr = None
-    if rooms is not None and getattr(cfg, "room_p", 0.0) > 0 and rng.random() < cfg.room_p:
+    if rooms is not None and cfg.room_p > 0 and rng.random() < cfg.room_p:
         audio = rooms.apply(audio, rng)
     if bank is not None and cfg.noise_train == "noisy" and rng.random() < cfg.aug_ratio:
         snr = float(rng.choice(cfg.snrs_db))
         audio = mix(audio, bank.segment(audio.size, rng), snr)
-    if getattr(cfg, "mic_p", 0.0) > 0 and rng.random() < cfg.mic_p:
+    if cfg.mic_p > 0 and rng.random() < cfg.mic_p:
         audio = random_microphone(audio, sample_rate, rng)
-    if getattr(cfg, "video_fault_p", 0.0) > 0 and rng.random() < cfg.video_fault_p:
+    if cfg.video_fault_p > 0 and rng.random() < cfg.video_fault_p:
         frames = camera_fault(frames, rng)
     if rng.random() < cfg.flip_p:
         frames = frames[:, :, ::-1]
@@ -243,3 +243,19 @@ def spec_augment(spec: np.ndarray, rng: np.random.Generator, fcfg=None, warp: fl
         t0 = int(rng.integers(0, n_bins - t + 1))
         out[:, t0:t0 + t] = fill
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def augment_features(features, cfg, rng: np.random.Generator, fcfg=None):
+    """The feature-level steps of the module docstring for one clip's features, as ``cfg`` asks.
+
+    A tempo change (``cfg.tempo_p``, factor log-uniform in :data:`TEMPO_RANGE`), then the
+    vocal-tract warp and masks of the log-mel (``cfg.spec_p``, warp range ``cfg.warp``).
+    """
+    from .features import with_spec
+
+    f = features
+    if cfg.tempo_p > 0 and rng.random() < cfg.tempo_p:
+        f = stretch_tempo(f, float(np.exp(rng.uniform(*np.log(TEMPO_RANGE)))))
+    if cfg.spec_p > 0 and f.spec is not None and rng.random() < cfg.spec_p:
+        f = with_spec(f, spec_augment(f.spec, rng, fcfg, cfg.warp))
+    return f

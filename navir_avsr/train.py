@@ -60,7 +60,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .augment import TEMPO_RANGE, TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, spec_augment, stretch_tempo
+from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 
 __all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
 
@@ -177,8 +177,10 @@ class TrainConfig:
         if self.finetune and (self.qat or self.init_encoders):
             raise ValueError("finetune continues one whole model file as it is (float or QAT); "
                              "it takes neither qat nor init_encoders")
-        if self.protocol not in ("unseen", "overlapped"):
-            raise ValueError(f"protocol must be unseen or overlapped, got {self.protocol!r}")
+        from .corpus import PROTOCOLS
+
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
 
 
 # --- data ----------------------------------------------------------------------
@@ -287,7 +289,7 @@ class Trainer:
         from .corpus import Corpus, CorpusSpec
         from .decode import BeamDecoder
         from .features import FeatureConfig
-        from .modelio import build_model, load_model_file
+        from .modelio import load_model_file
         from .nn.navir import NavirAVSR
 
         self.cfg = cfg
@@ -329,17 +331,13 @@ class Trainer:
             resumed = load_model_file(last)
             if resumed["extra"].get("train_config", {}).get("modality") != cfg.modality:
                 raise ValueError(f"{last} was trained for another modality; not resuming from it")
-            self.model = build_model(resumed, source=str(last))
-            self.fcfg = FeatureConfig(**resumed["config"]["features"])
+            self._start_from(resumed, last)
             self.quant = resumed["config"].get("quant")
-            _check_grammar(resumed, self.corpus.grammar, last)
         elif cfg.qat:
             init = load_model_file(cfg.init)
             if init["config"].get("quant"):
                 raise ValueError(f"{cfg.init} is already quantized; QAT starts from a float checkpoint")
-            self.model = build_model(init, source=str(cfg.init))
-            self.fcfg = FeatureConfig(**init["config"]["features"])
-            _check_grammar(init, self.corpus.grammar, cfg.init)
+            self._start_from(init, cfg.init)
             from .nn.quant import prepare_qat
 
             # Calibrate on augmented training batches: the ranges must cover noisy inputs too.
@@ -354,10 +352,8 @@ class Trainer:
             if start["config"]["model"].get("modality") != cfg.modality:
                 raise ValueError(f"{cfg.finetune} is a {start['config']['model'].get('modality')!r} model; "
                                  f"fine-tuning keeps its modality (set modality to match)")
-            self.model = build_model(start, source=str(cfg.finetune))
-            self.fcfg = FeatureConfig(**start["config"]["features"])
+            self._start_from(start, cfg.finetune)
             self.quant = start["config"].get("quant")
-            _check_grammar(start, self.corpus.grammar, cfg.finetune)
         else:
             self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
             for path in cfg.init_encoders:
@@ -371,6 +367,15 @@ class Trainer:
         self.per_epoch = math.ceil(self.epoch_size / cfg.batch)
         self.total_steps = self.per_epoch * cfg.epochs
 
+    def _start_from(self, blob: dict, source) -> None:
+        """The model of a loaded model file, with the features it was trained on; it must speak the corpus's grammar."""
+        from .features import FeatureConfig
+        from .modelio import build_model
+
+        _check_grammar(blob, self.corpus.grammar, source)
+        self.model = build_model(blob, source=str(source))
+        self.fcfg = FeatureConfig(**blob["config"]["features"])
+
     @property
     def epoch_size(self) -> int:
         n = len(self.train_items)
@@ -378,19 +383,13 @@ class Trainer:
 
     # -- data ------------------------------------------------------------------------
     def _batch(self, items, rng: np.random.Generator):
-        from .features import with_spec
-
         feats, targets = [], []
         for it in items:
             clip = self.corpus.load(it)
             audio, frames, _ = augment_clip(clip.audio, clip.frames, self.cfg, rng, self.bank, self.rooms,
                                             clip.sample_rate)
             f = _features(self.cfg.modality, audio, clip.sample_rate, frames, self.fcfg)
-            if self.cfg.tempo_p > 0 and rng.random() < self.cfg.tempo_p:
-                f = stretch_tempo(f, float(np.exp(rng.uniform(*np.log(TEMPO_RANGE)))))
-            if self.cfg.spec_p > 0 and f.spec is not None and rng.random() < self.cfg.spec_p:
-                f = with_spec(f, spec_augment(f.spec, rng, self.fcfg, self.cfg.warp))
-            feats.append(f)
+            feats.append(augment_features(f, self.cfg, rng, self.fcfg))
             targets.append(self.vocab.encode(it.sentence))
         x, counts = model_inputs(self.model, feats)
         return x, counts, targets
