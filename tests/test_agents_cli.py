@@ -25,21 +25,6 @@ def navir(*argv: str) -> int:
 
 
 @pytest.fixture
-def no_work(monkeypatch):
-    """Make any episode or sweep cell fail the test: bad input must be refused before work starts."""
-    calls = []
-
-    def forbidden(*a, **k):
-        calls.append((a, k))
-        raise AssertionError("work started despite bad input")
-
-    monkeypatch.setattr(ev, "evaluate", forbidden)
-    monkeypatch.setattr(ev, "run_episode", forbidden)
-    monkeypatch.setattr(sweep, "run_sweep", forbidden)
-    return calls
-
-
-@pytest.fixture
 def av_missing(monkeypatch, tmp_path):
     """The av model file is missing, whatever is shipped by the time the tests run."""
     real = ev._shipped_model_file

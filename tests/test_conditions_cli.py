@@ -18,7 +18,6 @@ import pytest
 from navir_avsr.speech.camera import DEGRADATIONS
 from navir_avsr.speech.noise import NOISE_NAMES
 from navir_avsr.speech.room import REVERB_META, RoomError
-
 from .avsr_helpers import PLUMBING_NOISE as NOISE
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -213,22 +212,6 @@ def test_navir_eval_records_the_conditions_per_episode(tmp_path, capsys):
     assert (s["noise"], s["snr_db"], s["reverb"], s["video_degrade"]) == (NOISE, 0.0, 0.6, "turn")
     rec = json.loads(eps.read_text())
     assert (rec["noise"], rec["reverb"], rec["video_degrade"], rec["error"]) == (NOISE, 0.6, "turn", None)
-
-
-@pytest.fixture
-def no_work(monkeypatch):
-    from agents import evaluate as ev
-    from agents import render, sweep
-
-    calls = []
-
-    def forbidden(*a, **k):
-        calls.append((a, k))
-        raise AssertionError("work started despite bad input")
-
-    for mod, name in ((ev, "evaluate"), (ev, "run_episode"), (sweep, "run_sweep"), (render, "render_episode")):
-        monkeypatch.setattr(mod, name, forbidden)
-    return calls
 
 
 @pytest.mark.parametrize("argv, needle", [
