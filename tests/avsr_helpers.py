@@ -52,3 +52,13 @@ def lips(seconds: float = 1.5, size=(44, 88), seed: int = 0) -> np.ndarray:
 needs_flite = pytest.mark.skipif(shutil.which("flite") is None, reason="needs Debian's flite (babble talkers, wide voices)")
 #: A noise for tests of plumbing, where which noise does not matter: babble where it can be made.
 PLUMBING_NOISE = "babble" if shutil.which("flite") else "pink"
+
+
+def tiny_train_config(out, **kw):
+    """A TrainConfig for a few steps of a TINY model on a handful of clips (``kw`` overrides)."""
+    from navir_avsr.train import TrainConfig
+
+    base = dict(modality="av", noise_train="noisy", out=str(out), epochs=2, batch=2, max_clips=4, val_count=2,
+                lr=3e-3, warmup=1, noise_bank=4, save_every=0, log_every=1, threads=1, model_kwargs=TINY)
+    base.update(kw)
+    return TrainConfig(**base)

@@ -18,7 +18,7 @@ from navir_avsr.augment import (NoiseBank, RoomBank, augment_clip, camera_fault,
 from navir_avsr.features import FeatureConfig, extract
 from navir_avsr.train import TrainConfig, Trainer
 
-from .avsr_helpers import TINY, lips, speechlike, tiny_corpus
+from .avsr_helpers import lips, speechlike, tiny_corpus, tiny_train_config
 
 SR = 16000
 
@@ -204,12 +204,11 @@ def test_train_config_refuses_probabilities_outside_0_1(name):
 # --- a tiny training run -------------------------------------------------------------------
 
 def _cfg(out, **kw):
-    base = dict(modality="av", noise_train="noisy", out=str(out), epochs=1, batch=2, max_clips=4, val_count=2,
-                lr=3e-3, warmup=1, noise_bank=2, save_every=0, log_every=1, threads=1, model_kwargs=TINY,
-                noise="machinery,white", spec_norm="band", room_p=0.5, room_bank=1, mic_p=0.5, tempo_p=0.5,
-                video_fault_p=0.5, spec_p=0.5)
+    """A tiny run with every augmentation of augment.py switched on."""
+    base = dict(epochs=1, noise_bank=2, noise="machinery,white", spec_norm="band", room_p=0.5, room_bank=1,
+                mic_p=0.5, tempo_p=0.5, video_fault_p=0.5, spec_p=0.5)
     base.update(kw)
-    return TrainConfig(**base)
+    return tiny_train_config(out, **base)
 
 
 @pytest.fixture(scope="module")

@@ -11,14 +11,10 @@ from navir_avsr.recognizer import Recognizer
 from navir_avsr.augment import NoiseBank, augment_clip
 from navir_avsr.train import TrainConfig, Trainer, ctc_batch_loss
 
-from .avsr_helpers import TINY, tiny_corpus
+from .avsr_helpers import TINY, tiny_corpus, tiny_train_config
 
 
-def _cfg(out, **kw):
-    base = dict(modality="av", noise_train="noisy", out=str(out), epochs=2, batch=2, max_clips=4, val_count=2,
-                lr=3e-3, warmup=1, noise_bank=4, save_every=0, log_every=1, threads=1, model_kwargs=TINY)
-    base.update(kw)
-    return TrainConfig(**base)
+_cfg = tiny_train_config
 
 
 @pytest.fixture(scope="module")
