@@ -4,8 +4,8 @@ Rows (paper Section V): clean-trained audio, noisy-trained audio, video,
 noisy-trained audio + video, clean-trained audio + video.  Columns: clean and
 -10 dB noisy test, each WER / command accuracy, for the float and the QAT
 model.  A row or variant with no model is printed as "not trained": nothing
-is filled in from elsewhere.  The paper's own QAT figures (DESIGN.md section
-8; NAVIR corpus, 2 speakers, 80/20 sentence split, so not the same test) are
+is filled in from elsewhere.  The paper's own QAT figures (docs/reference.md
+section 5; NAVIR corpus, 2 speakers, 80/20 sentence split, so not the same test) are
 printed in a second table for comparison.
 
 The plot draws command accuracy against SNR (-20..+10 dB) for the audio,

@@ -1,6 +1,6 @@
 """CTC training of the NAVIR recognizer on a corpus, float then quantization-aware (QAT).
 
-Recipe (paper Sections III and V, DESIGN.md sections 4-5):
+Recipe (paper Sections III and V, docs/reference.md sections 1 and 3):
 
 * CTC over the window sequence of each clip (``torch.nn.functional.ctc_loss``,
   blank 0), AdamW with decoupled weight decay, linear warm-up then cosine decay.

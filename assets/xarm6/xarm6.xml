@@ -1,7 +1,7 @@
 <!--
   uFactory xArm 6 with the xArm parallel gripper, written for navir from the
   public kinematics (URDF joint origins, DH table, limits and efforts in
-  docs DESIGN.md section 9). No meshes: links are capsules and cylinders of the
+  docs/reference.md section 6). No meshes: links are capsules and cylinders of the
   right lengths, masses close to the published link masses.
 
   Frames follow the URDF exactly (joint origins and rpy), so joint angles mean

@@ -2,7 +2,7 @@
 
 The chip has four layer types (InputConvolutional, Convolutional,
 SeparableConvolutional, FullyConnected), ReLU-style activations, 2x2 max
-pooling and global average pooling (DESIGN.md section 6).  :func:`check_akd1000`
+pooling and global average pooling (docs/reference.md section 4).  :func:`check_akd1000`
 walks ``model.named_modules()`` and raises :class:`AkidaIncompatible` naming
 the first offending layer; :func:`akd1000_problems` lists them all.
 

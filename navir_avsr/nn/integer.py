@@ -1,4 +1,4 @@
-"""Integer inference in numpy: the Akida arithmetic of DESIGN.md section 6, layer by layer.
+"""Integer inference in numpy: the Akida arithmetic of docs/reference.md section 4, layer by layer.
 
 Every layer takes integer inputs (uint8 for an input layer, 4-bit
 activations otherwise) and integer weights, forms the integer accumulator

@@ -1,6 +1,6 @@
 """Akida-compatible building blocks with a float mode and a fake-quantized (QAT) mode.
 
-Every block is one AKD1000 layer (DESIGN.md section 6): ``AkidaConv``
+Every block is one AKD1000 layer (docs/reference.md section 4): ``AkidaConv``
 (InputConvolutional / Convolutional), ``AkidaSeparable``
 (SeparableConvolutional: depthwise then pointwise, one activation) and
 ``AkidaDense`` (FullyConnected, optionally after a global average pool, which

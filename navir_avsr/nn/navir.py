@@ -1,6 +1,6 @@
 """The NAVIR recognizer: image, temporal-video and spectrogram encoders, predictor head.
 
-Per window (DESIGN.md section 5): the frames of the video window go through
+Per window (docs/reference.md section 3): the frames of the video window go through
 the per-frame :class:`ImageEncoder` and then the :class:`TemporalVideoEncoder`;
 the spectrogram window through the :class:`SpectrogramEncoder`; the embeddings
 are concatenated and the :class:`PredictorHead` gives logits over the

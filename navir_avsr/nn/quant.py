@@ -1,6 +1,6 @@
 """Quantization-aware training (QAT) in the Akida style, export to integers, firing rates.
 
-Scheme (DESIGN.md section 6, paper Section III-H): triples ``w_in/w/a``;
+Scheme (docs/reference.md section 4, paper Section III-H): triples ``w_in/w/a``;
 ``hybrid`` gives the image and spectrogram encoders 8/4/4 (8-bit weights only
 on their input layer, which reads uint8) and the temporal video encoder and
 the head 4/4/4.  8-bit integer weights lie in [-127, 127], 4-bit in [-7, 7];

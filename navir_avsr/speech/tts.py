@@ -117,7 +117,7 @@ _VOICE_ALIASES = {"en-gb": "en"}
 #: ones (b d g dZ) espeak puts the event at the closure onset, followed by a
 #: ~50 ms voice bar, so they need no correction.
 STOP_CONSONANTS = frozenset({"p", "t", "k", "tS", "t2", "t["})
-#: How far before the burst the (silent) closure starts; DESIGN.md gives 30-50 ms.
+#: How far before the burst the (silent) closure starts; docs/reference.md section 2 gives 30-50 ms.
 STOP_CLOSURE_S = 0.04
 
 

@@ -1,7 +1,7 @@
 """Measurements of a noise signal's character, used to check the generators.
 
 These are the numbers the tests assert on and ``bench/noise.py`` prints; each
-captures one property DESIGN.md asks of a class (see :func:`character`).
+captures one property docs/reference.md section 1 asks of a class (see :func:`character`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Procedural stand-ins for the four UrbanSound8K machinery classes.
 
 UrbanSound8K cannot be downloaded here, so each class is synthesised from
-what makes it recognisable (DESIGN.md section 4):
+what makes it recognisable (docs/reference.md section 1):
 
 * ``air_conditioner``: broadband fan turbulence (pink-ish, low-passed) with
   blade-pass tones and compressor/mains hum on top.
