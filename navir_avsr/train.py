@@ -61,6 +61,7 @@ import torch
 import torch.nn.functional as F
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
+from .nn.quant import RANGE_FLOOR
 
 __all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
 
@@ -110,6 +111,10 @@ class TrainConfig:
         protocol: the split protocol whose ``train`` split is trained on (``unseen`` or ``overlapped``).
         finetune: a model file (shipped name or path, float or QAT) this run continues from,
             keeping its quantization and features (``modality`` must be its modality).
+        range_lr: quantized runs only: learning rate of the ReLU blocks' activation
+            ranges, which then train with the weights (LSQ-style gradient through the
+            quantizer; same warm-up and decay as ``lr``, no weight decay, its own
+            gradient clipping).  0: the ranges stay as calibrated.
     """
 
     modality: str = "av"
@@ -156,6 +161,7 @@ class TrainConfig:
     corpus: str | None = None
     protocol: str = "unseen"
     finetune: str | None = None
+    range_lr: float = 0.0
 
     def __post_init__(self) -> None:
         if self.modality not in ("audio", "video", "av"):
@@ -164,6 +170,8 @@ class TrainConfig:
             raise ValueError(f"noise_train must be clean or noisy, got {self.noise_train!r}")
         if self.qat and not self.init:
             raise ValueError("QAT fine-tunes a float model: give init=<float checkpoint>")
+        if self.range_lr < 0:
+            raise ValueError(f"range_lr must be >= 0, got {self.range_lr}")
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
         for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
@@ -359,13 +367,35 @@ class Trainer:
             for path in cfg.init_encoders:
                 self._log(event="init_encoders", path=path, parts=load_encoders(self.model, path))
         self.model.train()
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.opt = self._optimizer()
         if resumed is not None:
             ex = resumed["extra"]
-            self.opt.load_state_dict(ex["optimizer"])
+            try:
+                self.opt.load_state_dict(ex["optimizer"])
+            except ValueError as exc:  # e.g. range_lr switched on or off between the runs
+                raise ValueError(f"{last}: its optimizer does not match this run's ({exc}); "
+                                 f"resume with the settings it was started with") from None
+            for g, base in zip(self.opt.param_groups, (cfg.lr, cfg.range_lr)):
+                g["base_lr"] = base  # checkpoints from before range_lr have no base_lr
             self.step, self.epoch, self.best = int(ex["step"]), int(ex["epoch"]), float(ex.get("best", math.inf))
         self.per_epoch = math.ceil(self.epoch_size / cfg.batch)
         self.total_steps = self.per_epoch * cfg.epochs
+
+    def _optimizer(self) -> torch.optim.Optimizer:
+        """AdamW over the weights; in a quantized run with ``range_lr`` a second group learns the ranges."""
+        from .nn.quant import range_parameters
+
+        cfg = self.cfg
+        ranges = range_parameters(self.model) if self.quant and cfg.range_lr > 0 else []
+        for p in ranges:
+            p.requires_grad_(True)
+        ids = {id(p) for p in ranges}
+        self.weights = [p for p in self.model.parameters() if p.requires_grad and id(p) not in ids]
+        self.ranges = ranges
+        groups = [{"params": self.weights, "base_lr": cfg.lr}]
+        if ranges:
+            groups.append({"params": ranges, "base_lr": cfg.range_lr, "weight_decay": 0.0})
+        return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     def _start_from(self, blob: dict, source) -> None:
         """The model of a loaded model file, with the features it was trained on; it must speak the corpus's grammar."""
@@ -472,13 +502,22 @@ class Trainer:
                 idx = order[pos * cfg.batch:(pos + 1) * cfg.batch]
                 rng = np.random.default_rng([cfg.seed, self.step, 0xB47])
                 x, counts, targets = self._batch([self.train_items[i] for i in idx], rng)
+                scale = _lr_at(self.step, self.total_steps, cfg) / cfg.lr
                 for g in self.opt.param_groups:
-                    g["lr"] = _lr_at(self.step, self.total_steps, cfg)
+                    g["lr"] = g["base_lr"] * scale
                 loss = ctc_batch_loss(self.model(**x), counts, targets)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.model.parameters(), 5.0)
+                # Apart: a range's gradient sums over every activation of its layer and
+                # would otherwise take over the weights' clipping norm.
+                torch.nn.utils.clip_grad_norm_(self.weights, 5.0)
+                if self.ranges:
+                    torch.nn.utils.clip_grad_norm_(self.ranges, 5.0)
                 self.opt.step()
+                if self.ranges:
+                    with torch.no_grad():
+                        for p in self.ranges:
+                            p.clamp_(min=RANGE_FLOOR)
                 self.step += 1
                 lv = loss.detach().item()
                 losses.append(lv)

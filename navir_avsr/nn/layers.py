@@ -108,8 +108,10 @@ def fake_quant_weight(w: torch.Tensor, bits: int, per_channel: bool = True) -> t
 def fake_quant_act(z: torch.Tensor, act_max: torch.Tensor | float, bits: int) -> torch.Tensor:
     """Bounded ReLU quantized to ``2**bits`` levels, ``clip(ceil(z/step - 1/2), 0, qmax) * step``.
 
-    The gradient is straight-through inside (0, act_max) and zero outside, the
-    usual clipped-ReLU STE.
+    The gradient to ``z`` is straight-through inside (0, act_max) and zero outside,
+    the usual clipped-ReLU STE.  A learnable ``act_max`` gets the LSQ gradient
+    (Esser et al., 2020): ``(round(q) - q) / qmax`` inside the range,
+    1 above it, 0 below.
     """
     qmax = 2**bits - 1
     step = act_max / qmax
@@ -128,7 +130,10 @@ class AkidaBlock(nn.Module):
             (the only place 8-bit weights are allowed).
         qconfig: ``None`` in float mode.
         act_max: upper end of the quantized activation range (calibrated for
-            ``relu`` blocks, 6 for ``relu6``).
+            ``relu`` blocks, 6 for ``relu6``).  A parameter that does not
+            require a gradient: QAT may learn it (``requires_grad_``; the
+            quantizer's straight-through form gives it the LSQ gradient,
+            :func:`navir_avsr.nn.quant.range_parameters`).
     """
 
     def __init__(self, act: Activation, is_input_layer: bool = False):
@@ -138,7 +143,7 @@ class AkidaBlock(nn.Module):
         self.act = act
         self.is_input_layer = is_input_layer
         self.qconfig: QuantConfig | None = None
-        self.register_buffer("act_max", torch.tensor(6.0))
+        self.act_max = nn.Parameter(torch.tensor(6.0), requires_grad=False)
         self.calibrating = False
 
     @property

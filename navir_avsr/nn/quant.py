@@ -45,7 +45,12 @@ __all__ = [
     "export_blocks",
     "firing_rates",
     "qat_blocks",
+    "range_parameters",
+    "RANGE_FLOOR",
 ]
+
+# Smallest activation range a learned one may shrink to (a range of 0 has no step).
+RANGE_FLOOR = 1e-3
 
 # (w_in, w, a) per top-level module of NavirAVSR.
 SCHEMES: Mapping[str, Mapping[str, tuple[int, int, int]]] = {
@@ -61,6 +66,18 @@ def qat_blocks(module: nn.Module) -> Iterator[tuple[str, AkidaBlock]]:
     for name, m in module.named_modules():
         if isinstance(m, AkidaBlock):
             yield name, m
+
+
+def range_parameters(model: nn.Module) -> list[nn.Parameter]:
+    """The activation ranges (``act_max``) QAT may learn: those of the ReLU blocks.
+
+    The ReLU6 ranges stay at 6 (concatenated embeddings share that scale) and
+    the logits layer has none.  Learning a range changes nothing in the
+    integer arithmetic: each layer still has one step, exported as its
+    ``act_step`` and ``threshold``.  After each optimizer step a caller keeps
+    them at or above :data:`RANGE_FLOOR`.
+    """
+    return [b.act_max for _, b in qat_blocks(model) if b.act == "relu"]
 
 
 def module_scheme(model: nn.Module, scheme: str | Mapping[str, tuple[int, int, int]] = "hybrid"):
