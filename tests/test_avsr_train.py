@@ -194,3 +194,50 @@ def test_spec_augment_changes_the_spectrogram_and_keeps_the_windows_aligned(tmp_
     assert np.array_equal(same.spec_windows, f.spec_windows)
     with pytest.raises(ValueError, match="probability"):
         TrainConfig(spec_p=1.5)
+
+
+def test_qat_learns_the_relu_ranges_only_when_asked(run, tmp_path):
+    from navir_avsr.nn.quant import RANGE_FLOOR, qat_blocks
+
+    root, corpus, _, _ = run
+    init = str(root / "run" / "last.pt")
+    fixed = Trainer(_cfg(tmp_path / "fixed", qat=True, init=init, epochs=1), corpus=corpus, progress=False)
+    learned = Trainer(_cfg(tmp_path / "learned", qat=True, init=init, epochs=1, range_lr=0.05), corpus=corpus,
+                      progress=False)
+    start = {n: b.act_max.item() for n, b in qat_blocks(learned.model)}
+    assert start == {n: float(b.act_max) for n, b in qat_blocks(fixed.model)}  # the same calibration
+    list(fixed.steps()), list(learned.steps())
+    kinds = {n: b.act for n, b in qat_blocks(learned.model)}
+    moved = {n for n, b in qat_blocks(learned.model) if b.act_max.item() != start[n]}
+    assert moved and all(kinds[n] == "relu" for n in moved)  # relu6 ranges stay at 6
+    assert all(b.act_max.item() == start[n] for n, b in qat_blocks(fixed.model))
+    assert all(b.act_max.item() >= RANGE_FLOOR for _, b in qat_blocks(learned.model))
+    # The learned ranges are saved and the integer path follows them.
+    rec = Recognizer.load(tmp_path / "learned" / "last.pt")
+    assert {n: float(b.act_max) for n, b in qat_blocks(rec.model)} == pytest.approx(
+        {n: b.act_max.item() for n, b in qat_blocks(learned.model)})
+    assert not any(p.requires_grad for p in (b.act_max for _, b in qat_blocks(rec.model)))
+    clip = corpus.load(corpus.items("unseen")[0])
+    ref = rec.logits(clip.audio, clip.sample_rate, clip.frames)
+    got = Recognizer.load(tmp_path / "learned" / "last.pt", backend="integer").logits(
+        clip.audio, clip.sample_rate, clip.frames)
+    assert (got.argmax(1) == ref.argmax(1)).mean() >= 0.95
+    assert np.abs(got - ref).max() <= 0.05 * (ref.max() - ref.min())
+    # A resumed run keeps learning them (the optimizer has its second group back).
+    again = Trainer(_cfg(tmp_path / "learned", qat=True, init=init, epochs=2, range_lr=0.05), corpus=corpus,
+                    progress=False, resume=True)
+    assert len(again.opt.param_groups) == 2 and again.opt.param_groups[1]["base_lr"] == 0.05
+    with pytest.raises(ValueError, match="optimizer does not match"):
+        Trainer(_cfg(tmp_path / "learned", qat=True, init=init, epochs=2), corpus=corpus, progress=False,
+                resume=True)
+
+
+def test_range_gradient_is_lsq():
+    from navir_avsr.nn.layers import fake_quant_act
+
+    z = torch.tensor([-1.0, 0.26, 0.74, 2.0])  # below, inside (two points), above a range of 1.5
+    a = torch.tensor(1.5, requires_grad=True)
+    fake_quant_act(z, a, 2).sum().backward()  # 3 levels above 0, step 0.5
+    q = torch.tensor([0.52, 1.48])
+    inside = float((q.round() - q).sum()) / 3
+    assert float(a.grad) == pytest.approx(inside + 1.0)

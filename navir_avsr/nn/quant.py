@@ -221,7 +221,7 @@ def _export_block(name: str, b: AkidaBlock, in_scale: float) -> IntLayer:
     if b.act == "none":
         layer.a_bits, layer.out_scale, layer.out_bias = 0, unit, bias
     else:
-        s_a = float(b.act_max) / (2**b.qconfig.a_bits - 1)
+        s_a = b.act_max.item() / (2**b.qconfig.a_bits - 1)
         step = s_a / unit
         layer.a_bits, layer.act_step, layer.threshold = b.qconfig.a_bits, step, -bias / unit + 0.5 * step
         layer.out_unit = s_a
