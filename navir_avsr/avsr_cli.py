@@ -91,6 +91,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--noise-train", choices=("clean", "noisy"), default="noisy")
     t.add_argument("--qat", action="store_true", help="quantization-aware fine-tuning (hybrid 8/4/4 + 4/4/4) of --init")
     t.add_argument("--init", default=None, help="float checkpoint QAT starts from")
+    t.add_argument("--aug-ratio", type=float, default=0.8, metavar="P",
+                   help="with --noise-train noisy: share of clips mixed with noise (default 0.8, the paper's)")
     t.add_argument("--range-lr", type=float, default=0.0, metavar="LR",
                    help="with --qat: learn the activation ranges at this learning rate (default 0: keep the "
                         "calibrated ones)")
@@ -230,7 +232,7 @@ def _cmd_train(args) -> int:
                           model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
                           video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
-                          protocol=args.protocol, range_lr=args.range_lr,
+                          protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=_corpus(args, needs_video=args.modality != "audio"))
