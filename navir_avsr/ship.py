@@ -1,4 +1,10 @@
-"""Turn a training checkpoint into a shipped model: ``models/<name>.pt`` (fp16 weights) + ``<name>.json`` card.
+"""Turn a training checkpoint into a shipped model: ``models/<name>.pt`` + ``<name>.json`` card.
+
+Float models ship fp16 weights (half the size).  Quantized (QAT) models ship
+fp32: their integer weights and steps are rounded from the float ones, and
+fp16 storage moves enough of those roundings to cost accuracy (measured on the
+video model: 95.0 % of 300 unseen clips from the fp32 file, 93.0 % from fp16;
+docs/avsr/recipe.md).
 
 The card records what a reader needs to trust or redo the model: the
 training commands, corpus seed and split, the training config, wall time
@@ -36,14 +42,14 @@ def wall_time_s(log: str | os.PathLike) -> float:
 
 
 def ship_model(checkpoint: str | os.PathLike, name: str, *, dest: str | os.PathLike | None = None) -> Path:
-    """Write the checkpoint's weights (fp16) and config as ``<dest>/<name>.pt``; returns the path."""
+    """Write the checkpoint's weights and config as ``<dest>/<name>.pt`` (fp16 unless quantized); returns the path."""
     from .modelio import build_model, load_model_file, save_model_file
     from .recognizer import models_dir
 
     blob = load_model_file(checkpoint)
     model = build_model(blob, source=str(checkpoint))
     out = Path(dest or models_dir()) / f"{name}.pt"
-    return save_model_file(out, model, blob["config"], half=True)
+    return save_model_file(out, model, blob["config"], half=not blob["config"].get("quant"))
 
 
 def measure(model_path: str | os.PathLike, corpus, conditions: Sequence[float | None], count: int | None,
@@ -85,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     metrics = measure(path, corpus, conds, args.count)
     walls = {str(p): round(wall_time_s(p), 1) for p in args.log}
     card = {
-        "name": args.name, "file": path.name, "file_bytes": path.stat().st_size, "weights": "fp16 state dict",
+        "name": args.name, "file": path.name, "file_bytes": path.stat().st_size, "weights": "fp32 state dict" if ck["config"].get("quant") else "fp16 state dict",
         "modality": ck["config"]["model"]["modality"], "quant": ck["config"].get("quant"),
         "params": int(sum(v.numel() for k, v in ck["state_dict"].items() if "running" not in k and "act_max" not in k
                           and "num_batches" not in k)),

@@ -151,6 +151,23 @@ def test_ship_writes_a_half_precision_model_and_sums_wall_time(run, tmp_path):
     assert Recognizer.load(p).modality == "av"
 
 
+def test_a_quantized_model_ships_its_weights_exactly(run, tmp_path):
+    """fp16 storage would move the roundings a QAT model's integers come from."""
+    from navir_avsr.modelio import load_model_file
+    from navir_avsr.ship import ship_model
+
+    root, corpus, _, _ = run
+    t = Trainer(_cfg(tmp_path / "q", qat=True, init=str(root / "run" / "last.pt"), epochs=1), corpus=corpus,
+                progress=False)
+    list(t.steps())
+    p = ship_model(tmp_path / "q" / "last.pt", "tiny_qat", dest=tmp_path)
+    shipped, ck = load_model_file(p)["state_dict"], load_model_file(tmp_path / "q" / "last.pt")["state_dict"]
+    assert shipped.keys() == ck.keys()
+    for k, v in ck.items():
+        assert shipped[k].dtype == v.dtype and torch.equal(shipped[k], v), k
+    assert Recognizer.load(p).quantized
+
+
 def test_lip_appearance_warps_every_frame_alike():
     from navir_avsr.augment import lip_appearance
 
