@@ -69,12 +69,15 @@ run_all "train audio_clean --modality audio --noise-train clean --epochs 2 ${SPE
         "train video_float --modality video --epochs 2 --geom-p 0.8 --tempo-p 0.5"
 
 # 2. av from both float encoders on noise (camera faults teach it to lean on the audio when the lips
-#    fail) ‖ a third clean audio epoch (another draw of the clips, a fresh cosine schedule)
+#    fail) ‖ a third clean audio epoch and a third video one (another draw of the clips, a fresh
+#    cosine schedule)
 run_all "train av_float --modality av --noise-train noisy --epochs 1 --epoch-clips 9600 --lr 1e-3 --warmup 50 --geom-p 0.8 \
             ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 --video-fault-p 0.3 \
             --init-encoders $RUNS/video_float/last.pt --init-encoders $RUNS/audio_clean/last.pt" \
         "train audio_more --modality audio --noise-train clean --continue-from $RUNS/audio_clean/last.pt --epochs 1 \
-            --seed 1 --lr 1e-3 --warmup 50 ${SPEAKER_AUG[*]} --room-p 0.2"
+            --seed 1 --lr 1e-3 --warmup 50 ${SPEAKER_AUG[*]} --room-p 0.2 && \
+         train video_more --modality video --continue-from $RUNS/video_float/last.pt --epochs 1 --seed 1 --lr 1e-3 \
+            --warmup 50 --geom-p 0.8 --tempo-p 0.5"
 
 # 3. a second av float run (another draw of 14400 clips: the first one stops short of video alone)
 #    ‖ the noisy audio model, continued from the clean one with its head (60 % of clips noisy, so it
@@ -84,7 +87,7 @@ run_all "train av_more --modality av --noise-train noisy --continue-from $RUNS/a
             --room-p 0.3 --video-fault-p 0.3" \
         "train audio_noisy --modality audio --noise-train noisy --continue-from $RUNS/audio_more/last.pt --epochs 1 \
             --lr 5e-4 --warmup 50 --aug-ratio 0.6 ${SPEAKER_AUG[*]} ${NOISE[*]} --room-p 0.3 && \
-         train video_qat --modality video --qat --init $RUNS/video_float/last.pt --epochs 1 --epoch-clips 7200 \
+         train video_qat --modality video --qat --init $RUNS/video_more/last.pt --epochs 1 --epoch-clips 7200 \
             --lr 3e-4 --warmup 20 --geom-p 0.8 --tempo-p 0.5 --range-lr 3e-2"
 
 # 4. av: a fusion run on harder noise (twice the babble, down to -20 dB) ‖ the audio QAT
@@ -112,5 +115,5 @@ ship() {  # ship NAME STAGE...: the last stage's checkpoint, the wall time of al
         --recipe "bash recipes/avsr_models.sh $RUNS"
 }
 ship av audio_clean video_float av_float av_more av_fuse av_qat
-ship video video_float video_qat
+ship video video_float video_more video_qat
 ship audio audio_clean audio_more audio_noisy audio_qat
