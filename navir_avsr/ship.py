@@ -23,7 +23,7 @@ import os
 from pathlib import Path
 from typing import Sequence
 
-__all__ = ["wall_time_s", "ship_model", "measure", "main"]
+__all__ = ["wall_time_s", "ships_half", "ship_model", "measure", "main"]
 
 
 def wall_time_s(log: str | os.PathLike) -> float:
@@ -41,6 +41,11 @@ def wall_time_s(log: str | os.PathLike) -> float:
     return total
 
 
+def ships_half(config: dict) -> bool:
+    """Whether a model of this config ships fp16 weights (float models) rather than fp32 (QAT models)."""
+    return not config.get("quant")
+
+
 def ship_model(checkpoint: str | os.PathLike, name: str, *, dest: str | os.PathLike | None = None) -> Path:
     """Write the checkpoint's weights and config as ``<dest>/<name>.pt`` (fp16 unless quantized); returns the path."""
     from .modelio import build_model, load_model_file, save_model_file
@@ -49,7 +54,7 @@ def ship_model(checkpoint: str | os.PathLike, name: str, *, dest: str | os.PathL
     blob = load_model_file(checkpoint)
     model = build_model(blob, source=str(checkpoint))
     out = Path(dest or models_dir()) / f"{name}.pt"
-    return save_model_file(out, model, blob["config"], half=not blob["config"].get("quant"))
+    return save_model_file(out, model, blob["config"], half=ships_half(blob["config"]))
 
 
 def measure(model_path: str | os.PathLike, corpus, conditions: Sequence[float | None], count: int | None,
@@ -91,7 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     metrics = measure(path, corpus, conds, args.count)
     walls = {str(p): round(wall_time_s(p), 1) for p in args.log}
     card = {
-        "name": args.name, "file": path.name, "file_bytes": path.stat().st_size, "weights": "fp32 state dict" if ck["config"].get("quant") else "fp16 state dict",
+        "name": args.name, "file": path.name, "file_bytes": path.stat().st_size,
+        "weights": f"{'fp16' if ships_half(ck['config']) else 'fp32'} state dict",
         "modality": ck["config"]["model"]["modality"], "quant": ck["config"].get("quant"),
         "params": int(sum(v.numel() for k, v in ck["state_dict"].items() if "running" not in k and "act_max" not in k
                           and "num_batches" not in k)),

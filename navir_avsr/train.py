@@ -61,7 +61,7 @@ import torch
 import torch.nn.functional as F
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
-from .nn.quant import RANGE_FLOOR
+from .nn.quant import RANGE_FLOOR, range_parameters
 
 __all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
 
@@ -281,11 +281,12 @@ def _check_grammar(blob: dict, grammar, source) -> None:
         raise ValueError(f"{source} decodes the {have!r} grammar; this corpus speaks {want!r}")
 
 
-def _lr_at(step: int, total: int, cfg: TrainConfig) -> float:
+def _lr_scale(step: int, total: int, cfg: TrainConfig) -> float:
+    """The schedule's factor at ``step``: linear warm-up, then cosine decay to 2 %; each group's base rate times it."""
     if step < cfg.warmup:
-        return cfg.lr * (step + 1) / cfg.warmup
+        return (step + 1) / cfg.warmup
     p = min(1.0, (step - cfg.warmup) / max(1, total - cfg.warmup))
-    return cfg.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * p)))
+    return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * p))
 
 
 # --- trainer -------------------------------------------------------------------------
@@ -383,8 +384,6 @@ class Trainer:
 
     def _optimizer(self) -> torch.optim.Optimizer:
         """AdamW over the weights; in a quantized run with ``range_lr`` a second group learns the ranges."""
-        from .nn.quant import range_parameters
-
         cfg = self.cfg
         ranges = range_parameters(self.model) if self.quant and cfg.range_lr > 0 else []
         for p in ranges:
@@ -502,7 +501,7 @@ class Trainer:
                 idx = order[pos * cfg.batch:(pos + 1) * cfg.batch]
                 rng = np.random.default_rng([cfg.seed, self.step, 0xB47])
                 x, counts, targets = self._batch([self.train_items[i] for i in idx], rng)
-                scale = _lr_at(self.step, self.total_steps, cfg) / cfg.lr
+                scale = _lr_scale(self.step, self.total_steps, cfg)
                 for g in self.opt.param_groups:
                     g["lr"] = g["base_lr"] * scale
                 loss = ctc_batch_loss(self.model(**x), counts, targets)
