@@ -218,7 +218,7 @@ def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.G
 
 def _decoded_verb(obs: np.ndarray, verb: str) -> np.ndarray:
     """Rows of policy vectors whose decoded verb is ``verb`` (verb one-hot, first block of the command)."""
-    from navir_avsr.grammar import VERBS
+    from navir_avsr.lang.grammar import VERBS
 
     return obs[:, _ROBOT + _OBJECTS + VERBS.index(verb)] > 0.5
 
@@ -242,7 +242,7 @@ def augment_distractors(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.r
     Returns:
         ``(obs, act)`` of the new samples only.
     """
-    from navir_avsr.grammar import OBJECTS, VERBS
+    from navir_avsr.lang.grammar import OBJECTS, VERBS
 
     c0 = _ROBOT + _OBJECTS + len(VERBS)
     rows = np.flatnonzero(_decoded_verb(obs, verb) & (obs[:, c0:c0 + len(OBJECTS) + 1].argmax(axis=1) < len(OBJECTS)))
@@ -273,7 +273,7 @@ def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.nda
     workspace and the target that of ``ScriptedExpert._goto`` (object + clearance, container
     rim + clearance, or the named pose's TCP).
     """
-    from navir_avsr.grammar import CONTAINERS, LOCATIONS, OBJECTS, VERBS
+    from navir_avsr.lang.grammar import CONTAINERS, LOCATIONS, OBJECTS, VERBS
     from navir_env.robot import pose_tcp
     from navir_env.scene import CONTAINER_SPECS
     from navir_env.tasks import GOTO_CLEARANCE

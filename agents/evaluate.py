@@ -15,7 +15,7 @@ sees the command through one *modality*:
 
 Coverage: episode ``i`` uses seed ``seed + i`` and the command
 ``commands[i % len(commands)]``, round-robin over
-:data:`navir_avsr.grammar.COMMANDS` (restricted to ``verbs``, verbs interleaved
+:data:`navir_avsr.lang.grammar.COMMANDS` (restricted to ``verbs``, verbs interleaved
 so short runs cover every verb), passed as
 ``options={"command": ...}``; the env then draws the phrasing, layout,
 speaker and noise from the seed. So every command (every sentence family) is
@@ -48,7 +48,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from navir_avsr.grammar import COMMANDS, VERBS, Command
+from navir_avsr.lang.grammar import COMMANDS, VERBS, Command
 from navir_env.wrappers import DecodeCommand, Recognize
 
 from .oracle import OracleCommand
@@ -101,7 +101,7 @@ def recognizer_factory(modality: str) -> Recognize | None:
     if not _shipped_model_file(modality).is_file():
         raise ModelUnavailableError(f"the shipped {modality} model is not available yet "
                                     f"({_shipped_model_file(modality)} is missing)")
-    from navir_avsr.recognizer import ModelFileError, Recognizer
+    from navir_avsr.model.recognizer import ModelFileError, Recognizer
 
     try:
         return Recognizer.load(modality, threads=1)
@@ -126,7 +126,7 @@ def check_model(modality: str) -> None:
 
 
 def _shipped_model_file(modality: str) -> Path:
-    # navir_avsr.recognizer.models_dir() without importing torch
+    # navir_avsr.model.recognizer.models_dir() without importing torch
     import navir_avsr
 
     return Path(navir_avsr.__file__).resolve().parent / "models" / f"{modality}.pt"

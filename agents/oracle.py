@@ -8,7 +8,7 @@ recognizer; no policy result that claims to hear the operator may use this.
 
 from __future__ import annotations
 
-from navir_avsr.grammar import Command
+from navir_avsr.lang.grammar import Command
 from navir_env.wrappers import CommandWrapper
 
 __all__ = ["OracleCommand"]

@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping
 
-from navir_avsr.grammar import COMMANDS, Command
+from navir_avsr.lang.grammar import COMMANDS, Command
 
 __all__ = ["render_episode"]
 

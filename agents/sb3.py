@@ -49,7 +49,7 @@ from typing import Any, Callable, Mapping, Sequence
 import gymnasium as gym
 import numpy as np
 
-from navir_avsr.grammar import VERBS
+from navir_avsr.lang.grammar import VERBS
 
 from .policy_io import ALGOS, PolicyObservation
 from .timing import EnvTiming, TimedRecognizer
@@ -107,7 +107,7 @@ def _load_recognizer(modality: str, recognizer: Recognizer | str | os.PathLike |
 
         return recognizer_factory(modality)  # the shipped model; ModelUnavailableError while it is missing
     if isinstance(recognizer, (str, os.PathLike)):
-        from navir_avsr.recognizer import Recognizer as NavirRecognizer
+        from navir_avsr.model.recognizer import Recognizer as NavirRecognizer
 
         return NavirRecognizer.load(recognizer, threads=1)
     if not callable(recognizer):

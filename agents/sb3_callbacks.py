@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
-from navir_avsr.grammar import Command
+from navir_avsr.lang.grammar import Command
 
 from .policy_io import SB3Policy
 from .timing import sum_stats

@@ -40,7 +40,7 @@ from typing import Callable, Generator, Mapping
 
 import numpy as np
 
-from navir_avsr.grammar import CONTAINERS, OBJECTS, POSES, Command
+from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
 from navir_env.robot import MAX_OPENING, EELimits, pose_tcp
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 from navir_env.tasks import GOTO_CLEARANCE, LIFT_HEIGHT, ROTATE_ANGLE, twist_about_z

@@ -39,7 +39,7 @@ def timed(fn, repeats: int) -> tuple[float, float]:
 def clip_3s():
     """(audio, frames, source) of about 3 s."""
     try:
-        from navir_avsr.corpus import Corpus, CorpusSpec
+        from navir_avsr.data.corpus import Corpus, CorpusSpec
 
         c = Corpus(CorpusSpec())
         for it in c.items("unseen"):
@@ -65,8 +65,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8, help="clips per model call for the throughput figure")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    from navir_avsr.recognizer import Recognizer
-    from navir_avsr.train import model_inputs
+    from navir_avsr.model.recognizer import Recognizer
+    from navir_avsr.training.trainer import model_inputs
 
     rec = Recognizer.load(args.model)
     audio, frames, source = clip_3s()

@@ -19,7 +19,7 @@ import numpy as np
 
 
 def clips_per_second(n: int, seed: int = 0) -> dict:
-    from navir_avsr.corpus import Corpus, CorpusSpec
+    from navir_avsr.data.corpus import Corpus, CorpusSpec
 
     corpus = Corpus(CorpusSpec(name="bench", seed=seed), cache_dir=tempfile.mkdtemp())
     items = corpus.all_items()
@@ -36,7 +36,7 @@ def clips_per_second(n: int, seed: int = 0) -> dict:
 
 
 def build_time(train_speakers: int, workers: int) -> dict:
-    from navir_avsr.corpus import Corpus, CorpusSpec
+    from navir_avsr.data.corpus import Corpus, CorpusSpec
 
     with tempfile.TemporaryDirectory() as cache:
         corpus = Corpus(CorpusSpec(name="bench", train_speakers=train_speakers), cache_dir=cache)

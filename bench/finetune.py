@@ -4,8 +4,8 @@ The new speakers are Festival voices (:mod:`navir_avsr.speech.festival`: the eng
 training recipe uses), one speaker per voice with a face of its own.  Their clips are
 written as a recording session leaves them (``<speaker>/<name>.wav`` + ``.mp4`` lip video
 + ``.txt``) and read back through ``navir corpus import``
-(:func:`navir_avsr.importer.import_folder`), the path a user's own recordings take; then
-:func:`navir_avsr.finetune.finetune` runs once per K.  Every K scores the same ``--heldout``
+(:func:`navir_avsr.data.importer.import_folder`), the path a user's own recordings take; then
+:func:`navir_avsr.training.finetune.finetune` runs once per K.  Every K scores the same ``--heldout``
 clips per speaker (noise from the test seed family at ``--snr-db``), so the rows compare.
 
     python bench/finetune.py --model av --k 0,5,20,50 --heldout 30 --snr-db -10 --md docs/avsr/finetune.md
@@ -27,8 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from navir_avsr.corpus import CorpusSpec, default_cache_dir  # noqa: E402
-from navir_avsr.grammar import NAVIR  # noqa: E402
+from navir_avsr.data.corpus import CorpusSpec, default_cache_dir  # noqa: E402
+from navir_avsr.lang.grammar import NAVIR  # noqa: E402
 from navir_avsr.speech.festival import FESTIVAL_VOICES, festival_voices_installed  # noqa: E402
 
 
@@ -47,7 +47,7 @@ def write_session(raw: Path, voices: Sequence[str], per_speaker: int, seed: int,
     from tqdm.auto import tqdm
 
     from navir_avsr.speech import speak
-    from navir_avsr.speech.clip import atomic_write
+    from navir_avsr.media.clip import atomic_write
 
     spec = CorpusSpec()
     todo = []
@@ -77,10 +77,10 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from navir_avsr.evaluate import versions
-    from navir_avsr.finetune import FinetuneConfig, finetune
-    from navir_avsr.folder import FolderCorpus
-    from navir_avsr.importer import import_folder
+    from navir_avsr.training.evaluate import versions
+    from navir_avsr.training.finetune import FinetuneConfig, finetune
+    from navir_avsr.data.folder import FolderCorpus
+    from navir_avsr.data.importer import import_folder
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="av", help="shipped name or .pt (default av)")

@@ -52,9 +52,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from navir_avsr.corpus import CorpusSpec, default_cache_dir  # noqa: E402
-from navir_avsr.evaluate import sample_items, score, versions  # noqa: E402
-from navir_avsr.grammar import NAVIR, Command, GrammarError, parse  # noqa: E402
+from navir_avsr.data.corpus import CorpusSpec, default_cache_dir  # noqa: E402
+from navir_avsr.training.evaluate import sample_items, score, versions  # noqa: E402
+from navir_avsr.lang.grammar import NAVIR, Command, GrammarError, parse  # noqa: E402
 from navir_avsr.speech.festival import FESTIVAL_VOICES, festival_binary, festival_voices_installed  # noqa: E402
 
 #: Speaking rates on espeak's scale (175 = each Festival voice's own tempo).
@@ -176,8 +176,8 @@ def cache_items(items: Sequence[HeldoutItem], out: Path, *, progress: bool = Fal
 
 def write_item(out: Path, item: HeldoutItem, clip) -> None:
     """Write ``clip`` (``item``'s synthesis) as ``<id>.wav``, ``<id>.npz`` and, last, ``<id>.json``."""
-    from navir_avsr.media import write_wav
-    from navir_avsr.speech.clip import atomic_write
+    from navir_avsr.media.io import write_wav
+    from navir_avsr.media.clip import atomic_write
 
     p = _paths(out, item)
     atomic_write(p["wav"], lambda t: write_wav(t, clip.audio, clip.sample_rate))
@@ -197,7 +197,7 @@ def load_item(out: Path, item: HeldoutItem) -> tuple[np.ndarray, np.ndarray]:
     Raises:
         FileNotFoundError: the item is not (or not exactly) cached under ``out``.
     """
-    from navir_avsr.media import read_audio
+    from navir_avsr.media.io import read_audio
 
     if not is_cached(out, item):
         raise FileNotFoundError(f"{item.clip_id} is not cached under {out} (or its sidecar describes another clip)")
@@ -314,7 +314,7 @@ class PocketSphinx:
 
     def recognize(self, audio: np.ndarray, sample_rate: int, frames: np.ndarray | None = None) -> SphinxResult:
         """Decode one utterance (float audio in [-1, 1] at the decoder's rate)."""
-        from navir_avsr.media import resample
+        from navir_avsr.media.io import resample
 
         if int(sample_rate) != self.sample_rate:
             audio = resample(audio, int(sample_rate), self.sample_rate)
@@ -353,7 +353,7 @@ def file_sha256(path: Path) -> str:
 
 def recognize_one(recognizer, audio: np.ndarray, sample_rate: int, frames: np.ndarray) -> tuple[str, Command | None]:
     """``(sentence, command)``; ``("", None)`` when a navir recognizer refuses the input."""
-    from navir_avsr.recognizer import RecognitionError
+    from navir_avsr.model.recognizer import RecognitionError
 
     try:
         r = recognizer.recognize(audio, sample_rate, frames)
@@ -473,7 +473,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
     import torch
 
-    from navir_avsr.recognizer import Recognizer
+    from navir_avsr.model.recognizer import Recognizer
 
     torch.set_num_threads(args.threads)
     recognizers: dict[str, Any] = {}

@@ -32,11 +32,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def _untrained_av(folder: str) -> str:
     import torch
 
-    from navir_avsr.decode import Vocab
-    from navir_avsr.features import FeatureConfig
-    from navir_avsr.modelio import save_model_file
-    from navir_avsr.nn.navir import NavirAVSR
-    from navir_avsr.train import model_config
+    from navir_avsr.model.decode import Vocab
+    from navir_avsr.model.features import FeatureConfig
+    from navir_avsr.model.modelio import save_model_file
+    from navir_avsr.model.nn.navir import NavirAVSR
+    from navir_avsr.training.trainer import model_config
 
     torch.manual_seed(0)
     m = NavirAVSR(len(Vocab()), "av")  # the paper's NAVIR configuration, weights untrained

@@ -9,7 +9,7 @@ __version__ = "0.1.0"
 def __getattr__(name: str):
     # Lazy, so that importing navir_avsr (e.g. for the corpus) does not import torch.
     if name in ("Recognizer", "Recognition", "RecognitionError"):
-        from . import recognizer
+        from navir_avsr.model import recognizer
 
         return getattr(recognizer, name)
     raise AttributeError(f"module 'navir_avsr' has no attribute {name!r}")

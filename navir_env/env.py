@@ -29,7 +29,7 @@ Observation (``Dict``, fixed shapes, no ground truth):
 - ``robot`` (20,): joint angles (6), joint velocities (6), gripper opening,
   TCP position (3), TCP quaternion (w, x, y, z);
 - ``objects`` (8, 7): position and quaternion of every object
-  (:data:`~navir_avsr.grammar.OBJECTS` order) then the box and the bin;
+  (:data:`~navir_avsr.lang.grammar.OBJECTS` order) then the box and the bin;
 - ``command``: ``audio`` (max_audio_samples,) float32 zero-padded,
   ``audio_length`` (1,), ``video`` (max_video_frames, 44, 88) uint8
   zero-padded, ``video_length`` (1,).
@@ -52,7 +52,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from navir_avsr.grammar import COMMANDS, CONTAINERS, OBJECTS, VERBS, Command, parse, sentences_for
+from navir_avsr.lang.grammar import COMMANDS, CONTAINERS, OBJECTS, VERBS, Command, parse, sentences_for
 
 from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
 from .rendering import make_renderer

@@ -1,6 +1,6 @@
 """The operator: speaks the episode's command as a noisy audio-visual clip.
 
-The clean clip of a (speaker, sentence) pair comes from a :class:`navir_avsr.corpus.Corpus`
+The clean clip of a (speaker, sentence) pair comes from a :class:`navir_avsr.data.corpus.Corpus`
 cache (synthesised once, on first use, then read back from disk and kept in
 memory), so resets stay fast.  Per episode, from the episode's random generator
 (so the same seed gives the same clip): a speaker, the SNR, optionally a room of
@@ -12,7 +12,7 @@ fault nothing extra is drawn, so those clips are the ones earlier versions made.
 Speaker pools: ``seen`` is the corpus's training-speaker pool, ``unseen`` its
 held-out pool (whole accents and voice variants the recognizer never heard).
 ``speakers`` may instead be the path of a folder corpus of real recordings
-(``navir corpus import``, :mod:`navir_avsr.folder`): each episode plays one of its
+(``navir corpus import``, :mod:`navir_avsr.data.folder`): each episode plays one of its
 recordings of the sentence, or, where none was recorded, of another phrasing of
 the same command (``info["sentence"]`` then says which); a command nobody recorded
 raises ValueError, so record the commands the episodes will use (``navir corpus
@@ -30,9 +30,9 @@ from typing import Sequence
 
 import numpy as np
 
-from navir_avsr.corpus import Corpus, CorpusItem, CorpusSpec
-from navir_avsr.grammar import parse
-from navir_avsr.speech.clip import Clip
+from navir_avsr.data.corpus import Corpus, CorpusItem, CorpusSpec
+from navir_avsr.lang.grammar import parse
+from navir_avsr.media.clip import Clip
 
 __all__ = ["Operator", "Utterance", "SPEAKER_SPLITS", "MAX_AUDIO_SAMPLES", "MAX_VIDEO_FRAMES", "SnrSpec"]
 
@@ -214,8 +214,8 @@ class _Recordings:
 
 def _open_recordings(path) -> _Recordings:
     """A folder corpus of NAVIR recordings with lip video at the observation's rates, indexed for ``say``."""
-    from navir_avsr.folder import FolderCorpus
-    from navir_avsr.grammar import NAVIR
+    from navir_avsr.data.folder import FolderCorpus
+    from navir_avsr.lang.grammar import NAVIR
 
     corpus = FolderCorpus(path, needs_video=True)  # CorpusError is a ValueError
     if corpus.grammar is not NAVIR:

@@ -24,7 +24,7 @@ import mink
 import mujoco
 import numpy as np
 
-from navir_avsr.grammar import POSES
+from navir_avsr.lang.grammar import POSES
 
 from .scene import TABLE_TOP, asset_path
 

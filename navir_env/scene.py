@@ -3,8 +3,8 @@
 The cell is the xArm 6 (``assets/xarm6/xarm6.xml``) bolted at the origin of a
 table whose top is the plane z = 0, six graspable objects on free joints, and
 two open containers (``box``, ``bin``). Object and container names are the
-grammar's symbols (:data:`navir_avsr.grammar.OBJECTS`, ``CONTAINERS``), so a
-decoded :class:`~navir_avsr.grammar.Command` names scene bodies directly.
+grammar's symbols (:data:`navir_avsr.lang.grammar.OBJECTS`, ``CONTAINERS``), so a
+decoded :class:`~navir_avsr.lang.grammar.Command` names scene bodies directly.
 
 Containers are mocap bodies: they are static for the physics but a reset can
 move them through ``data.mocap_pos`` without recompiling the model, and their
@@ -23,7 +23,7 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
-from navir_avsr.grammar import CONTAINERS, OBJECTS
+from navir_avsr.lang.grammar import CONTAINERS, OBJECTS
 
 __all__ = [
     "TABLE_TOP",

@@ -51,7 +51,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from navir_avsr.grammar import CONTAINERS, OBJECTS, POSES, Command
+from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
 
 from .robot import MAX_OPENING, Arm, pose_q, pose_tcp, solve_pose
 from .scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP, Cell, Layout

@@ -2,7 +2,7 @@
 
 At reset the wrapper runs a recognizer on ``obs["command"]`` (the noisy clip)
 and replaces it by fixed-size one-hot vectors of the decoded
-:class:`~navir_avsr.grammar.Command`; the decoded sentence, its command and
+:class:`~navir_avsr.lang.grammar.Command`; the decoded sentence, its command and
 whether it matches the spoken one go into ``info``. Recognition errors
 therefore cost task success, as in the paper's pipeline.
 
@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from navir_avsr.grammar import LOCATIONS, OBJECTS, VERBS, Command, GrammarError, parse
+from navir_avsr.lang.grammar import LOCATIONS, OBJECTS, VERBS, Command, GrammarError, parse
 
 __all__ = ["CommandWrapper", "DecodeCommand", "Recognize", "COMMAND_SIZE", "command_one_hot", "command_from_one_hot"]
 
@@ -110,12 +110,12 @@ class DecodeCommand(CommandWrapper):
             or a callable ``(audio, frames) -> sentence``; called once per reset.
 
     Raises:
-        navir_avsr.recognizer.ModelFileError: the named model is missing, corrupt or not navir's.
+        navir_avsr.model.recognizer.ModelFileError: the named model is missing, corrupt or not navir's.
     """
 
     def __init__(self, env: gym.Env, recognizer: Recognize | str | os.PathLike = "av"):
         if isinstance(recognizer, (str, os.PathLike)):
-            from navir_avsr.recognizer import Recognizer
+            from navir_avsr.model.recognizer import Recognizer
 
             recognizer = Recognizer.load(recognizer)
         if not callable(recognizer):

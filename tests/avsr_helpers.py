@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navir_avsr.corpus import Corpus, CorpusSpec
-from navir_avsr.decode import Vocab
-from navir_avsr.features import FeatureConfig
-from navir_avsr.modelio import save_model_file
-from navir_avsr.nn.navir import NavirAVSR
-from navir_avsr.train import model_config
+from navir_avsr.data.corpus import Corpus, CorpusSpec
+from navir_avsr.model.decode import Vocab
+from navir_avsr.model.features import FeatureConfig
+from navir_avsr.model.modelio import save_model_file
+from navir_avsr.model.nn.navir import NavirAVSR
+from navir_avsr.training.trainer import model_config
 
 #: Small enough that a few CPU training steps take a second or two.
 TINY = dict(alpha_image=0.125, alpha_spec=0.125, alpha_video=0.25, video_dim=32, audio_dim=64, head_hidden=(32,))
@@ -28,7 +28,7 @@ def tiny_model_file(path: Path, modality: str = "av", seed: int = 0, quant: str 
     """A random tiny model emitting ``grammar``'s vocabulary (NAVIR by default)."""
     import torch
 
-    from navir_avsr.grammar import NAVIR
+    from navir_avsr.lang.grammar import NAVIR
 
     torch.manual_seed(seed)
     m = NavirAVSR(len(Vocab(grammar or NAVIR)), modality, **TINY)
@@ -56,7 +56,7 @@ PLUMBING_NOISE = "babble" if shutil.which("flite") else "pink"
 
 def tiny_train_config(out, **kw):
     """A TrainConfig for a few steps of a TINY model on a handful of clips (``kw`` overrides)."""
-    from navir_avsr.train import TrainConfig
+    from navir_avsr.training.trainer import TrainConfig
 
     base = dict(modality="av", noise_train="noisy", out=str(out), epochs=2, batch=2, max_clips=4, val_count=2,
                 lr=3e-3, warmup=1, noise_bank=4, save_every=0, log_every=1, threads=1, model_kwargs=TINY)

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from navir_avsr.folder import FolderCorpus, FolderCorpusWriter
-from navir_avsr.grammar import NAVIR, Grammar
-from navir_avsr.media import resample_frames, write_video, write_wav
-from navir_avsr.speech.clip import Clip
+from navir_avsr.data.folder import FolderCorpus, FolderCorpusWriter
+from navir_avsr.lang.grammar import NAVIR, Grammar
+from navir_avsr.media.io import resample_frames, write_video, write_wav
+from navir_avsr.media.clip import Clip
 
 from .avsr_helpers import lips, speechlike
 from .fixtures_grid import face_frames

@@ -1,4 +1,4 @@
-"""Write a tiny GRID corpus in the layout GRID's archives unpack to (see navir_avsr.grid).
+"""Write a tiny GRID corpus in the layout GRID's archives unpack to (see navir_avsr.data.grid).
 
 Two speakers x two utterances, each 3 s:
 

@@ -73,7 +73,7 @@ class FakeSoundDevice:
         return stream
 
     def source_at(self, rate: int) -> np.ndarray:
-        from navir_avsr.media import resample
+        from navir_avsr.media.io import resample
 
         return resample(self.samples, int(self.file_rate), int(rate))
 
@@ -175,7 +175,7 @@ class FakeVideoCapture:
     """``cv2.VideoCapture(index)`` for one camera at ``index`` that shows the frames of ``video`` (looped)."""
 
     def __init__(self, index, *, video: str | Path, camera_index: int = 0, speed: float = 20.0) -> None:
-        from navir_avsr.media import read_video
+        from navir_avsr.media.io import read_video
 
         self._open = index == camera_index
         rgb, self.fps = read_video(video, gray=False)

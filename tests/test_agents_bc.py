@@ -19,7 +19,7 @@ from agents import evaluate as ev
 from agents import policy_io
 from agents.cli import main as _main
 from agents.policy_io import OBS_SIZE, load_sb3
-from navir_avsr.grammar import COMMANDS, parse
+from navir_avsr.lang.grammar import COMMANDS, parse
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_one_hot
 
 from .agents_helpers import HEARD, SpyClips, always_go_home
@@ -161,7 +161,7 @@ def test_training_episode_seeds_never_overlap_evaluation_seeds(monkeypatch, tmp_
 def test_goto_augmentation_relabels_copies_with_the_donor_objects_target():
     """An augmented copy keeps its robot state and command, takes another sample's objects, and its position
     label is the expert's step towards the target among those objects; other verbs are not copied."""
-    from navir_avsr.grammar import OBJECTS, Command
+    from navir_avsr.lang.grammar import OBJECTS, Command
     from navir_env.robot import EELimits
     from navir_env.tasks import GOTO_CLEARANCE
 
@@ -197,7 +197,7 @@ def test_goto_augmentation_relabels_copies_with_the_donor_objects_target():
 
 
 def test_pick_augmentation_swaps_only_the_other_objects_and_keeps_the_label():
-    from navir_avsr.grammar import OBJECTS, Command
+    from navir_avsr.lang.grammar import OBJECTS, Command
 
     rng = np.random.default_rng(2)
     n = 60

@@ -144,7 +144,7 @@ def test_wilson_interval():
 def test_decoded_modality_runs_once_a_model_is_shipped(tmp_path, monkeypatch, capsys):
     """No code change when navir_avsr/models/av.pt appears: an (untrained, tiny) av model stands in for it."""
     pytest.importorskip("torch")
-    import navir_avsr.recognizer as recognizer
+    import navir_avsr.model.recognizer as recognizer
 
     from .avsr_helpers import tiny_model_file
 

@@ -9,7 +9,7 @@ import pytest
 
 from agents import evaluate as ev
 from agents.scripted import ScriptedExpert
-from navir_avsr.grammar import COMMANDS
+from navir_avsr.lang.grammar import COMMANDS
 
 
 class CrashOnPick(ScriptedExpert):

@@ -14,7 +14,7 @@ from agents.oracle import OracleCommand
 from agents.recording import LIP_FPS, SAMPLE_RATE, RecordEpisode
 from agents.render import render_episode
 from agents.scripted import ScriptedExpert
-from navir_avsr.grammar import COMMANDS
+from navir_avsr.lang.grammar import COMMANDS
 from navir_env.rendering import make_renderer
 from navir_env.wrappers import COMMAND_SIZE
 

@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 
 from agents import evaluate as ev
-from agents import policy_io, sb3
+from agents import policy_io
+from agents import sb3
 from agents.policy_io import OBS_SIZE, PolicyObservation, load_sb3
-from navir_avsr.grammar import COMMANDS, parse
+from navir_avsr.lang.grammar import COMMANDS, parse
 from navir_env.wrappers import COMMAND_SIZE, command_one_hot
 
 from .agents_helpers import HEARD, SpyClips, always_go_home

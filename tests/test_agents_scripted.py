@@ -9,7 +9,7 @@ import pytest
 import navir_env  # noqa: F401  (registers NavirCell-v0)
 from agents.oracle import OracleCommand
 from agents.scripted import ScriptedExpert
-from navir_avsr.grammar import Command
+from navir_avsr.lang.grammar import Command
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_from_one_hot, command_one_hot
 
 # Real operator speech (espeak, cached under the test NAVIR_CACHE); clean, so resets stay quick.

@@ -1,4 +1,4 @@
-"""navir_avsr.augment: noise mixtures, microphones, tempo, camera faults, rooms, and a tiny training run using them.
+"""navir_avsr.training.augment: noise mixtures, microphones, tempo, camera faults, rooms, and a tiny training run using them.
 
 The training run (module fixture) uses per-band normalisation and every new
 augmentation probability on the tiny corpus of ``avsr_helpers``; QAT from its
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
-from navir_avsr.augment import (NoiseBank, RoomBank, augment_clip, camera_fault, random_microphone,
+from navir_avsr.training.augment import (NoiseBank, RoomBank, augment_clip, camera_fault, random_microphone,
                                 stretch_tempo)
-from navir_avsr.features import FeatureConfig, extract
-from navir_avsr.train import TrainConfig, Trainer
+from navir_avsr.model.features import FeatureConfig, extract
+from navir_avsr.training.trainer import TrainConfig, Trainer
 
 from .avsr_helpers import lips, speechlike, tiny_corpus, tiny_train_config
 
@@ -224,7 +224,7 @@ def band_run(tmp_path_factory):
 
 
 def test_a_band_norm_run_with_every_augmentation_trains(band_run):
-    from navir_avsr.modelio import load_model_file
+    from navir_avsr.model.modelio import load_model_file
 
     root, _, trainer, losses = band_run
     assert len(losses) == trainer.total_steps > 0 and all(np.isfinite(losses))
@@ -235,8 +235,8 @@ def test_a_band_norm_run_with_every_augmentation_trains(band_run):
 
 
 def test_qat_from_a_band_checkpoint_keeps_band_norm(band_run, tmp_path):
-    from navir_avsr.modelio import load_model_file
-    from navir_avsr.recognizer import Recognizer
+    from navir_avsr.model.modelio import load_model_file
+    from navir_avsr.model.recognizer import Recognizer
 
     root, corpus, _, _ = band_run
     # The QAT run's own spec_norm is the default: the checkpoint's must win.

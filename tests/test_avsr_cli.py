@@ -6,9 +6,9 @@ import json
 import pytest
 import torch
 
-from navir_avsr import avsr_cli
-from navir_avsr.cli import UserError
-from navir_avsr.recognizer import Recognizer
+from agents.cli import avsr as avsr_cli
+from agents.cli.corpus import UserError
+from navir_avsr.model.recognizer import Recognizer
 
 from .avsr_helpers import SPEC, tiny_corpus, tiny_model_file
 
@@ -27,7 +27,7 @@ def env(tmp_path_factory):
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("cli")
     # The CLI's corpus is CorpusSpec(seed, speakers) with the default name: build one that matches.
-    from navir_avsr.corpus import Corpus, CorpusSpec
+    from navir_avsr.data.corpus import Corpus, CorpusSpec
 
     corpus = Corpus(CorpusSpec(seed=SPEC.seed, train_speakers=1, unseen_speakers=1), cache_dir=root / "cache")
     return root, corpus, tiny_model_file(root / "av.pt", "av"), tiny_model_file(root / "audio.pt", "audio")
@@ -43,7 +43,7 @@ def test_eval_prints_json(env, capsys):
 
 
 def test_recognize_exported_files(env, capsys):
-    from navir_avsr.export import export_split
+    from navir_avsr.data.export import export_split
 
     root, corpus, av, audio = env
     export_split(corpus, "unseen", 1, root / "export", snr_db=0.0, progress=False, sheet=False)
@@ -98,7 +98,7 @@ def test_energy_and_report(env, capsys):
                  *CORPUS) == 0
     md = (root / "rep" / "report.md").read_text()
     assert md.count("not trained") >= 2 * 5 and (root / "rep" / "results.json").is_file()
-    from navir_avsr.report import CONDITIONS
+    from navir_avsr.training.report import CONDITIONS
 
     blob = json.loads((root / "rep" / "results.json").read_text())
     assert set(blob["conditions"]) | set(blob["conditions_skipped"]) == {c[0] for c in CONDITIONS}
@@ -113,7 +113,7 @@ def test_energy_and_report(env, capsys):
 
 
 def test_conditions_table_flags_a_fusion_below_the_better_stream():
-    from navir_avsr.report import CONDITIONS, conditions_table
+    from navir_avsr.training.report import CONDITIONS, conditions_table
 
     clean, babble = CONDITIONS[0][0], CONDITIONS[3][0]
     res = {clean: {"audio": {"command_accuracy": 0.9}, "video": {"command_accuracy": 0.8}, "av": {"command_accuracy": 0.95}},

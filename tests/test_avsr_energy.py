@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from navir_avsr.energy import E_AC_SNN_PJ, E_MAC_ANN_PJ, EnergyEstimate, count_macs, energy_table, estimate
-from navir_avsr.features import extract
-from navir_avsr.nn.layers import AkidaConv, AkidaDense, AkidaSeparable
-from navir_avsr.nn.navir import NavirAVSR
+from navir_avsr.training.energy import E_AC_SNN_PJ, E_MAC_ANN_PJ, EnergyEstimate, count_macs, energy_table, estimate
+from navir_avsr.model.features import extract
+from navir_avsr.model.nn.layers import AkidaConv, AkidaDense, AkidaSeparable
+from navir_avsr.model.nn.navir import NavirAVSR
 
 from .avsr_helpers import TINY, lips, speechlike
 
@@ -33,7 +33,7 @@ def test_energy_formulas():
 
 
 def test_estimate_counts_windows_and_shared_frames():
-    from navir_avsr.decode import Vocab
+    from navir_avsr.model.decode import Vocab
 
     torch.manual_seed(0)
     m = NavirAVSR(len(Vocab()), "av", **TINY).eval()
@@ -51,9 +51,9 @@ def test_estimate_counts_windows_and_shared_frames():
 
 
 def test_qat_model_gets_a_measured_firing_rate():
-    from navir_avsr.decode import Vocab
-    from navir_avsr.nn.quant import prepare_qat
-    from navir_avsr.train import model_inputs
+    from navir_avsr.model.decode import Vocab
+    from navir_avsr.model.nn.quant import prepare_qat
+    from navir_avsr.training.trainer import model_inputs
 
     torch.manual_seed(0)
     m = NavirAVSR(len(Vocab()), "audio", **TINY)

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from agents.cli import main as navir
-from navir_avsr.grammar import GRID
-from navir_avsr.grid import GridClipCorpus
-from navir_avsr.report import PAPER_GRID_QAT, make_report
+from navir_avsr.lang.grammar import GRID
+from navir_avsr.data.grid import GridClipCorpus
+from navir_avsr.training.report import PAPER_GRID_QAT, make_report
 
 from .avsr_helpers import tiny_model_file
 from .fixtures_grid import write_grid_fixture

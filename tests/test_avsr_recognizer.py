@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from navir_avsr.grammar import SENTENCES
-from navir_avsr.modelio import ModelFileError, load_model_file
-from navir_avsr.recognizer import RecognitionError, Recognizer
+from navir_avsr.lang.grammar import SENTENCES
+from navir_avsr.model.modelio import ModelFileError, load_model_file
+from navir_avsr.model.recognizer import RecognitionError, Recognizer
 
 from .avsr_helpers import lips, speechlike, tiny_model_file
 
@@ -133,7 +133,7 @@ def test_unknown_names_and_missing_paths(tmp_path):
 
 
 def test_half_precision_files_load(tmp_path, files):
-    from navir_avsr.modelio import build_model, save_model_file
+    from navir_avsr.model.modelio import build_model, save_model_file
 
     m = build_model(load_model_file(files["audio"]))
     blob = load_model_file(files["audio"])
@@ -145,9 +145,9 @@ def test_half_precision_files_load(tmp_path, files):
 
 
 def test_integer_backend_agrees_with_fake_quant(tmp_path, files):
-    from navir_avsr.modelio import build_model, save_model_file
-    from navir_avsr.nn.quant import prepare_qat
-    from navir_avsr.train import model_inputs
+    from navir_avsr.model.modelio import build_model, save_model_file
+    from navir_avsr.model.nn.quant import prepare_qat
+    from navir_avsr.training.trainer import model_inputs
 
     blob = load_model_file(files["av"])
     m = build_model(blob)

@@ -5,8 +5,8 @@ import json
 import pytest
 import torch
 
-from navir_avsr import ship
-from navir_avsr.recognizer import Recognizer
+from navir_avsr.training import ship
+from navir_avsr.model.recognizer import Recognizer
 
 from .avsr_helpers import tiny_model_file
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from navir_avsr.grammar import SENTENCES
-from navir_avsr.recognizer import Recognizer
-from navir_avsr.augment import NoiseBank, augment_clip
-from navir_avsr.train import TrainConfig, Trainer, ctc_batch_loss
+from navir_avsr.lang.grammar import SENTENCES
+from navir_avsr.model.recognizer import Recognizer
+from navir_avsr.training.augment import NoiseBank, augment_clip
+from navir_avsr.training.trainer import TrainConfig, Trainer, ctc_batch_loss
 
 from .avsr_helpers import TINY, tiny_corpus, tiny_train_config
 
@@ -138,7 +138,7 @@ def test_bad_configs_are_refused():
 
 
 def test_ship_writes_a_half_precision_model_and_sums_wall_time(run, tmp_path):
-    from navir_avsr.ship import ship_model, wall_time_s
+    from navir_avsr.training.ship import ship_model, wall_time_s
 
     root, _, _, _ = run
     log = tmp_path / "log.jsonl"
@@ -153,8 +153,8 @@ def test_ship_writes_a_half_precision_model_and_sums_wall_time(run, tmp_path):
 
 def test_a_quantized_model_ships_its_weights_exactly(run, tmp_path):
     """fp16 storage would move the roundings a QAT model's integers come from."""
-    from navir_avsr.modelio import load_model_file
-    from navir_avsr.ship import ship_model
+    from navir_avsr.model.modelio import load_model_file
+    from navir_avsr.training.ship import ship_model
 
     root, corpus, _, _ = run
     t = Trainer(_cfg(tmp_path / "q", qat=True, init=str(root / "run" / "last.pt"), epochs=1), corpus=corpus,
@@ -169,7 +169,7 @@ def test_a_quantized_model_ships_its_weights_exactly(run, tmp_path):
 
 
 def test_lip_appearance_warps_every_frame_alike():
-    from navir_avsr.augment import lip_appearance
+    from navir_avsr.training.augment import lip_appearance
 
     frames = np.zeros((6, 44, 88), np.uint8)
     frames[:, 15:30, 20:70] = 200  # a bright "mouth" block
@@ -186,7 +186,7 @@ def test_lip_appearance_warps_every_frame_alike():
 
 
 def test_mel_warp_moves_a_formant_up_and_keeps_identity_at_one():
-    from navir_avsr.augment import warp_mel
+    from navir_avsr.training.augment import warp_mel
 
     spec = np.full((112, 20), 40, np.uint8)
     spec[50] = 250  # one bright band
@@ -196,8 +196,8 @@ def test_mel_warp_moves_a_formant_up_and_keeps_identity_at_one():
 
 
 def test_spec_augment_changes_the_spectrogram_and_keeps_the_windows_aligned(tmp_path):
-    from navir_avsr.features import extract, with_spec
-    from navir_avsr.augment import spec_augment
+    from navir_avsr.model.features import extract, with_spec
+    from navir_avsr.training.augment import spec_augment
 
     from .avsr_helpers import lips, speechlike
 
@@ -214,7 +214,7 @@ def test_spec_augment_changes_the_spectrogram_and_keeps_the_windows_aligned(tmp_
 
 
 def test_qat_learns_the_relu_ranges_only_when_asked(run, tmp_path):
-    from navir_avsr.nn.quant import RANGE_FLOOR, qat_blocks
+    from navir_avsr.model.nn.quant import RANGE_FLOOR, qat_blocks
 
     root, corpus, _, _ = run
     init = str(root / "run" / "last.pt")
@@ -250,7 +250,7 @@ def test_qat_learns_the_relu_ranges_only_when_asked(run, tmp_path):
 
 
 def test_range_gradient_is_lsq():
-    from navir_avsr.nn.layers import fake_quant_act
+    from navir_avsr.model.nn.layers import fake_quant_act
 
     z = torch.tensor([-1.0, 0.26, 0.74, 2.0])  # below, inside (two points), above a range of 1.5
     a = torch.tensor(1.5, requires_grad=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from navir_avsr.grammar import NAVIR, parse
+from navir_avsr.lang.grammar import NAVIR, parse
 from navir_avsr.speech.festival import FESTIVAL_VOICES, festival_voices_installed
 
 ROOT = Path(__file__).resolve().parents[1]

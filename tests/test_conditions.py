@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from navir_avsr.speech.camera import DEGRADATIONS, DEGRADE_META, check_degradation, degrade, degrade_clip
-from navir_avsr.speech.clip import Clip, WordSpan
+from navir_avsr.media.clip import Clip, WordSpan
 from navir_avsr.speech.noise import NOISE_NAMES, BabbleNoise, ColouredNoise, add_noise, noise_source
 from navir_avsr.speech.noise.speech_like import babble_talkers
 

@@ -166,7 +166,7 @@ class _Ear:
 
 
 def test_avsr_evaluate_applies_room_noise_and_fault_per_clip(tmp_path):
-    from navir_avsr.evaluate import evaluate
+    from navir_avsr.training.evaluate import evaluate
 
     from .avsr_helpers import tiny_corpus
 
@@ -257,7 +257,7 @@ def test_sweep_and_render_pass_the_conditions_on(tmp_path, monkeypatch, capsys):
 
     got = {}
     monkeypatch.setattr(render, "render_episode", lambda out, **kw: got.update(kw) or {"path": str(out)})
-    monkeypatch.setattr("agents.commands._check_gl", lambda: None)
+    monkeypatch.setattr("agents.cli.run._check_gl", lambda: None)
     assert navir("render", "--out", str(tmp_path / "e.mp4"), "--modality", "oracle", "--reverb", "0.8",
                  "--video-degrade", "drop") == 0
     assert got["env_kwargs"] == {"reverb": 0.8, "video_degrade": "drop"}

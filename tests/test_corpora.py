@@ -9,16 +9,16 @@ import pytest
 import torch
 
 from agents.cli import main as navir
-from navir_avsr import grid
-from navir_avsr.corpora import ClipCorpus, CorpusError, describe_corpus, open_corpus
-from navir_avsr.evaluate import evaluate
-from navir_avsr.folder import FolderCorpus, FolderCorpusWriter
-from navir_avsr.grammar import GRID, NAVIR
-from navir_avsr.grid import GridClipCorpus
-from navir_avsr.modelio import load_model_file, save_model_file
-from navir_avsr.recognizer import ModelFileError, Recognizer
-from navir_avsr.speech.clip import Clip
-from navir_avsr.train import Trainer, TrainConfig
+from navir_avsr.data import grid
+from navir_avsr.data.corpora import ClipCorpus, CorpusError, describe_corpus, open_corpus
+from navir_avsr.training.evaluate import evaluate
+from navir_avsr.data.folder import FolderCorpus, FolderCorpusWriter
+from navir_avsr.lang.grammar import GRID, NAVIR
+from navir_avsr.data.grid import GridClipCorpus
+from navir_avsr.model.modelio import load_model_file, save_model_file
+from navir_avsr.model.recognizer import ModelFileError, Recognizer
+from navir_avsr.media.clip import Clip
+from navir_avsr.training.trainer import Trainer, TrainConfig
 
 from .avsr_helpers import TINY, speechlike, tiny_corpus, tiny_model_file
 from .corpus_helpers import folder_corpus
@@ -148,7 +148,7 @@ def test_grammars_must_match(tmp_path, gridc, grid_model):
                             noise_train="clean"), corpus=tiny_corpus(tmp_path), progress=False)
     blob = load_model_file(navir_model)
     blob["config"]["grammar"] = "klingon"
-    from navir_avsr.modelio import build_model
+    from navir_avsr.model.modelio import build_model
 
     save_model_file(tmp_path / "bad.pt", build_model(blob), blob["config"])
     with pytest.raises(ModelFileError, match="unknown grammar 'klingon'"):

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navir_avsr.corpus import Corpus, CorpusSpec
-from navir_avsr.grammar import SENTENCES, parse
+from navir_avsr.data.corpus import Corpus, CorpusSpec
+from navir_avsr.lang.grammar import SENTENCES, parse
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = CorpusSpec(name="test", seed=3, train_speakers=3, unseen_speakers=2)
@@ -91,7 +91,7 @@ def test_parallel_build_matches_serial(tmp_path):
 def test_killed_build_resumes_without_corrupt_entries(tmp_path):
     cache = tmp_path / "cache"
     code = (
-        "from navir_avsr.corpus import Corpus, CorpusSpec\n"
+        "from navir_avsr.data.corpus import Corpus, CorpusSpec\n"
         f"c = Corpus(CorpusSpec(name='test', seed=3, train_speakers=3, unseen_speakers=2), cache_dir={str(cache)!r})\n"
         "c.build(c.items('train')[:60], workers=1, progress=False)\n"
     )
@@ -115,8 +115,8 @@ def test_killed_build_resumes_without_corrupt_entries(tmp_path):
 
 
 def test_export_writes_clips_manifest_and_contact_sheet(corpus, tmp_path):
-    from navir_avsr.export import export_split
-    from navir_avsr.speech.clip import Clip
+    from navir_avsr.data.export import export_split
+    from navir_avsr.media.clip import Clip
 
     out = tmp_path / "export"
     manifest = export_split(corpus, "test", 3, out, snr_db=-5.0, noise="drilling", seed=1, progress=False)
@@ -142,7 +142,7 @@ def test_export_writes_clips_manifest_and_contact_sheet(corpus, tmp_path):
 
 
 def test_export_rejects_bad_requests(corpus, tmp_path):
-    from navir_avsr.export import export_split
+    from navir_avsr.data.export import export_split
 
     with pytest.raises(ValueError, match="cannot export"):
         export_split(corpus, "test", 10**6, tmp_path / "x", progress=False)

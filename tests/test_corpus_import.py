@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from agents.cli import main as navir
-from navir_avsr import importer
-from navir_avsr.corpora import CorpusError, open_corpus
-from navir_avsr.folder import FolderCorpus
-from navir_avsr.grammar import GRID
-from navir_avsr.importer import ClipRejected, import_folder
+from navir_avsr.data import importer
+from navir_avsr.data.corpora import CorpusError, open_corpus
+from navir_avsr.data.folder import FolderCorpus
+from navir_avsr.lang.grammar import GRID
+from navir_avsr.data.importer import ClipRejected, import_folder
 
 from .corpus_helpers import write_utterance
 

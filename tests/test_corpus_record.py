@@ -9,12 +9,12 @@ import pytest
 import soundfile as sf
 
 from agents.cli import main as navir
-from navir_avsr import record
-from navir_avsr.folder import FolderCorpus
-from navir_avsr.grammar import GRID, NAVIR
-from navir_avsr.importer import import_folder
-from navir_avsr.media import read_video, write_video
-from navir_avsr.record import Microphone, RecordingError, open_devices, prompts, record_session
+from navir_avsr.data import record
+from navir_avsr.data.folder import FolderCorpus
+from navir_avsr.lang.grammar import GRID, NAVIR
+from navir_avsr.data.importer import import_folder
+from navir_avsr.media.io import read_video, write_video
+from navir_avsr.data.record import Microphone, RecordingError, open_devices, prompts, record_session
 
 from .fixtures_grid import face_frames
 from .record_fakes import FakeSoundDevice, FakeVideoCapture

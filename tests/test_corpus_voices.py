@@ -12,8 +12,8 @@ from dataclasses import asdict
 
 import pytest
 
-from navir_avsr.corpus import CLIP_FORMAT, Corpus, CorpusSpec
-from navir_avsr.grammar import NAVIR
+from navir_avsr.data.corpus import CLIP_FORMAT, Corpus, CorpusSpec
+from navir_avsr.lang.grammar import NAVIR
 from navir_avsr.speech import speaker_pool
 
 N_SENT = len(NAVIR.sentences)

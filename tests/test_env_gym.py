@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from navir_avsr.grammar import Command, GrammarError
+from navir_avsr.lang.grammar import Command, GrammarError
 from navir_env.env import LIP_SHAPE, NavirCellEnv
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import navir_env  # noqa: F401  (registers NavirCell-v0)
-from navir_avsr.grammar import parse
+from navir_avsr.lang.grammar import parse
 from navir_env.operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES
 
 

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from navir_avsr.grammar import CONTAINERS, OBJECTS
+from navir_avsr.lang.grammar import CONTAINERS, OBJECTS
 from navir_env import scene
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from navir_avsr.grammar import CONTAINERS, OBJECTS, POSES, Command
+from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
 from navir_env import tasks
 from navir_env.env import NavirCellEnv
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from navir_avsr.grammar import COMMANDS, SENTENCES, Command, parse
+from navir_avsr.lang.grammar import COMMANDS, SENTENCES, Command, parse
 from navir_env.env import LIP_SHAPE, NavirCellEnv
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_from_one_hot, command_one_hot
 
@@ -79,7 +79,7 @@ def test_recognizer_by_path_runs_a_real_model(tmp_path):
 
 
 def test_bad_recognizers_are_refused(tmp_path):
-    from navir_avsr.recognizer import ModelFileError
+    from navir_avsr.model.recognizer import ModelFileError
 
     (tmp_path / "junk.pt").write_bytes(b"not a model")
     with pytest.raises(ModelFileError):
@@ -91,7 +91,7 @@ def test_bad_recognizers_are_refused(tmp_path):
 
 
 def test_default_recognizer_is_the_shipped_av_model():
-    from navir_avsr.recognizer import Recognizer
+    from navir_avsr.model.recognizer import Recognizer
 
     env = DecodeCommand(NavirCellEnv(speakers="unseen"))
     assert isinstance(env.recognizer, Recognizer) and env.recognizer.name == "av"

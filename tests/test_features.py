@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from navir_avsr.features import (ClipFeatures, FeatureConfig, FeatureError, extract, log_mel, mel_filterbank,
+from navir_avsr.model.features import (ClipFeatures, FeatureConfig, FeatureError, extract, log_mel, mel_filterbank,
                                  normalise_frames, window_layout)
-from navir_avsr.grammar import NAVIR
+from navir_avsr.lang.grammar import NAVIR
 
 CFG = FeatureConfig()
 
@@ -107,7 +107,7 @@ def test_frames_normalised_and_resized():
 def test_stacked_resize_equals_per_frame():
     import cv2
 
-    from navir_avsr.features import to_uint8
+    from navir_avsr.model.features import to_uint8
     f = np.random.default_rng(3).integers(0, 256, (9, 44, 88), dtype=np.uint8)
     h, w = CFG.frame_size
     ref = np.stack([cv2.resize(x.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) for x in f])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from navir_avsr.features import (SPEC_NORMS, FeatureConfig, FeatureError, assemble, extract, log_mel,
+from navir_avsr.model.features import (SPEC_NORMS, FeatureConfig, FeatureError, assemble, extract, log_mel,
                                  normalise_frames, spec_to_uint8)
 
 from .avsr_helpers import TINY, lips
@@ -90,10 +90,10 @@ def test_extract_with_band_norm_differs_from_clip_norm():
 def _model_file(path, fcfg: FeatureConfig, drop: tuple[str, ...] = ()):
     import torch
 
-    from navir_avsr.decode import Vocab
-    from navir_avsr.modelio import save_model_file
-    from navir_avsr.nn.navir import NavirAVSR
-    from navir_avsr.train import model_config
+    from navir_avsr.model.decode import Vocab
+    from navir_avsr.model.modelio import save_model_file
+    from navir_avsr.model.nn.navir import NavirAVSR
+    from navir_avsr.training.trainer import model_config
 
     torch.manual_seed(0)
     m = NavirAVSR(len(Vocab()), "audio", **TINY)
@@ -104,8 +104,8 @@ def _model_file(path, fcfg: FeatureConfig, drop: tuple[str, ...] = ()):
 
 
 def test_a_model_file_keeps_its_feature_config(tmp_path):
-    from navir_avsr.modelio import load_model_file
-    from navir_avsr.recognizer import Recognizer
+    from navir_avsr.model.modelio import load_model_file
+    from navir_avsr.model.recognizer import Recognizer
 
     cfg = FeatureConfig(spec_norm="band", frame_size=(32, 64))
     path = _model_file(tmp_path / "band.pt", cfg)
@@ -121,7 +121,7 @@ def test_a_model_file_keeps_its_feature_config(tmp_path):
 
 
 def test_a_model_file_from_before_spec_norm_loads_with_clip_norm(tmp_path):
-    from navir_avsr.recognizer import Recognizer
+    from navir_avsr.model.recognizer import Recognizer
 
     path = _model_file(tmp_path / "old.pt", FeatureConfig(), drop=("spec_norm",))
     assert Recognizer.load(path).features == FeatureConfig()

@@ -2,7 +2,7 @@
 
 import pytest
 
-from navir_avsr import grammar as g
+from navir_avsr.lang import grammar as g
 
 
 def test_navir_size_matches_the_paper():

@@ -1,4 +1,4 @@
-"""navir_avsr.grid on a small GRID fixture written in the archives' layout (tests/fixtures_grid.py)."""
+"""navir_avsr.data.grid on a small GRID fixture written in the archives' layout (tests/fixtures_grid.py)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navir_avsr import grid
-from navir_avsr.grammar import GrammarError
-from navir_avsr.grid import (
+from navir_avsr.data import grid
+from navir_avsr.lang.grammar import GrammarError
+from navir_avsr.data.grid import (
     FALLBACK_MOUTH,
     MOUTH_BOX,
     GridCorpus,
@@ -25,7 +25,7 @@ from navir_avsr.grid import (
     speaker_id,
     unseen_speaker_split,
 )
-from navir_avsr.media import MediaError
+from navir_avsr.media.io import MediaError
 
 from .fixtures_grid import ALIGNS, SENTENCES, SPEAKERS, opening, write_grid_fixture
 

@@ -4,8 +4,8 @@ import pytest
 import torch
 from torch import nn
 
-from navir_avsr.nn import AkidaIncompatible, NavirAVSR, akd1000_problems, check_akd1000
-from navir_avsr.nn.quant import set_quantized
+from navir_avsr.model.nn import AkidaIncompatible, NavirAVSR, akd1000_problems, check_akd1000
+from navir_avsr.model.nn.quant import set_quantized
 
 
 class Host(nn.Module):

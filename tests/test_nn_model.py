@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from navir_avsr.features import extract
-from navir_avsr.nn import AkidaNet, NavirAVSR
-from navir_avsr.nn.akidanet import akidanet_layout
-from navir_avsr.nn.navir import collate
+from navir_avsr.model.features import extract
+from navir_avsr.model.nn import AkidaNet, NavirAVSR
+from navir_avsr.model.nn.akidanet import akidanet_layout
+from navir_avsr.model.nn.navir import collate
 
 V = 40
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import torch
 
-from navir_avsr.nn import NavirAVSR
-from navir_avsr.nn.integer import IntegerNavir, run_layer
-from navir_avsr.nn.layers import AkidaConv, AkidaDense, AkidaSeparable, fake_quant_act, weight_scale
-from navir_avsr.nn.quant import export_blocks, firing_rates, prepare_qat, qat_blocks, set_quantized
+from navir_avsr.model.nn import NavirAVSR
+from navir_avsr.model.nn.integer import IntegerNavir, run_layer
+from navir_avsr.model.nn.layers import AkidaConv, AkidaDense, AkidaSeparable, fake_quant_act, weight_scale
+from navir_avsr.model.nn.quant import export_blocks, firing_rates, prepare_qat, qat_blocks, set_quantized
 
 V = 40
 F, N, W = 12, 4, 18
@@ -63,7 +63,7 @@ def test_bn_folding_is_exact():
             ref = b(x)
             (w, *rest), bias = b.folded()
             if isinstance(b, AkidaConv):
-                from navir_avsr.nn.layers import same_pad
+                from navir_avsr.model.nn.layers import same_pad
                 z = torch.nn.functional.conv2d(same_pad(x, 3, 2), w, bias, 2)
             elif isinstance(b, AkidaSeparable):
                 y = torch.nn.functional.conv2d(x, w, None, 1, 1, 1, b.dw.groups)
@@ -76,7 +76,7 @@ def test_bn_folding_is_exact():
 
 
 def test_same_padding_is_tensorflow_style():
-    from navir_avsr.nn.layers import same_pad
+    from navir_avsr.model.nn.layers import same_pad
     x = torch.ones(1, 1, 4, 6)
     p = same_pad(x, 3, 2)
     assert p.shape == (1, 1, 5, 7)
@@ -113,7 +113,7 @@ def test_fake_quant_values_on_the_grid(qmodel):
         assert q.min() >= 0 and q.max() <= 15 + 1e-3, name
     w = qmodel.head.layers[0].folded()[0][0]
     s = weight_scale(w, 4, True)
-    from navir_avsr.nn.layers import fake_quant_weight
+    from navir_avsr.model.nn.layers import fake_quant_weight
     q = fake_quant_weight(w, 4) / s
     assert torch.allclose(q, q.round(), atol=1e-4) and q.abs().max() <= 7 + 1e-4
 

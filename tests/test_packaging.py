@@ -43,4 +43,4 @@ def test_wheel_carries_assets_and_models(tmp_path):
     for path in ROOT.joinpath("agents", "policies").glob("*"):
         if path.is_file():
             assert f"agents/policies/{path.name}" in names, path
-    assert "agents/cli.py" in names and "navir_avsr/grammar.py" in names
+    assert "agents/cli/__init__.py" in names and "navir_avsr/lang/grammar.py" in names

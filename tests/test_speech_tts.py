@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from navir_avsr.grammar import GRID, VOCABULARY
+from navir_avsr.lang.grammar import GRID, VOCABULARY
 from navir_avsr.speech import tts
 from navir_avsr.speech.tts import EspeakError, synthesize, speakable
 

@@ -6,7 +6,7 @@
 :mod:`.clip` (the Clip type and its files).
 """
 
-from .clip import Clip, WordSpan
+from navir_avsr.media.clip import Clip, WordSpan
 from .lips import render_lips
 from .speakers import ACCENTS, MAX_CLIP_SECONDS, SPLITS, Face, Speaker, speaker_pool
 from .synth import NOISE_FLOOR_DB, speak, speak_with_timeline

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import Callable, Sequence
 
-from .clip import WordSpan
+from navir_avsr.media.clip import WordSpan
 from .errors import SynthesisError
 from .tts import Phoneme
 

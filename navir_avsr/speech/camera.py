@@ -12,7 +12,7 @@ their number and size, so audio and video stay aligned:
                cos(30 deg) of its width towards one side and darkened on the far side.
 
 :data:`DEGRADATIONS` lists them; :func:`degrade` applies one, seeded, to frames and
-:func:`degrade_clip` to a :class:`~navir_avsr.speech.clip.Clip`.
+:func:`degrade_clip` to a :class:`~navir_avsr.media.clip.Clip`.
 """
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from .clip import Clip
+from navir_avsr.media.clip import Clip
 
 __all__ = ["DEGRADATIONS", "degrade", "check_degradation", "degrade_clip", "DEGRADE_META"]
 
 DEGRADATIONS: tuple[str, ...] = ("blur", "occlusion", "drop", "turn")
-#: Key of :attr:`Clip.meta <navir_avsr.speech.clip.Clip.meta>` under which :func:`degrade_clip` notes the fault.
+#: Key of :attr:`Clip.meta <navir_avsr.media.clip.Clip.meta>` under which :func:`degrade_clip` notes the fault.
 DEGRADE_META = "video_degrade"
 
 

@@ -21,13 +21,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from .clip import Clip
+from navir_avsr.media.clip import Clip
 
 __all__ = ["RoomError", "room_impulse_response", "reverberate", "check_rt60", "add_reverb", "RT60_RANGE", "REVERB_META"]
 
 #: RT60 (seconds) accepted by :func:`room_impulse_response`; the training mix draws from 0.15-1.0 s.
 RT60_RANGE: tuple[float, float] = (0.05, 2.0)
-#: Key of :attr:`Clip.meta <navir_avsr.speech.clip.Clip.meta>` under which :func:`add_reverb` notes the RT60 (s),
+#: Key of :attr:`Clip.meta <navir_avsr.media.clip.Clip.meta>` under which :func:`add_reverb` notes the RT60 (s),
 #: the same name as the ``reverb`` keyword and field of the env, the evaluations and the export.
 REVERB_META = "reverb"
 # Image-source order cap: enough for the tail down to -60 dB in the rooms drawn,

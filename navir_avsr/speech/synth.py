@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 import numpy as np
 
-from ..grammar import NAVIR, Grammar
-from ..media import resample
-from .clip import Clip, WordSpan
+from navir_avsr.lang.grammar import NAVIR, Grammar
+from navir_avsr.media.io import resample
+from navir_avsr.media.clip import Clip, WordSpan
 from .lips import render_lips
 from .speakers import PAD_RANGE_S, Speaker
 from .engines import synthesize_speaker

@@ -22,7 +22,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .clip import WordSpan
+from navir_avsr.media.clip import WordSpan
 from .errors import SynthesisError
 
 __all__ = [

@@ -23,7 +23,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ...media import MediaError, read_audio
+from navir_avsr.media.io import MediaError, read_audio
 from .base import check_request
 
 __all__ = ["FileNoise", "AudioCache", "find_wavs", "excerpt"]

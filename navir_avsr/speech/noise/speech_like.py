@@ -133,8 +133,8 @@ def babble_talkers(split: str, count: int) -> list[Speaker]:
 @functools.lru_cache(maxsize=4)
 def _synthesise_pool(split: str, count: int, sample_rate: int) -> tuple[np.ndarray, ...]:
     """``count`` clean utterances by babble talkers of ``split`` (seeded; :class:`BabbleNoise` checks flite)."""
-    from ...grammar import GRID, NAVIR
-    from ...media import resample
+    from navir_avsr.lang.grammar import GRID, NAVIR
+    from navir_avsr.media.io import resample
     from ..engines import synthesize_speaker
     from ..errors import SynthesisError
 

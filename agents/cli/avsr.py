@@ -1,0 +1,413 @@
+"""``navir avsr ...`` sub-commands: train, eval, report, recognize, energy, finetune (:mod:`.finetune_cli`).
+
+Heavy imports (torch, the model) happen inside the handlers so that
+``navir --help`` stays fast.  Bad input raises :class:`agents.cli.corpus.UserError`
+(printed without a traceback by the ``navir`` command).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .corpus import UserError, _count, _positive_int, _snr, add_condition_args, noise_help
+from navir_avsr.model.features import SPEC_NORMS
+from navir_avsr.speech.speakers import VOICE_SETS
+
+__all__ = ["add_commands", "UserError"]
+
+
+def _corpus_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("corpus")
+    g.add_argument("--corpus-seed", type=int, default=0, help="corpus seed (default 0)")
+    g.add_argument("--train-speakers", type=_positive_int, default=20)
+    g.add_argument("--unseen-speakers", type=_positive_int, default=8)
+    g.add_argument("--voices", choices=VOICE_SETS, default="espeak",
+                   help="training voices: espeak (espeak-ng only) or wide (espeak-ng and flite, wider pitch and "
+                        "tempo; needs flite); default espeak")
+    g.add_argument("--train-sentences", type=_count, default=0,
+                   help="sentences per training speaker, spread evenly over the grammar (default 0: all)")
+    g.add_argument("--cache", type=Path, default=None, help="cache root (default $NAVIR_CACHE or ~/.cache/navir)")
+    g.add_argument("--corpus", default=None, metavar="SPEC",
+                   help="another corpus instead of the synthetic one: a folder written by 'navir corpus import', "
+                        "or grid:ROOT for the GRID corpus (GRID grammar, LipNet splits); the options above "
+                        "then do not apply")
+
+
+def _corpus(args, needs_video: bool = False):
+    """The corpus ``--corpus`` names (video-less clips dropped if ``needs_video``), else the synthetic one."""
+    from navir_avsr.data.corpus import Corpus, CorpusSpec
+
+    if getattr(args, "corpus", None):
+        from navir_avsr.data.corpora import CorpusError, open_corpus
+
+        try:
+            return open_corpus(args.corpus, cache_dir=args.cache, needs_video=needs_video)
+        except CorpusError as exc:
+            raise UserError(str(exc)) from exc
+    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers,
+                      voices=args.voices, train_sentences=args.train_sentences)
+    return Corpus(spec, cache_dir=args.cache)
+
+
+def _check_noise(spec: str, mixture: bool = False) -> None:
+    from navir_avsr.speech.noise import noise_source
+
+    try:
+        for part in (spec.split(",") if mixture else [spec]):
+            noise_source(part.strip())
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def _snr_list(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(_snr(t.strip()) for t in text.split(",") if t.strip()) or None
+    except argparse.ArgumentTypeError as exc:
+        raise UserError(f"--train-snrs: {exc}") from exc
+
+
+def _load(model: str, threads: int | None = None, backend: str = "torch"):
+    from navir_avsr.model.recognizer import ModelFileError, Recognizer
+
+    try:
+        return Recognizer.load(model, threads=threads, backend=backend)
+    except ModelFileError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Register ``avsr`` and its sub-commands on the top-level parser."""
+    avsr = sub.add_parser("avsr", help="train, evaluate and run the emulated-Akida audio-visual speech recognizer")
+    asub = avsr.add_subparsers(dest="avsr_command", metavar="ACTION", required=True)
+
+    t = asub.add_parser("train", help="CTC training (float, or QAT fine-tuning of a float checkpoint)")
+    t.add_argument("--modality", choices=("audio", "video", "av"), default="av")
+    t.add_argument("--noise-train", choices=("clean", "noisy"), default="noisy")
+    t.add_argument("--qat", action="store_true", help="quantization-aware fine-tuning (hybrid 8/4/4 + 4/4/4) of --init")
+    t.add_argument("--init", default=None, help="float checkpoint QAT starts from")
+    t.add_argument("--aug-ratio", type=float, default=0.8, metavar="P",
+                   help="with --noise-train noisy: share of clips mixed with noise (default 0.8, the paper's)")
+    t.add_argument("--range-lr", type=float, default=0.0, metavar="LR",
+                   help="with --qat: learn the activation ranges at this learning rate (default 0: keep the "
+                        "calibrated ones)")
+    t.add_argument("--continue-from", default=None, metavar="MODEL",
+                   help="continue training one whole model file as it is (float or QAT; a shipped name or a .pt), "
+                        "e.g. a longer float run after a first one")
+    t.add_argument("--init-encoders", action="append", default=[], metavar="CHECKPOINT",
+                   help="start a float run from the encoders of these float checkpoints (repeatable), "
+                        "e.g. av from a video and an audio model")
+    t.add_argument("--out", type=Path, required=True, help="run folder: last.pt, best.pt, log.jsonl")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
+    t.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"),
+                   help="train on this protocol's train split (default unseen)")
+    t.add_argument("--epochs", type=_positive_int, default=6)
+    t.add_argument("--epoch-clips", type=int, default=0, help="clips per epoch (default 0: all)")
+    t.add_argument("--batch", type=_positive_int, default=8)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--weight-decay", type=float, default=1e-4)
+    t.add_argument("--warmup", type=int, default=100)
+    t.add_argument("--val-count", type=int, default=96, help="held-out training-speaker clips for validation")
+    t.add_argument("--max-clips", type=int, default=0, help="train on at most this many clips (smoke runs)")
+    t.add_argument("--noise", default="machinery",
+                   help="augmentation noise spec, or several joined by commas for an even mixture "
+                        "(e.g. machinery,babble,white,pink; default machinery)")
+    t.add_argument("--train-snrs", default=None, metavar="DB,DB,...",
+                   help="SNRs drawn for noisy clips (default the paper's -15,-10,-5,0)")
+    t.add_argument("--seed", type=int, default=0, help="order/augmentation seed")
+    t.add_argument("--room-p", type=float, default=0.0, metavar="P",
+                   help="probability of room reverberation (RT60 0.15-1.0 s, pyroomacoustics)")
+    t.add_argument("--mic-p", type=float, default=0.0, metavar="P",
+                   help="probability of a random microphone (EQ, spectral tilt, band limit)")
+    t.add_argument("--tempo-p", type=float, default=0.0, metavar="P",
+                   help="probability of a tempo change of 0.8-1.25x with pitch kept")
+    t.add_argument("--video-fault-p", type=float, default=0.0, metavar="P",
+                   help="av: probability of a camera fault (blur, occlusion, dropped frames, turned face, frozen lips)")
+    t.add_argument("--spec-norm", choices=SPEC_NORMS, default="clip",
+                   help="log-mel normalisation of a new model: clip (whole log-mel) or band (per-band mean removed "
+                        "first); default clip")
+    t.add_argument("--warp", type=float, default=0.12, metavar="W",
+                   help="with --spec-aug: vocal-tract warp factors in 1 -+ W (default 0.12)")
+    t.add_argument("--spec-lifter", type=_count, default=0, metavar="K",
+                   help="keep K cepstral coefficients of each log-mel frame: the envelope without the pitch "
+                        "harmonics (default 0: all)")
+    t.add_argument("--geom-p", type=float, default=0.0,
+                   help="probability of the lip-appearance augmentation (affine warp, gamma, noise; not in the paper)")
+    t.add_argument("--spec-aug", type=float, default=0.0, metavar="P",
+                   help="probability of the spectrogram augmentation (vocal-tract warp, masks; not in the paper)")
+    t.add_argument("--alpha-spec", type=float, default=None,
+                   help="spectrogram AkidaNet width multiplier (default: the model's, 0.25)")
+    t.add_argument("--alpha-image", type=float, default=None,
+                   help="lip-frame AkidaNet width multiplier (default: the model's, 0.25)")
+    t.add_argument("--save-every", type=int, default=200, help="steps between mid-epoch checkpoints")
+    t.add_argument("--threads", type=_positive_int, default=2)
+    t.add_argument("--no-progress", action="store_true")
+    _corpus_args(t)
+    t.set_defaults(func=_cmd_train)
+
+    e = asub.add_parser("eval", help="WER and command accuracy on a corpus split under noise (JSON)")
+    e.add_argument("--model", default="av", help="shipped name (av, audio, video) or a .pt path")
+    e.add_argument("--split", default="unseen", help="train, test, unseen, overlapped or all (default unseen)")
+    e.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"))
+    e.add_argument("--snr-db", type=_snr, default=None, help="noise SNR in dB (default: clean)")
+    e.add_argument("--noise", default="machinery", help=noise_help())
+    add_condition_args(e, video_degrade=True)
+    e.add_argument("--count", type=_positive_int, default=None, help="clips (seeded sample; default all)")
+    e.add_argument("--seed", type=int, default=0, help="clip sample and noise draws")
+    e.add_argument("--threads", type=_positive_int, default=None)
+    e.add_argument("--backend", choices=("torch", "integer"), default="torch",
+                   help="torch (fake-quant forward) or integer (the exported Akida arithmetic; QAT models)")
+    e.add_argument("--json", action="store_true", help="print the full JSON (default: the same, indented)")
+    e.add_argument("--no-progress", action="store_true")
+    _corpus_args(e)
+    e.set_defaults(func=_cmd_eval)
+
+    r = asub.add_parser("report", help="the paper's NAVIR table (Markdown) and accuracy-vs-SNR plot (PNG)")
+    r.add_argument("--model", action="append", default=[], metavar="ROW/VARIANT=MODEL",
+                   help="a model for one slot, e.g. av_noisy/qat=av or av_noisy/float=runs/av/last.pt; rows: "
+                        "audio_clean audio_noisy video av_noisy av_clean; variants: float qat. Default: the shipped "
+                        "models in the slots their cards name")
+    r.add_argument("--out", type=Path, required=True, help="folder for report.md, results.json, snr_curves.png")
+    r.add_argument("--count", type=_positive_int, default=200, help="clips per cell (default 200)")
+    r.add_argument("--noise", default="machinery", help=noise_help())
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--snrs", default="-20,-15,-10,-5,0,5,10", help="SNRs of the plot, dB (write --snrs=-20,-10 so the minus is not read as an option)")
+    r.add_argument("--threads", type=_positive_int, default=None)
+    r.add_argument("--no-conditions", action="store_true",
+                   help="skip the fusion table (audio, video and av under babble, rooms and camera faults)")
+    _corpus_args(r)
+    r.set_defaults(func=_cmd_report)
+
+    g = asub.add_parser("recognize", help="decode a spoken command from a WAV (and an MP4 of the lips)")
+    g.add_argument("wav", type=Path, nargs="?", default=None, help="audio file (as written by navir corpus export)")
+    g.add_argument("--video", type=Path, default=None, help="lip video (MP4)")
+    g.add_argument("--model", default=None, help="shipped name or .pt path (default: av with both files, else audio/video)")
+    g.add_argument("--json", action="store_true", help="print JSON")
+    g.add_argument("--threads", type=_positive_int, default=None)
+    g.add_argument("--backend", choices=("torch", "integer"), default="torch")
+    g.set_defaults(func=_cmd_recognize)
+
+    n = asub.add_parser("energy", help="parameters, MACs, firing rate, E_ANN and E_SNN beside the paper's (Markdown)")
+    n.add_argument("--model", action="append", default=[], help="shipped name or .pt (repeatable; default all shipped)")
+    n.add_argument("--count", type=_positive_int, default=32, help="real clips for the firing rate (default 32)")
+    n.add_argument("--seconds", type=float, default=3.0, help="sentence length for the per-sentence counts (default 3)")
+    n.add_argument("--json", action="store_true")
+    _corpus_args(n)
+    n.set_defaults(func=_cmd_energy)
+
+    from .finetune import add_command as add_finetune
+
+    add_finetune(asub)
+
+
+# --- handlers -------------------------------------------------------------------------
+
+def _cmd_train(args) -> int:
+    from navir_avsr.training.trainer import TrainConfig, train
+
+    if args.qat and not args.init:
+        raise UserError("--qat fine-tunes a float model: give --init FLOAT_CHECKPOINT")
+    if args.init and not Path(args.init).is_file():
+        raise UserError(f"--init {args.init}: no such file")
+    _check_noise(args.noise, mixture=True)
+    snrs = _snr_list(args.train_snrs)
+    model_kwargs = {k: v for k, v in (("alpha_spec", args.alpha_spec), ("alpha_image", args.alpha_image))
+                    if v is not None}
+    if any(not 0 < v <= 1 for v in model_kwargs.values()):
+        raise UserError("--alpha-spec and --alpha-image must lie in (0, 1]")
+    try:
+        cfg = TrainConfig(modality=args.modality, noise_train=args.noise_train, qat=args.qat, init=args.init,
+                          out=str(args.out), epochs=args.epochs, epoch_clips=args.epoch_clips, batch=args.batch,
+                          lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
+                          max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, spec_p=args.spec_aug, seed=args.seed, save_every=args.save_every,
+                          threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
+                          unseen_speakers=args.unseen_speakers, voices=args.voices,
+                          train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
+                          finetune=args.continue_from,
+                          model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
+                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
+                          spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
+                          protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
+                          **({"snrs_db": snrs} if snrs else {}))
+        result = train(cfg, resume=args.resume, progress=not args.no_progress,
+                       corpus=_corpus(args, needs_video=args.modality != "audio"))
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    print(json.dumps({**result, "wall_s": round(result["wall_s"], 1), "command": " ".join(sys.argv)}))
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from navir_avsr.training.evaluate import evaluate
+
+    if args.snr_db is not None:
+        _check_noise(args.noise)
+    rec = _load(args.model, args.threads, args.backend)
+    corpus = _corpus(args, needs_video=rec.needs_video)
+    if rec.grammar is not corpus.grammar:
+        raise UserError(f"model {rec.name!r} decodes the {rec.grammar.name} grammar; this corpus speaks "
+                        f"{corpus.grammar.name}")
+    try:
+        items = corpus.items(args.split, args.protocol)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    if args.count is not None and args.count > len(items):
+        raise UserError(f"split {args.split!r} holds {len(items)} clips; cannot evaluate {args.count}")
+    out = evaluate(rec, corpus, split=args.split, protocol=args.protocol, snr_db=args.snr_db, noise=args.noise,
+                   count=args.count, seed=args.seed, progress=not args.no_progress, reverb=args.reverb,
+                   video_degrade=args.video_degrade)
+    print(json.dumps(out) if args.json else json.dumps(out, indent=2))
+    return 0
+
+
+def _default_slots() -> dict[str, str]:
+    from navir_avsr.model.recognizer import models_dir, shipped_models
+    from navir_avsr.training.report import row_of_card
+
+    slots = {}
+    for name in shipped_models():
+        card_path = models_dir() / f"{name}.json"
+        try:
+            card = json.loads(card_path.read_text())
+            tc = card["train_config"]
+            slots[f"{row_of_card(tc['modality'], tc.get('noise_train'))}/{'qat' if tc.get('qat') else 'float'}"] = name
+        except (OSError, ValueError, KeyError):
+            continue
+    return slots
+
+
+def _cmd_report(args) -> int:
+    from navir_avsr.training.report import make_report
+
+    slots = {}
+    for s in args.model:
+        key, eq, model = s.partition("=")
+        if not eq or not model:
+            raise UserError(f"--model {s!r}: expected ROW/VARIANT=MODEL")
+        slots[key] = model
+    if not args.model:
+        slots = _default_slots()
+    for model in set(slots.values()):
+        _load(model)  # fail on a bad model before any evaluation
+    try:
+        snrs = [float(x) for x in args.snrs.split(",") if x.strip()]
+    except ValueError as exc:
+        raise UserError(f"--snrs {args.snrs!r}: {exc}") from exc
+    _check_noise(args.noise)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    try:
+        blob = make_report(slots, _corpus(args), args.out, count=args.count, snrs=snrs, noise=args.noise,
+                           seed=args.seed, log=lambda m: print(m, file=sys.stderr, flush=True),
+                           conditions=not args.no_conditions)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    print(json.dumps({"report": str(args.out / "report.md"), "plot": str(args.out / "snr_curves.png"),
+                      "slots": blob["models"]}))
+    return 0
+
+
+def _read_inputs(wav: Path | None, video: Path | None):
+    from navir_avsr.media.io import MediaError, read_audio, read_video
+
+    audio = frames = None
+    try:
+        if wav is not None:
+            audio = read_audio(wav, 16000)
+        if video is not None:
+            frames, fps = read_video(video, gray=True)
+            if abs(fps - 25.0) > 0.01:
+                import numpy as np
+
+                # The model reads 25 fps; take the nearest frame of the file for each 25 fps instant.
+                n = max(1, int(round(frames.shape[0] * 25.0 / fps)))
+                frames = frames[np.minimum((np.arange(n) * fps / 25.0).round().astype(int), frames.shape[0] - 1)]
+    except MediaError as exc:
+        raise UserError(str(exc)) from exc
+    return audio, frames
+
+
+def _cmd_recognize(args) -> int:
+    from navir_avsr.model.recognizer import RecognitionError
+
+    if args.wav is None and args.video is None:
+        raise UserError("give a WAV file, --video MP4, or both")
+    model = args.model or ("av" if args.wav is not None and args.video is not None else
+                           "audio" if args.wav is not None else "video")
+    rec = _load(model, args.threads, args.backend)
+    if rec.needs_audio and args.wav is None:
+        raise UserError(f"model {rec.name!r} ({rec.modality}) needs a WAV file")
+    if rec.needs_video and args.video is None:
+        raise UserError(f"model {rec.name!r} ({rec.modality}) needs --video MP4 of the lips")
+    audio, frames = _read_inputs(args.wav if rec.needs_audio else None, args.video if rec.needs_video else None)
+    t0 = time.perf_counter()
+    try:
+        r = rec.recognize(audio, 16000, frames)
+    except RecognitionError as exc:
+        raise UserError(f"cannot recognise: {exc}") from exc
+    out = {**r.to_dict(), "model": rec.name, "seconds": round(time.perf_counter() - t0, 4),
+           "wav": None if args.wav is None else str(args.wav), "video": None if args.video is None else str(args.video)}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        flag = "" if r.reliable else f"  [unreliable: {'fallback ' + r.fallback if r.fallback else 'greedy reads ' + repr(r.greedy)}]"
+        print(f"{r.sentence}  ->  {r.command}{flag}")
+    return 0
+
+
+def _cmd_energy(args) -> int:
+    import numpy as np
+
+    from navir_avsr.training.energy import energy_table, estimate
+    from navir_avsr.training.evaluate import sample_items
+    from navir_avsr.model.features import extract
+    from navir_avsr.model.recognizer import shipped_models
+    from navir_avsr.training.trainer import model_inputs
+
+    names = args.model or shipped_models()
+    if not names:
+        raise UserError("no shipped models; give --model PATH")
+    corpus = _corpus(args)
+    items = sample_items(corpus.items("unseen"), args.count, 0)
+    rows = []
+    for name in names:
+        rec = _load(name)
+        m = rec.model
+        clips = [corpus.load(it) for it in items]
+        batches = [model_inputs(m, [rec.features_of(c.audio, c.sample_rate, c.frames)])[0] for c in clips]
+        rng = np.random.default_rng(0)
+        n_frames = int(round(args.seconds * rec.features.fps))
+        feats = extract((0.1 * rng.standard_normal(int(args.seconds * 16000))).astype(np.float32), 16000,
+                        rng.integers(0, 256, (n_frames, 44, 88), dtype=np.uint8), rec.features)
+        rows.append(estimate(m, feats, name=f"{rec.name} ({rec.modality}{', QAT' if rec.quantized else ''})",
+                             rate_batches=batches))
+    if args.json:
+        print(json.dumps([r.to_dict() for r in rows], indent=2))
+    else:
+        print(f"Per sentence = a {args.seconds:g} s clip; firing rate on {len(items)} unseen-speaker clips (clean).\n")
+        print(energy_table(rows))
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m agents.cli.avsr ACTION ...``: the same as ``navir avsr ACTION ...``."""
+    parser = argparse.ArgumentParser(prog="navir")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_commands(sub)
+    args = parser.parse_args(["avsr", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"navir: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""Export corpus clips, with noise mixed in, as plain files a person or another tool can read.
+
+Output folder::
+
+    <id>.wav  <id>.mp4  <id>.align  <id>.json   one clip (see navir_avsr.media.clip)
+    manifest.jsonl                              one line per clip, written as each clip lands
+    contact_sheet.png                           lip frames with the words under them
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .corpus import Corpus
+from navir_avsr.lang.grammar import GrammarError, parse
+from navir_avsr.media.clip import Clip
+from navir_avsr.speech.room import REVERB_META, add_reverb, check_rt60
+
+__all__ = ["export_split", "contact_sheet"]
+
+
+def export_split(
+    corpus: Corpus,
+    split: str,
+    count: int,
+    out: str | os.PathLike,
+    *,
+    protocol: str = "unseen",
+    snr_db: float | None = None,
+    noise: str = "machinery",
+    seed: int = 0,
+    progress: bool = True,
+    sheet: bool = True,
+    reverb: float | None = None,
+) -> Path:
+    """Write ``count`` clips of ``split`` to ``out`` with noise at ``snr_db``.
+
+    The clips are a seeded sample of the split; noise and rooms come from the
+    test seed family for test splits and the training family otherwise.  With
+    ``reverb`` (an RT60 in seconds) each clip's clean speech is first
+    reverberated in a room drawn from the clip's generator
+    (:func:`navir_avsr.speech.room.add_reverb`), then the noise is mixed.  Clips
+    missing from the cache are synthesised (and cached) on the way.
+
+    Returns:
+        the path of ``manifest.jsonl``.
+
+    Raises:
+        ValueError: ``count`` is not positive or exceeds the split, the noise spec is
+            unknown, or the RT60 is bad (:class:`~navir_avsr.speech.room.RoomError`),
+            before any clip is written.
+    """
+    from tqdm.auto import tqdm
+
+    from navir_avsr.speech.noise import add_noise, noise_source
+
+    if reverb is not None:
+        reverb = check_rt60(reverb)
+    items = corpus.items(split, protocol)
+    if snr_db is not None and (np.isnan(snr_db) or snr_db == -np.inf):
+        raise ValueError(f"SNR must be a number of dB or +inf (clean), got {snr_db}")
+    if snr_db == np.inf:  # infinitely loud speech over the noise: a clean clip
+        snr_db = None
+    if count < 1:
+        raise ValueError(f"count must be at least 1, got {count}")
+    if count > len(items):
+        raise ValueError(f"split {split!r} holds {len(items)} clips; cannot export {count}")
+    is_test = split != "train"
+    family = "test" if is_test else "train"
+    source = None if snr_db is None else noise_source(noise, split=family)
+    order = np.random.default_rng(seed).permutation(len(items))[:count]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out / "manifest.jsonl"
+    shown: list[Clip] = []
+    with open(manifest, "w") as f:
+        for n, idx in enumerate(tqdm(order, desc=f"export {split}", unit="clip", disable=not progress)):
+            item = items[int(idx)]
+            rng = np.random.default_rng([seed, int(idx)])
+            clip = add_reverb(corpus.load(item), reverb, rng, split=family)
+            clip = add_noise(clip, source, snr_db, rng)
+            clip.save(out, item.clip_id)
+            f.write(json.dumps(_manifest_line(item.clip_id, clip)) + "\n")
+            f.flush()  # a crash later loses nothing already written
+            if len(shown) < 6:
+                shown.append(clip)
+    if sheet:
+        contact_sheet(shown, out / "contact_sheet.png")
+    return manifest
+
+
+def _manifest_line(clip_id: str, clip: Clip) -> dict:
+    try:
+        command = parse(clip.sentence).to_dict()
+    except GrammarError:  # a GRID sentence has no robot command
+        command = None
+    return {
+        "id": clip_id,
+        "sentence": clip.sentence,
+        "command": command,
+        "speaker": clip.speaker,
+        "snr_db": clip.snr_db,
+        "noise": clip.noise,
+        "reverb": clip.meta.get(REVERB_META),
+        "duration": round(clip.duration, 4),
+        "n_frames": int(len(clip.frames)),
+        "files": {ext: f"{clip_id}.{ext}" for ext in ("wav", "mp4", "align", "json")},
+    }
+
+
+def contact_sheet(clips: Sequence[Clip], path: str | os.PathLike, *, scale: int = 2) -> Path:
+    """Save a PNG grid: one row per clip, the lip frame at the middle of each word, the word beneath.
+
+    This is what the recognizer's video stream sees, at ``scale`` times its size.
+    """
+    import cv2
+
+    if not clips:
+        raise ValueError("contact_sheet needs at least one clip")
+    h, w = clips[0].frame_size
+    cell_w, cell_h, label_h, margin = w * scale, h * scale, 16, 4
+    n_cols = max(len(c.words) for c in clips)
+    header_h = 14
+    row_h = header_h + cell_h + label_h + margin
+    sheet = np.full((row_h * len(clips) + margin, margin + n_cols * (cell_w + margin), 3), 255, np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for r, clip in enumerate(clips):
+        y0 = margin + r * row_h
+        snr = "clean" if clip.snr_db is None else f"{clip.noise} {clip.snr_db:+g} dB"
+        if clip.meta.get(REVERB_META) is not None:
+            snr += f", RT60 {clip.meta[REVERB_META]:g} s"
+        cv2.putText(sheet, f"{clip.speaker}  |  {snr}", (margin, y0 + 10), font, 0.35, (60, 60, 60), 1, cv2.LINE_AA)
+        for c, word in enumerate(clip.words):
+            t = 0.5 * (word.start + word.end)
+            k = min(len(clip.frames) - 1, int(t * clip.fps))
+            img = cv2.resize(clip.frames[k], (cell_w, cell_h), interpolation=cv2.INTER_NEAREST)
+            x = margin + c * (cell_w + margin)
+            sheet[y0 + header_h : y0 + header_h + cell_h, x : x + cell_w] = img[..., None]
+            (tw, _), _ = cv2.getTextSize(word.word, font, 0.4, 1)
+            cv2.putText(
+                sheet, word.word, (x + max(0, (cell_w - tw) // 2), y0 + header_h + cell_h + 12),
+                font, 0.4, (0, 0, 0), 1, cv2.LINE_AA,
+            )
+    path = Path(path)
+    if not cv2.imwrite(str(path), sheet):
+        raise OSError(f"could not write {path}")
+    return path

@@ -1,0 +1,108 @@
+"""The navir model file: a tagged state dict that loads without executing pickled code.
+
+A model file (``.pt``) is a ``torch.save`` of a plain dict::
+
+    {"format": "navir-avsr-model", "format_version": 1,
+     "config": {...},            # NavirAVSR config, feature config, quant scheme (JSON-able)
+     "state_dict": {...},        # tensors (fp32, or fp16 for shipped files)
+     "extra": {...}}             # training state for checkpoints (optimizer, step), optional
+
+It is read with ``torch.load(weights_only=True)``, which refuses any pickled
+object other than tensors and plain containers, so a hostile file cannot run
+code.  A shipped model also has a JSON *card* beside it (``<name>.json``) with
+the same config and the metrics; the config inside the ``.pt`` is what the
+loader trusts, the card is for people.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from navir_avsr.media.clip import atomic_write
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model_file", "load_model_file", "build_model"]
+
+FORMAT = "navir-avsr-model"
+FORMAT_VERSION = 1
+
+
+class ModelFileError(ValueError):
+    """A file that is not a navir model, is corrupt, or does not match its config."""
+
+
+def save_model_file(path: str | os.PathLike, model: torch.nn.Module, config: dict, *, half: bool = False,
+                    extra: dict | None = None) -> Path:
+    """Write ``model``'s state dict and ``config`` atomically (readers never see a partial file).
+
+    Args:
+        half: store floating tensors as fp16 (shipped models: half the size;
+            the loader casts back to fp32).
+        extra: more plain data (optimizer state, step counters) for checkpoints.
+    """
+    json.dumps(config)  # the config must stay plain data, or the safe loader would refuse it later
+    state = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).clone()
+             for k, v in model.state_dict().items()}
+    blob: dict[str, Any] = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": config,
+                            "state_dict": state, "extra": extra or {}}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda p: torch.save(blob, p))
+    return path
+
+
+def load_model_file(path: str | os.PathLike) -> dict:
+    """The dict of a navir model file, checked (see the module docstring).
+
+    Raises:
+        ModelFileError: missing file, not a torch file, unsafe pickle content,
+            truncated/corrupt data, or a dict without the navir tag.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"no model file at {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... for bad files
+        raise ModelFileError(f"{path} is not a readable navir model file (corrupt, truncated, or not ours): "
+                             f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise ModelFileError(f"{path} is a torch file but not a navir model (no {FORMAT!r} tag)")
+    if blob.get("format_version") != FORMAT_VERSION:
+        raise ModelFileError(f"{path}: model format version {blob.get('format_version')!r}, "
+                             f"this navir reads version {FORMAT_VERSION}")
+    if not isinstance(blob.get("config"), dict) or not isinstance(blob.get("state_dict"), dict):
+        raise ModelFileError(f"{path}: navir model file without config or weights")
+    return blob
+
+
+def build_model(blob: dict, *, source: str = "model") -> torch.nn.Module:
+    """A :class:`NavirAVSR` from a loaded model dict, quantized as its config says, weights in fp32.
+
+    Raises:
+        ModelFileError: a config the model cannot be built from, or weights that do not fit it.
+    """
+    from .nn.navir import NavirAVSR
+    from .nn.quant import set_quantized
+
+    cfg = blob["config"]
+    try:
+        model = NavirAVSR.from_config(cfg["model"])
+        if cfg.get("quant"):
+            set_quantized(model, cfg["quant"])
+    except Exception as exc:
+        raise ModelFileError(f"{source}: cannot build the model from its config: {exc}") from None
+    state = {k: (v.float() if v.is_floating_point() else v) for k, v in blob["state_dict"].items()}
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise ModelFileError(f"{source}: weights do not match the model config: {str(exc).splitlines()[0]}") from None
+    for k, v in state.items():
+        if v.is_floating_point() and not torch.isfinite(v).all():
+            raise ModelFileError(f"{source}: weight {k!r} holds NaN or infinite values")
+    model.eval()
+    return model

@@ -1,0 +1,243 @@
+"""Integer inference in numpy: the Akida arithmetic of docs/reference.md section 4, layer by layer.
+
+Every layer takes integer inputs (uint8 for an input layer, 4-bit
+activations otherwise) and integer weights, forms the integer accumulator
+``acc = sum(w * x)`` and fires ``clip(ceil((acc - threshold) / act_step), 0,
+2**a_bits - 1)``; the last layer of the head outputs ``acc*scale + bias``
+(the logits).  Accumulators are computed with float64 matrix products over
+integer-valued arrays, which is exact: every partial sum is an integer far
+below 2**53 (at most ~3e7 here), so BLAS gives the same integer as int64
+arithmetic would, only faster.  ``_exact`` checks this bound.  A separable
+layer is one Akida layer with one activation: its depthwise sums stay
+integer and unquantized on the way into the pointwise sum.
+
+:class:`IntegerNavir` wires the exported layers like
+:class:`navir_avsr.model.nn.NavirAVSR`: the image encoder once per frame, window
+gather, temporal video encoder, spectrogram encoder, concatenation, head.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import torch
+
+from .quant import IntLayer, export_blocks, is_quantized
+
+__all__ = ["run_layer", "run_layers", "IntegerNavir", "accumulate"]
+
+_EXACT_LIMIT = 2.0**52
+
+
+def _same_pad(x: np.ndarray, k: int, s: int) -> np.ndarray:
+    pads = []
+    for n in x.shape[2:]:
+        total = max((math.ceil(n / s) - 1) * s + k - n, 0)
+        pads.append((total // 2, total - total // 2))
+    return np.pad(x, [(0, 0), (0, 0)] + pads)
+
+
+def _patches(x: np.ndarray, k: int, s: int) -> np.ndarray:
+    """(N, C, H, W) -> (N, C, k, k, Ho, Wo) 'same' patches (a strided view, no copy)."""
+    xp = _same_pad(x, k, s)
+    n, c, h, w = xp.shape
+    ho, wo = (h - k) // s + 1, (w - k) // s + 1
+    st = xp.strides
+    return np.lib.stride_tricks.as_strided(xp, (n, c, k, k, ho, wo), (st[0], st[1], st[2], st[3], st[2] * s, st[3] * s),
+                                           writeable=False)
+
+
+def _exact(acc_bound: float, name: str) -> None:
+    if acc_bound >= _EXACT_LIMIT:
+        raise OverflowError(f"{name}: accumulator bound {acc_bound:.3g} exceeds exact float64 range")
+
+
+def accumulate(layer: IntLayer, x: np.ndarray) -> tuple[np.ndarray, int]:
+    """Integer accumulator of ``layer`` on integer input ``x``, and the pool size (H*W, 1 if none).
+
+    Conv input (N, C, H, W) -> (N, O, Ho, Wo); dense input (N, I) or, with
+    ``pool``, (N, C, H, W) summed over H, W -> (N, O).
+    """
+    xf = x.astype(np.float64, copy=False)
+    xmax = float(np.abs(xf).max()) if xf.size else 0.0
+    if layer.kind == "conv":
+        (w,) = layer.weights
+        p = _patches(xf, layer.kernel, layer.stride)
+        _exact(xmax * np.abs(w).sum(axis=(1, 2, 3)).max(), layer.name)
+        acc = np.einsum("ncijhw,ocij->nohw", p, w.astype(np.float64), optimize=True)
+        return acc, 1
+    if layer.kind == "separable":
+        dw, pw = layer.weights
+        p = _patches(xf, layer.kernel, layer.stride)
+        dacc = np.einsum("ncijhw,cij->nchw", p, dw[:, 0].astype(np.float64), optimize=True)
+        _exact(xmax * np.abs(dw).sum(axis=(1, 2, 3)).max() * np.abs(pw).sum(axis=(1, 2, 3)).max(), layer.name)
+        acc = np.einsum("nchw,oc->nohw", dacc, pw[:, :, 0, 0].astype(np.float64), optimize=True)
+        return acc, 1
+    if layer.kind == "dense":
+        (w,) = layer.weights
+        hw = 1
+        if layer.pool:
+            hw = xf.shape[2] * xf.shape[3]
+            xf = xf.sum(axis=(2, 3))  # Akida's average pool: a spatial sum
+        _exact(xmax * hw * np.abs(w).sum(axis=1).max(), layer.name)
+        return xf @ w.astype(np.float64).T, hw
+    raise ValueError(f"unknown layer kind {layer.kind!r}")
+
+
+def run_layer(layer: IntLayer, x: np.ndarray) -> np.ndarray:
+    """One layer: int activations (int16) or, for the logits layer, float64 logits."""
+    acc, hw = accumulate(layer, x)
+    shape = (1, -1) + (1,) * (acc.ndim - 2)
+    if layer.a_bits == 0:
+        return acc * layer.out_scale.reshape(shape) + layer.out_bias.reshape(shape)
+    th = (layer.threshold * hw).reshape(shape)
+    step = (layer.act_step * hw).reshape(shape)
+    y = np.ceil((acc - th) / step)
+    return np.clip(y, 0, 2**layer.a_bits - 1).astype(np.int16)
+
+
+def run_layers(layers: list[IntLayer], x: np.ndarray, rates: dict[str, list[int]] | None = None) -> np.ndarray:
+    """Run a chain of layers; optionally count non-zero outputs per layer into ``rates``."""
+    for layer in layers:
+        x = run_layer(layer, x)
+        if rates is not None and layer.a_bits:
+            c = rates.setdefault(layer.name, [0, 0])
+            c[0] += int(np.count_nonzero(x))
+            c[1] += x.size
+    return x
+
+
+class IntegerNavir:
+    """Integer-only inference of a QAT :class:`navir_avsr.model.nn.NavirAVSR`.
+
+    Build with :meth:`from_model`; call like the torch model, with numpy
+    arrays: ``frames`` (F, 1, H, W) uint8, ``frame_index`` (N, W) int,
+    ``spec`` (N, 1, n_mels, A) uint8.  Returns (N, V) float logits.
+    """
+
+    def __init__(self, image: list[IntLayer] | None, video: list[IntLayer] | None, spec: list[IntLayer] | None,
+                 head: list[IntLayer], modality: str):
+        self.image, self.video, self.spec, self.head = image, video, spec, head
+        self.modality = modality
+        self.rates: dict[str, list[int]] = {}
+
+    @classmethod
+    def from_model(cls, model: torch.nn.Module) -> "IntegerNavir":
+        if not is_quantized(model):
+            raise ValueError("export needs a quantized model (navir_avsr.model.nn.quant.prepare_qat)")
+
+        def prefixed(layers, prefix):
+            for layer in layers:
+                layer.name = f"{prefix}.{layer.name}"
+            return layers
+
+        image = video = spec = None
+        head_in = []
+        if model.image_encoder is not None:
+            image = prefixed(export_blocks(model.image_encoder, 1 / 255), "image_encoder")
+            video = prefixed(export_blocks(model.video_encoder, image[-1].out_unit), "video_encoder")
+            head_in.append(video[-1].out_unit)
+        if model.spec_encoder is not None:
+            spec = prefixed(export_blocks(model.spec_encoder, 1 / 255), "spec_encoder")
+            head_in.append(spec[-1].out_unit)
+        if len(set(head_in)) != 1:
+            # One input scale per layer on the chip: the concatenated embeddings must share it.
+            raise ValueError(f"head inputs have different activation steps {head_in}")
+        head = prefixed(export_blocks(model.head, head_in[0]), "head")
+        return cls(image, video, spec, head, model.modality)
+
+    def layers(self) -> list[IntLayer]:
+        return [layer for part in (self.image, self.video, self.spec, self.head) if part for layer in part]
+
+    def __call__(self, frames: np.ndarray | None = None, frame_index: np.ndarray | None = None,
+                 spec: np.ndarray | None = None, record: bool = False) -> np.ndarray:
+        rates = self.rates if record else None
+        parts = []
+        if self.image is not None:
+            if frames is None or frame_index is None:
+                raise ValueError(f"a {self.modality!r} model needs frames and frame_index")
+            emb = run_layers(self.image, _as_uint8(frames, "frames"), rates)  # (F, 128)
+            win = emb[np.asarray(frame_index)]  # (N, W, 128)
+            parts.append(run_layers(self.video, win.transpose(0, 2, 1)[..., None], rates))
+        if self.spec is not None:
+            if spec is None:
+                raise ValueError(f"a {self.modality!r} model needs spectrogram windows")
+            parts.append(run_layers(self.spec, _as_uint8(spec, "spec"), rates))
+        x = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        return run_layers(self.head, x, rates)
+
+    _PARTS = ("image", "video", "spec", "head")
+    _FORMAT = "navir-integer-v1"
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write an ``.npz`` of plain arrays plus a JSON header (loadable without pickle)."""
+        arrays: dict[str, np.ndarray] = {}
+        meta = {"format": self._FORMAT, "modality": self.modality, "parts": {}}
+        for part in self._PARTS:
+            layers = getattr(self, part)
+            if layers is None:
+                continue
+            meta["parts"][part] = []
+            for i, layer in enumerate(layers):
+                key = f"{part}.{i}"
+                for j, w in enumerate(layer.weights):
+                    arrays[f"{key}.w{j}"] = w
+                for field_ in ("threshold", "act_step", "out_scale", "out_bias"):
+                    v = getattr(layer, field_)
+                    if v is not None:
+                        arrays[f"{key}.{field_}"] = np.asarray(v, np.float64)
+                meta["parts"][part].append({
+                    "name": layer.name, "kind": layer.kind, "n_weights": len(layer.weights), "stride": layer.stride,
+                    "kernel": layer.kernel, "pool": layer.pool, "a_bits": layer.a_bits, "in_scale": layer.in_scale,
+                    "out_unit": layer.out_unit, "w_bits": layer.w_bits, "is_input_layer": layer.is_input_layer})
+        arrays["__meta__"] = np.array(json.dumps(meta))
+        np.savez(path, **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "IntegerNavir":
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            ValueError: not such a file (no header, another format, missing arrays).
+        """
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{path}: not a readable integer-model file ({e})") from None
+        try:
+            meta = json.loads(str(data.pop("__meta__")))
+            if meta.get("format") != cls._FORMAT:
+                raise ValueError(f"format {meta.get('format')!r}")
+            parts: dict[str, list[IntLayer] | None] = {p: None for p in cls._PARTS}
+            for part, specs in meta["parts"].items():
+                layers = []
+                for i, spec in enumerate(specs):
+                    key = f"{part}.{i}"
+                    n = spec.pop("n_weights")
+                    extra = {f: data[f"{key}.{f}"] for f in ("threshold", "act_step", "out_scale", "out_bias")
+                             if f"{key}.{f}" in data}
+                    layers.append(IntLayer(weights=tuple(data[f"{key}.w{j}"] for j in range(n)), **spec, **extra))
+                parts[part] = layers
+            return cls(parts["image"], parts["video"], parts["spec"], parts["head"], meta["modality"])
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
+            raise ValueError(f"{path}: not a NAVIR integer model ({e})") from None
+
+    def firing_rates(self) -> dict[str, float]:
+        """Per-layer fraction of non-zero activations over the calls made with ``record=True``."""
+        out = {k: nz / max(n, 1) for k, (nz, n) in self.rates.items()}
+        total = sum(n for _, n in self.rates.values())
+        out["mean"] = sum(nz for nz, _ in self.rates.values()) / max(total, 1)
+        return out
+
+
+def _as_uint8(x, what: str) -> np.ndarray:
+    a = x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+    if a.dtype != np.uint8:
+        if a.size and (a.min() < 0 or a.max() > 255 or not np.all(a == np.rint(a))):
+            raise ValueError(f"{what}: the input layer takes uint8 values")
+        a = a.astype(np.uint8)
+    return a

@@ -1,0 +1,560 @@
+"""CTC training of the NAVIR recognizer on a corpus, float then quantization-aware (QAT).
+
+Recipe (paper Sections III and V, docs/reference.md sections 1 and 3):
+
+* CTC over the window sequence of each clip (``torch.nn.functional.ctc_loss``,
+  blank 0), AdamW with decoupled weight decay, linear warm-up then cosine decay.
+* Noise augmentation (``noise_train="noisy"``): with probability 0.8 a clip
+  gets machinery noise from the *train* seed family at an SNR drawn from
+  {-15, -10, -5, 0} dB.  Noise draws are precomputed once into a bank (the
+  procedural generators cost ~70 ms per 3 s clip, a quarter of a training
+  step on this CPU) and each use takes a random bank entry at a random
+  offset, so the bank is not a small fixed set of noises.
+* Horizontal flip of the lip frames with p=0.5 (the clip as a whole), and
+  temporal jitter: each frame is replaced by a neighbour with p=0.05.
+* Beyond the paper, a per-clip lip-appearance augmentation (``geom_p``):
+  a random affine warp (scale 0.8-1.2 per axis, shift, rotation within 6
+  degrees), a gamma change and pixel noise.  With 20 training speakers a
+  video model trained on flip and jitter alone fits their lip shapes,
+  sizes and textures (100 % on held-out clips of training speakers, 66 % on
+  unseen speakers, measured here); the corpus renders speakers with exactly
+  such differences, so the model is shown more of them.
+* Beyond the paper, a per-clip spectrogram augmentation (``spec_p``):
+  vocal-tract-length warping (every band reads the input at its centre
+  frequency divided by a factor in 0.88-1.12, as VTLP does on the linear
+  frequency axis) and SpecAugment-style masks (two bands of up to 10 mel
+  bins, two spans of up to 6 bins).  An audio model trained without it
+  reached 96 % on held-out clips of its 40 training voices but 69 % on
+  unseen ones, and from 25 % to 100 % by voice: the voices differ mostly in
+  formant scale, which the warp imitates.
+* Validation on a held-out sample of training-speaker clips (disjoint from
+  the training clips), at -10 dB for noisy training, beam-decoded.
+* ``qat=True`` fine-tunes a float checkpoint (``init``) with the hybrid
+  8/4/4 + 4/4/4 scheme: activation ranges calibrated on training batches,
+  then fake quantization (:func:`navir_avsr.model.nn.quant.prepare_qat`).
+* ``finetune=MODEL`` continues from a whole model file, float or QAT (a
+  shipped model is QAT): its weights, feature config and quantization are
+  kept, so a QAT model goes on training with the activation ranges it was
+  calibrated with (adapting to new speakers, :mod:`navir_avsr.training.finetune`).
+* Any :class:`navir_avsr.data.corpora.ClipCorpus` can be trained on (``corpus``:
+  a folder corpus or ``grid:ROOT``; default the synthetic corpus); the model
+  emits that corpus's grammar's vocabulary and records the grammar.
+
+Everything is resumable: a checkpoint (atomic write) after every epoch and
+every ``save_every`` steps holds the model, optimizer and step; the clip order
+and all randomness derive from ``(seed, epoch, step)``, so a resumed run
+continues the same sequence.  A JSONL log gets one line per ``log_every``
+steps and per validation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
+from navir_avsr.model.nn.quant import RANGE_FLOOR, range_parameters
+
+__all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
+
+
+@dataclass
+class TrainConfig:
+    """What one training run does (all of it is written to the checkpoint and the card).
+
+    Attributes:
+        modality: ``audio``, ``video`` or ``av``.
+        noise_train: ``clean`` or ``noisy`` (machinery augmentation).
+        qat: quantization-aware fine-tuning of ``init`` (a float checkpoint).
+        out: run folder (checkpoints ``last.pt``, ``best.pt``, log ``log.jsonl``).
+        epochs: passes over the training clips (``epoch_clips`` caps one pass).
+        epoch_clips: clips per epoch (0: all); smaller epochs mean more checkpoints.
+        batch: clips per step.
+        lr, weight_decay, warmup: optimizer.
+        val_count: held-out training-speaker clips used for validation.
+        max_clips: use at most this many training clips (0: all), for smoke runs.
+        seed: order and augmentation randomness.
+        corpus_seed, train_speakers, unseen_speakers, voices, train_sentences: the corpus
+            (:class:`navir_avsr.data.corpus.CorpusSpec`).
+        noise: noise spec for augmentation and validation (class, ``machinery`` or path).
+        aug_ratio, snrs_db, flip_p, jitter_p: augmentation (the paper's).
+        geom_p: probability of the lip-appearance augmentation (not in the paper; 0 disables).
+        spec_p: probability of the spectrogram augmentation (warp and masks; not in the paper; 0 disables).
+        room_p, mic_p, tempo_p, video_fault_p: probabilities of room reverberation,
+            a random microphone, a tempo change and (audio-visual models) a
+            camera fault (:mod:`navir_avsr.training.augment`; 0 disables each).
+        room_bank: impulse responses precomputed for ``room_p``.
+        spec_norm: the log-mel normalisation of a new model (``clip`` or ``band``,
+            :data:`navir_avsr.model.features.SPEC_NORMS`); QAT and resumed runs keep
+            their checkpoint's.
+        warp: the vocal-tract warp factor of ``spec_p`` lies in 1 -+ ``warp``.
+        spec_lifter: cepstral coefficients a new model's log-mel keeps (0: all;
+            :class:`navir_avsr.model.features.FeatureConfig`).
+        val_snr_db: SNR of the validation clips for noisy training (None: clean).
+        save_every: steps between mid-epoch checkpoints (0: epoch ends only).
+        threads: torch threads.
+        model_kwargs: overrides for :class:`NavirAVSR` (alphas, dims).
+        init_encoders: float checkpoints whose encoders (image, temporal video,
+            spectrogram; whichever they have and this model shares) start this
+            float run, e.g. an ``av`` model from trained ``video`` and ``audio``
+            models; the head always starts fresh.
+        corpus: ``--corpus`` spec of the training corpus (:func:`navir_avsr.data.corpora.open_corpus`:
+            a folder corpus or ``grid:ROOT``); None: the synthetic corpus of the fields above.
+        protocol: the split protocol whose ``train`` split is trained on (``unseen`` or ``overlapped``).
+        finetune: a model file (shipped name or path, float or QAT) this run continues from,
+            keeping its quantization and features (``modality`` must be its modality).
+        range_lr: quantized runs only: learning rate of the ReLU blocks' activation
+            ranges, which then train with the weights (LSQ-style gradient through the
+            quantizer; same warm-up and decay as ``lr``, no weight decay, its own
+            gradient clipping).  0: the ranges stay as calibrated.
+    """
+
+    modality: str = "av"
+    noise_train: str = "noisy"
+    qat: bool = False
+    init: str | None = None
+    out: str = "runs/av"
+    epochs: int = 4
+    epoch_clips: int = 0
+    batch: int = 8
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    val_count: int = 96
+    max_clips: int = 0
+    seed: int = 0
+    corpus_seed: int = 0
+    train_speakers: int = 20
+    unseen_speakers: int = 8
+    voices: str = "espeak"
+    train_sentences: int = 0
+    noise: str = "machinery"
+    aug_ratio: float = 0.8
+    snrs_db: tuple[float, ...] = TRAIN_SNRS
+    flip_p: float = 0.5
+    jitter_p: float = 0.05
+    geom_p: float = 0.0
+    spec_p: float = 0.0
+    room_p: float = 0.0
+    mic_p: float = 0.0
+    tempo_p: float = 0.0
+    video_fault_p: float = 0.0
+    room_bank: int = 96
+    spec_norm: str = "clip"
+    spec_lifter: int = 0
+    warp: float = 0.12
+    val_snr_db: float | None = -10.0
+    noise_bank: int = 256
+    save_every: int = 200
+    log_every: int = 10
+    threads: int = 2
+    model_kwargs: dict = field(default_factory=dict)
+    init_encoders: tuple[str, ...] = ()
+    corpus: str | None = None
+    protocol: str = "unseen"
+    finetune: str | None = None
+    range_lr: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.modality not in ("audio", "video", "av"):
+            raise ValueError(f"modality must be audio, video or av, got {self.modality!r}")
+        if self.noise_train not in ("clean", "noisy"):
+            raise ValueError(f"noise_train must be clean or noisy, got {self.noise_train!r}")
+        if self.qat and not self.init:
+            raise ValueError("QAT fine-tunes a float model: give init=<float checkpoint>")
+        if self.range_lr < 0:
+            raise ValueError(f"range_lr must be >= 0, got {self.range_lr}")
+        if self.batch < 1 or self.epochs < 1:
+            raise ValueError("batch and epochs must be at least 1")
+        for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
+                     "video_fault_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} is a probability, got {getattr(self, name)}")
+        self.snrs_db = tuple(float(s) for s in self.snrs_db)
+        self.init_encoders = tuple(str(p) for p in self.init_encoders)
+        if self.qat and self.init_encoders:
+            raise ValueError("init_encoders starts a float run; QAT starts from one whole float checkpoint (init)")
+        if self.finetune and (self.qat or self.init_encoders):
+            raise ValueError("finetune continues one whole model file as it is (float or QAT); "
+                             "it takes neither qat nor init_encoders")
+        from navir_avsr.data.corpus import PROTOCOLS
+
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
+
+
+# --- data ----------------------------------------------------------------------
+
+def _features(model_modality: str, audio: np.ndarray, sample_rate: int, frames: np.ndarray, fcfg):
+    from navir_avsr.model.features import extract
+
+    use_a = model_modality in ("audio", "av")
+    use_v = model_modality in ("video", "av")
+    return extract(audio if use_a else None, sample_rate, frames if (use_v or not use_a) else None, fcfg)
+
+
+def model_inputs(model, feats: Sequence) -> tuple[dict[str, torch.Tensor], list[int]]:
+    """``collate`` the clips and keep only the streams ``model`` reads."""
+    from navir_avsr.model.nn.navir import collate
+
+    x, counts = collate(list(feats))
+    if not model.uses_video:
+        x.pop("frames", None), x.pop("frame_index", None)
+    if not model.uses_audio:
+        x.pop("spec", None)
+    return x, counts
+
+
+def ctc_batch_loss(logits: torch.Tensor, counts: Sequence[int], targets: Sequence[Sequence[int]]) -> torch.Tensor:
+    """Mean CTC loss (per target token, as torch's ``reduction='mean'``) of flat (sum windows, V) logits."""
+    T = max(counts)
+    B = len(counts)
+    logp = F.log_softmax(logits, dim=-1)
+    padded = logp.new_zeros((T, B, logits.shape[1]))
+    o = 0
+    for b, n in enumerate(counts):
+        padded[:n, b] = logp[o:o + n]
+        o += n
+    flat = torch.tensor([t for seq in targets for t in seq], dtype=torch.long)
+    return F.ctc_loss(padded, flat, torch.tensor(list(counts)), torch.tensor([len(t) for t in targets]),
+                      blank=0, reduction="mean", zero_infinity=True)
+
+
+def model_config(model, fcfg, quant: str | None, grammar=None) -> dict:
+    """The JSON config stored in every checkpoint and model file (``grammar``: the language the model
+    emits, NAVIR by default, recorded by its :data:`navir_avsr.lang.grammar.GRAMMARS` key)."""
+    from navir_avsr.lang.grammar import NAVIR, grammar_key
+
+    return {"model": dict(model.config), "features": fcfg.to_dict(), "quant": quant,
+            "grammar": grammar_key(grammar or NAVIR)}
+
+
+ENCODERS = ("image_encoder", "video_encoder", "spec_encoder")
+
+
+def load_encoders(model, path: str) -> list[str]:
+    """Copy the encoders a float checkpoint shares with ``model`` into it; returns the parts copied.
+
+    Raises:
+        ValueError: a quantized checkpoint, or one that shares no encoder with ``model``.
+    """
+    from navir_avsr.model.modelio import load_model_file
+
+    blob = load_model_file(path)
+    if blob["config"].get("quant"):
+        raise ValueError(f"{path} is quantized; encoders are taken from float checkpoints")
+    src = blob["state_dict"]
+    own = model.state_dict()
+    parts = []
+    for part in ENCODERS:
+        keys = [k for k in own if k.startswith(part + ".")]
+        if not keys or not all(k in src for k in keys):
+            continue
+        bad = [k for k in keys if src[k].shape != own[k].shape]
+        if bad:
+            # Silently skipping would start this part from scratch under a name that says otherwise.
+            raise ValueError(f"{path}: {part} has other shapes than this model's ({bad[0]}: "
+                             f"{tuple(src[bad[0]].shape)} vs {tuple(own[bad[0]].shape)}); build the model "
+                             f"with the same widths (alpha) as that checkpoint")
+        for k in keys:
+            own[k].copy_(src[k].to(own[k].dtype))
+        parts.append(part)
+    if not parts:
+        raise ValueError(f"{path} shares no encoder with this {model.modality!r} model")
+    return parts
+
+
+def _check_grammar(blob: dict, grammar, source) -> None:
+    """A model file that starts a run must emit the corpus's language."""
+    from navir_avsr.lang.grammar import grammar_key
+
+    have, want = blob["config"].get("grammar", "navir"), grammar_key(grammar)
+    if have != want:
+        raise ValueError(f"{source} decodes the {have!r} grammar; this corpus speaks {want!r}")
+
+
+def _lr_scale(step: int, total: int, cfg: TrainConfig) -> float:
+    """The schedule's factor at ``step``: linear warm-up, then cosine decay to 2 %; each group's base rate times it."""
+    if step < cfg.warmup:
+        return (step + 1) / cfg.warmup
+    p = min(1.0, (step - cfg.warmup) / max(1, total - cfg.warmup))
+    return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * p))
+
+
+# --- trainer -------------------------------------------------------------------------
+
+class Trainer:
+    """One run: data split, model, optimizer, loop, checkpoints, log (see the module docstring)."""
+
+    def __init__(self, cfg: TrainConfig, *, corpus=None, progress: bool = True, resume: bool = False):
+        from navir_avsr.data.corpus import Corpus, CorpusSpec
+        from navir_avsr.model.decode import BeamDecoder
+        from navir_avsr.model.features import FeatureConfig
+        from navir_avsr.model.modelio import load_model_file
+        from navir_avsr.model.nn.navir import NavirAVSR
+
+        self.cfg = cfg
+        self.progress = progress
+        torch.set_num_threads(cfg.threads)
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.log_path = self.out / "log.jsonl"
+        if corpus is None and cfg.corpus:
+            from navir_avsr.data.corpora import open_corpus
+
+            corpus = open_corpus(cfg.corpus, needs_video=cfg.modality != "audio")
+        self.corpus = corpus or Corpus(CorpusSpec(seed=cfg.corpus_seed, train_speakers=cfg.train_speakers,
+                                                  unseen_speakers=cfg.unseen_speakers, voices=cfg.voices,
+                                                  train_sentences=cfg.train_sentences))
+        self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm, spec_lifter=cfg.spec_lifter)
+        self.decoder = BeamDecoder(self.corpus.grammar, beam=8)
+        self.vocab = self.decoder.vocab
+        items = self.corpus.items("train", cfg.protocol)
+        if not items:
+            raise ValueError(f"the corpus's {cfg.protocol}/train split is empty: nothing to train on")
+        order = np.random.default_rng([cfg.corpus_seed, 0x5A1]).permutation(len(items))
+        n_val = min(cfg.val_count, max(0, len(items) - 1))
+        self.val_items = [items[i] for i in order[:n_val]]
+        self.train_items = [items[i] for i in order[n_val:]]
+        if cfg.max_clips:
+            self.train_items = self.train_items[:cfg.max_clips]
+        self.bank = (NoiseBank(cfg.noise, "train", cfg.noise_bank, seed=cfg.seed)
+                     if cfg.noise_train == "noisy" and cfg.modality != "video" else None)
+        self.rooms = (RoomBank(cfg.room_bank, seed=cfg.seed)
+                      if cfg.room_p > 0 and cfg.modality != "video" else None)
+        self.quant = "hybrid" if cfg.qat else None
+        self.step = 0
+        self.epoch = 0
+        self.best = math.inf
+        resumed = None
+        last = self.out / "last.pt"
+        if resume and last.is_file():
+            resumed = load_model_file(last)
+            if resumed["extra"].get("train_config", {}).get("modality") != cfg.modality:
+                raise ValueError(f"{last} was trained for another modality; not resuming from it")
+            self._start_from(resumed, last)
+            self.quant = resumed["config"].get("quant")
+        elif cfg.qat:
+            init = load_model_file(cfg.init)
+            if init["config"].get("quant"):
+                raise ValueError(f"{cfg.init} is already quantized; QAT starts from a float checkpoint")
+            self._start_from(init, cfg.init)
+            from navir_avsr.model.nn.quant import prepare_qat
+
+            # Calibrate on augmented training batches: the ranges must cover noisy inputs too.
+            rng = np.random.default_rng([cfg.seed, 0xCA1])
+            calib = [self._batch(self.train_items[i:i + cfg.batch], rng)[0] for i in
+                     range(0, min(len(self.train_items), 8 * cfg.batch), cfg.batch)]
+            prepare_qat(self.model, calib, self.quant)
+        elif cfg.finetune:
+            from navir_avsr.model.recognizer import model_path
+
+            start = load_model_file(model_path(cfg.finetune))
+            if start["config"]["model"].get("modality") != cfg.modality:
+                raise ValueError(f"{cfg.finetune} is a {start['config']['model'].get('modality')!r} model; "
+                                 f"fine-tuning keeps its modality (set modality to match)")
+            self._start_from(start, cfg.finetune)
+            self.quant = start["config"].get("quant")
+        else:
+            self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
+            for path in cfg.init_encoders:
+                self._log(event="init_encoders", path=path, parts=load_encoders(self.model, path))
+        self.model.train()
+        self.opt = self._optimizer()
+        if resumed is not None:
+            ex = resumed["extra"]
+            try:
+                self.opt.load_state_dict(ex["optimizer"])
+            except ValueError as exc:  # e.g. range_lr switched on or off between the runs
+                raise ValueError(f"{last}: its optimizer does not match this run's ({exc}); "
+                                 f"resume with the settings it was started with") from None
+            for g, base in zip(self.opt.param_groups, (cfg.lr, cfg.range_lr)):
+                g["base_lr"] = base  # checkpoints from before range_lr have no base_lr
+            self.step, self.epoch, self.best = int(ex["step"]), int(ex["epoch"]), float(ex.get("best", math.inf))
+        self.per_epoch = math.ceil(self.epoch_size / cfg.batch)
+        self.total_steps = self.per_epoch * cfg.epochs
+
+    def _optimizer(self) -> torch.optim.Optimizer:
+        """AdamW over the weights; in a quantized run with ``range_lr`` a second group learns the ranges."""
+        cfg = self.cfg
+        ranges = range_parameters(self.model) if self.quant and cfg.range_lr > 0 else []
+        for p in ranges:
+            p.requires_grad_(True)
+        ids = {id(p) for p in ranges}
+        self.weights = [p for p in self.model.parameters() if p.requires_grad and id(p) not in ids]
+        self.ranges = ranges
+        groups = [{"params": self.weights, "base_lr": cfg.lr}]
+        if ranges:
+            groups.append({"params": ranges, "base_lr": cfg.range_lr, "weight_decay": 0.0})
+        return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    def _start_from(self, blob: dict, source) -> None:
+        """The model of a loaded model file, with the features it was trained on; it must speak the corpus's grammar."""
+        from navir_avsr.model.features import FeatureConfig
+        from navir_avsr.model.modelio import build_model
+
+        _check_grammar(blob, self.corpus.grammar, source)
+        self.model = build_model(blob, source=str(source))
+        self.fcfg = FeatureConfig(**blob["config"]["features"])
+
+    @property
+    def epoch_size(self) -> int:
+        n = len(self.train_items)
+        return min(n, self.cfg.epoch_clips) if self.cfg.epoch_clips else n
+
+    # -- data ------------------------------------------------------------------------
+    def _batch(self, items, rng: np.random.Generator):
+        feats, targets = [], []
+        for it in items:
+            clip = self.corpus.load(it)
+            audio, frames, _ = augment_clip(clip.audio, clip.frames, self.cfg, rng, self.bank, self.rooms,
+                                            clip.sample_rate)
+            f = _features(self.cfg.modality, audio, clip.sample_rate, frames, self.fcfg)
+            feats.append(augment_features(f, self.cfg, rng, self.fcfg))
+            targets.append(self.vocab.encode(it.sentence))
+        x, counts = model_inputs(self.model, feats)
+        return x, counts, targets
+
+    def _epoch_order(self, epoch: int) -> np.ndarray:
+        # Epochs with epoch_clips < all walk on through one long permutation stream.
+        rng = np.random.default_rng([self.cfg.seed, epoch, 0xE0])
+        return rng.permutation(len(self.train_items))[: self.epoch_size]
+
+    # -- checkpoints and log --------------------------------------------------------
+    def _log(self, **row) -> None:
+        row = {"time": round(time.time(), 1), **row}
+        with open(self.log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def save(self, name: str = "last.pt") -> Path:
+        from navir_avsr.model.modelio import save_model_file
+
+        extra = {"optimizer": self.opt.state_dict(), "step": self.step, "epoch": self.epoch, "best": self.best,
+                 "train_config": json.loads(json.dumps(asdict(self.cfg)))}
+        return save_model_file(self.out / name, self.model,
+                               model_config(self.model, self.fcfg, self.quant, self.corpus.grammar), extra=extra)
+
+    # -- validation -----------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """Loss, WER and command accuracy on the held-out training-speaker clips (beam search)."""
+        import jiwer
+
+        from navir_avsr.lang.grammar import same_command
+        from navir_avsr.speech.noise import mix
+
+        if not self.val_items:
+            return {}
+        was = self.model.training
+        self.model.eval()
+        rng = np.random.default_rng([self.cfg.corpus_seed, 0x7A1])
+        snr = self.cfg.val_snr_db if (self.bank is not None) else None
+        losses, refs, hyps, correct = [], [], [], 0
+        try:
+            for i in range(0, len(self.val_items), self.cfg.batch):
+                chunk = self.val_items[i:i + self.cfg.batch]
+                feats, targets = [], []
+                for it in chunk:
+                    clip = self.corpus.load(it)
+                    audio = clip.audio if snr is None else mix(clip.audio, self.bank.segment(clip.audio.size, rng), snr)
+                    feats.append(_features(self.cfg.modality, audio, clip.sample_rate, clip.frames, self.fcfg))
+                    targets.append(self.vocab.encode(it.sentence))
+                x, counts = model_inputs(self.model, feats)
+                logits = self.model(**x)
+                losses.append(float(ctc_batch_loss(logits, counts, targets)) * len(chunk))
+                o = 0
+                for it, n in zip(chunk, counts):
+                    d = self.decoder(logits[o:o + n].numpy())
+                    o += n
+                    refs.append(it.sentence)
+                    hyps.append(d.sentence)
+                    correct += int(same_command(self.corpus.grammar, d.sentence, it.sentence))
+        finally:
+            self.model.train(was)
+        return {"val_loss": sum(losses) / len(self.val_items), "val_wer": float(jiwer.wer(refs, hyps)),
+                "val_command_accuracy": correct / len(self.val_items), "val_snr_db": snr, "val_n": len(refs)}
+
+    # -- loop -------------------------------------------------------------------------
+    def steps(self) -> Iterator[float]:
+        """Run to the end, yielding each step's loss (for tests and progress)."""
+        from tqdm.auto import tqdm
+
+        cfg = self.cfg
+        bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {cfg.modality}{' qat' if cfg.qat else ''}",
+                   unit="step", disable=not self.progress)
+        t_last, n_last, losses = time.perf_counter(), 0, []
+        t0 = time.perf_counter()
+        try:
+            while self.step < self.total_steps:
+                epoch = self.step // self.per_epoch
+                self.epoch = epoch
+                pos = self.step - epoch * self.per_epoch
+                order = self._epoch_order(epoch)
+                idx = order[pos * cfg.batch:(pos + 1) * cfg.batch]
+                rng = np.random.default_rng([cfg.seed, self.step, 0xB47])
+                x, counts, targets = self._batch([self.train_items[i] for i in idx], rng)
+                scale = _lr_scale(self.step, self.total_steps, cfg)
+                for g in self.opt.param_groups:
+                    g["lr"] = g["base_lr"] * scale
+                loss = ctc_batch_loss(self.model(**x), counts, targets)
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                # Apart: a range's gradient sums over every activation of its layer and
+                # would otherwise take over the weights' clipping norm.
+                torch.nn.utils.clip_grad_norm_(self.weights, 5.0)
+                if self.ranges:
+                    torch.nn.utils.clip_grad_norm_(self.ranges, 5.0)
+                self.opt.step()
+                if self.ranges:
+                    with torch.no_grad():
+                        for p in self.ranges:
+                            p.clamp_(min=RANGE_FLOOR)
+                self.step += 1
+                lv = loss.detach().item()
+                losses.append(lv)
+                n_last += len(idx)
+                bar.update()
+                bar.set_postfix(loss=f"{lv:.3f}")
+                if self.step % cfg.log_every == 0:
+                    dt = time.perf_counter() - t_last
+                    self._log(step=self.step, epoch=epoch, loss=float(np.mean(losses)), lr=self.opt.param_groups[0]["lr"],
+                              clips_per_s=round(n_last / max(dt, 1e-9), 3), elapsed_s=round(time.perf_counter() - t0, 1))
+                    t_last, n_last, losses = time.perf_counter(), 0, []
+                epoch_end = self.step % self.per_epoch == 0
+                if epoch_end:
+                    self.epoch = epoch + 1
+                    val = self.validate()
+                    self._log(step=self.step, epoch=epoch + 1, **val)
+                    if val and val["val_loss"] < self.best:
+                        self.best = val["val_loss"]
+                        self.save("best.pt")
+                    self.save()
+                elif cfg.save_every and self.step % cfg.save_every == 0:
+                    self.save()
+                yield lv
+        finally:
+            bar.close()
+
+    def run(self) -> dict:
+        """Train to the end; returns the last validation figures and the wall time."""
+        t0 = time.perf_counter()
+        self._log(event="start", step=self.step, config=json.loads(json.dumps(asdict(self.cfg))),
+                  train_clips=len(self.train_items), val_clips=len(self.val_items), total_steps=self.total_steps)
+        for _ in self.steps():
+            pass
+        wall = time.perf_counter() - t0
+        self._log(event="done", step=self.step, wall_s=round(wall, 1))
+        return {"steps": self.step, "wall_s": wall, "out": str(self.out)}
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, corpus=None) -> dict:
+    """Run :class:`Trainer` for ``cfg`` (resuming from ``cfg.out/last.pt`` if asked and present)."""
+    return Trainer(cfg, corpus=corpus, progress=progress, resume=resume).run()
