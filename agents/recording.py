@@ -55,11 +55,9 @@ import numpy as np
 
 from . import overlay
 from .mp4 import Mp4Writer
+from navir_avsr.media.spec import FPS, SAMPLE_RATE
 
-__all__ = ["RecordEpisode", "LIP_FPS", "SAMPLE_RATE"]
-
-SAMPLE_RATE = 16000  # navir_env.env.SAMPLE_RATE: obs["command"]["audio"] rate
-LIP_FPS = 25.0  # navir_env.operator.FPS: obs["command"]["video"] rate
+__all__ = ["RecordEpisode"]
 
 
 class RecordEpisode(gym.Wrapper):
@@ -258,7 +256,7 @@ class RecordEpisode(gym.Wrapper):
             img, top = overlay.banner(img, self._top_lines(phase), where="top")
             img, _ = overlay.banner(img, self._bottom_lines(phase, t, info or {}), where="bottom")
         if self.pip and phase == "speaking" and self._lips is not None and len(self._lips):
-            i = min(int(t * LIP_FPS), len(self._lips) - 1)  # the lip frame of this timestamp
+            i = min(int(t * FPS), len(self._lips) - 1)  # the lip frame of this timestamp
             img = overlay.picture_in_picture(img, self._lips[i], top=top, label=f"operator, lip clip {t:4.2f} s")
         return img
 

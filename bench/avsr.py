@@ -66,7 +66,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     from navir_avsr.model.recognizer import Recognizer
-    from navir_avsr.training.trainer import model_inputs
+    from navir_avsr.model.nn.navir import model_inputs
 
     rec = Recognizer.load(args.model)
     audio, frames, source = clip_3s()

@@ -129,7 +129,7 @@ def plan_items(voices: Sequence[str], rates: Sequence[int], *, count: int | None
 
 
 def synthesize_item(item: HeldoutItem):
-    """The clean :class:`~navir_avsr.speech.Clip` of ``item`` (Festival voice, seeded face and lips).
+    """The clean :class:`~navir_avsr.media.Clip` of ``item`` (Festival voice, seeded face and lips).
 
     Raises:
         SynthesisError: festival or the voice is missing, or synthesis failed.

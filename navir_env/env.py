@@ -53,6 +53,7 @@ import numpy as np
 from gymnasium import spaces
 
 from navir_avsr.lang.grammar import COMMANDS, CONTAINERS, OBJECTS, VERBS, Command, parse, sentences_for
+from navir_avsr.media.spec import LIP_SHAPE
 
 from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
 from .rendering import make_renderer
@@ -60,10 +61,8 @@ from .robot import MAX_OPENING, Arm, EEController, EELimits
 from .scene import CAMERAS, Cell, build_model, sample_layout
 from .tasks import Task, make_task
 
-__all__ = ["NavirCellEnv", "ClipSource", "SAMPLE_RATE", "LIP_SHAPE"]
+__all__ = ["NavirCellEnv", "ClipSource"]
 
-SAMPLE_RATE = 16000
-LIP_SHAPE = (44, 88)
 ClipSource = Callable[[str, np.random.Generator], tuple]
 
 _BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,

@@ -33,6 +33,7 @@ import numpy as np
 from navir_avsr.data.corpus import Corpus, CorpusItem, CorpusSpec
 from navir_avsr.lang.grammar import parse
 from navir_avsr.media.clip import Clip
+from navir_avsr.media.spec import FPS, MAX_CLIP_SECONDS, SAMPLE_RATE
 
 __all__ = ["Operator", "Utterance", "SPEAKER_SPLITS", "MAX_AUDIO_SAMPLES", "MAX_VIDEO_FRAMES", "SnrSpec"]
 
@@ -40,16 +41,8 @@ SPEAKER_SPLITS = ("seen", "unseen")
 SnrSpec = float | tuple[float, float] | None
 
 
-def _max_seconds() -> float:
-    from navir_avsr.speech import MAX_CLIP_SECONDS
-
-    return float(MAX_CLIP_SECONDS)
-
-
-SAMPLE_RATE = 16000
-FPS = 25.0
-MAX_AUDIO_SAMPLES = int(round(_max_seconds() * SAMPLE_RATE))
-MAX_VIDEO_FRAMES = int(math.ceil(_max_seconds() * FPS))
+MAX_AUDIO_SAMPLES = int(round(MAX_CLIP_SECONDS * SAMPLE_RATE))
+MAX_VIDEO_FRAMES = int(math.ceil(MAX_CLIP_SECONDS * FPS))
 
 
 @dataclass(frozen=True)
@@ -118,7 +111,7 @@ class Operator:
         self.speakers = speakers
         self.corpus = Corpus(corpus_spec, cache_dir=cache_dir)
         if (self.corpus.spec.sample_rate, self.corpus.spec.fps) != (SAMPLE_RATE, FPS):
-            raise ValueError("the operator's observation sizes assume 16 kHz audio and 25 fps video")
+            raise ValueError(f"the operator's observation sizes assume {SAMPLE_RATE} Hz audio and {FPS:g} fps video")
         self.noise_split = noise_split or ("train" if speakers == "seen" else "test")
         self.noise_name = noise
         # Resolve the noise now, so a bad path fails at construction, not mid-episode.

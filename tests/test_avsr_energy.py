@@ -53,7 +53,7 @@ def test_estimate_counts_windows_and_shared_frames():
 def test_qat_model_gets_a_measured_firing_rate():
     from navir_avsr.model.decode import Vocab
     from navir_avsr.model.nn.quant import prepare_qat
-    from navir_avsr.training.trainer import model_inputs
+    from navir_avsr.model.nn.navir import model_inputs
 
     torch.manual_seed(0)
     m = NavirAVSR(len(Vocab()), "audio", **TINY)

@@ -12,7 +12,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from navir_avsr.lang.grammar import Command, GrammarError
-from navir_env.env import LIP_SHAPE, NavirCellEnv
+from navir_avsr.media.spec import LIP_SHAPE
+from navir_env.env import NavirCellEnv
 
 
 def fixed_clip(sentence, rng):

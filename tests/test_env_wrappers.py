@@ -9,7 +9,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from navir_avsr.lang.grammar import COMMANDS, SENTENCES, Command, parse
-from navir_env.env import LIP_SHAPE, NavirCellEnv
+from navir_avsr.media.spec import LIP_SHAPE
+from navir_env.env import NavirCellEnv
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_from_one_hot, command_one_hot
 
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from navir_avsr.lang.grammar import GRID, GrammarError
-from navir_avsr.speech import MAX_CLIP_SECONDS, NOISE_FLOOR_DB, speak, speaker_pool, speak_with_timeline
+from navir_avsr.media.spec import MAX_CLIP_SECONDS
+from navir_avsr.speech import NOISE_FLOOR_DB, speak, speaker_pool, speak_with_timeline
 from navir_avsr.speech.lips import render_lips
 from navir_avsr.speech.tts import Phoneme
 from navir_avsr.speech.visemes import frame_times, mouth_opening, trajectory, OPEN

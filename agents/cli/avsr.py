@@ -16,6 +16,7 @@ from pathlib import Path
 from .corpus import UserError, _count, _positive_int, _snr, add_condition_args, noise_help
 from navir_avsr.model.features import SPEC_NORMS
 from navir_avsr.speech.speakers import VOICE_SETS
+from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 
 __all__ = ["add_commands", "UserError"]
 
@@ -320,15 +321,15 @@ def _read_inputs(wav: Path | None, video: Path | None):
     audio = frames = None
     try:
         if wav is not None:
-            audio = read_audio(wav, 16000)
+            audio = read_audio(wav, SAMPLE_RATE)
         if video is not None:
             frames, fps = read_video(video, gray=True)
-            if abs(fps - 25.0) > 0.01:
+            if abs(fps - FPS) > 0.01:
                 import numpy as np
 
                 # The model reads 25 fps; take the nearest frame of the file for each 25 fps instant.
                 n = max(1, int(round(frames.shape[0] * 25.0 / fps)))
-                frames = frames[np.minimum((np.arange(n) * fps / 25.0).round().astype(int), frames.shape[0] - 1)]
+                frames = frames[np.minimum((np.arange(n) * fps / FPS).round().astype(int), frames.shape[0] - 1)]
     except MediaError as exc:
         raise UserError(str(exc)) from exc
     return audio, frames
@@ -349,7 +350,7 @@ def _cmd_recognize(args) -> int:
     audio, frames = _read_inputs(args.wav if rec.needs_audio else None, args.video if rec.needs_video else None)
     t0 = time.perf_counter()
     try:
-        r = rec.recognize(audio, 16000, frames)
+        r = rec.recognize(audio, SAMPLE_RATE, frames)
     except RecognitionError as exc:
         raise UserError(f"cannot recognise: {exc}") from exc
     out = {**r.to_dict(), "model": rec.name, "seconds": round(time.perf_counter() - t0, 4),
@@ -369,7 +370,7 @@ def _cmd_energy(args) -> int:
     from navir_avsr.training.evaluate import sample_items
     from navir_avsr.model.features import extract
     from navir_avsr.model.recognizer import shipped_models
-    from navir_avsr.training.trainer import model_inputs
+    from navir_avsr.model.nn.navir import model_inputs
 
     names = args.model or shipped_models()
     if not names:
@@ -384,8 +385,8 @@ def _cmd_energy(args) -> int:
         batches = [model_inputs(m, [rec.features_of(c.audio, c.sample_rate, c.frames)])[0] for c in clips]
         rng = np.random.default_rng(0)
         n_frames = int(round(args.seconds * rec.features.fps))
-        feats = extract((0.1 * rng.standard_normal(int(args.seconds * 16000))).astype(np.float32), 16000,
-                        rng.integers(0, 256, (n_frames, 44, 88), dtype=np.uint8), rec.features)
+        feats = extract((0.1 * rng.standard_normal(int(args.seconds * SAMPLE_RATE))).astype(np.float32), SAMPLE_RATE,
+                        rng.integers(0, 256, (n_frames, *LIP_SHAPE), dtype=np.uint8), rec.features)
         rows.append(estimate(m, feats, name=f"{rec.name} ({rec.modality}{', QAT' if rec.quantized else ''})",
                              rate_batches=batches))
     if args.json:

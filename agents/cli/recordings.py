@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from .corpus import UserError, _positive_int
+from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["add_commands"]
 
@@ -50,7 +51,7 @@ def add_commands(csub: argparse._SubParsersAction) -> None:
     rec.add_argument("--camera", default="0", help="camera index or device path (default 0)")
     rec.add_argument("--no-camera", action="store_true", help="record audio only")
     rec.add_argument("--device", default=None, help="microphone: sounddevice index or name (default: the system's)")
-    rec.add_argument("--sample-rate", type=_positive_int, default=16000, help="microphone rate in Hz (default 16000)")
+    rec.add_argument("--sample-rate", type=_positive_int, default=SAMPLE_RATE, help=f"microphone rate in Hz (default {SAMPLE_RATE})")
     _grammar_arg(rec)
     rec.set_defaults(func=_cmd_record)
 

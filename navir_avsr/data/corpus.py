@@ -41,6 +41,7 @@ import numpy as np
 from navir_avsr import __version__
 from navir_avsr.lang.grammar import NAVIR, Grammar
 from navir_avsr.media.clip import Clip, WordSpan, atomic_write
+from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 
 __all__ = ["CorpusSpec", "Corpus", "CorpusItem", "PROTOCOLS", "SPLITS", "default_cache_dir", "resolve_split",
            "write_clip_file", "read_clip_file"]
@@ -107,9 +108,9 @@ class CorpusSpec:
     train_speakers: int = 20
     unseen_speakers: int = 8
     heldout_fraction: float = 0.2
-    sample_rate: int = 16000
-    fps: float = 25.0
-    frame_size: tuple[int, int] = (44, 88)
+    sample_rate: int = SAMPLE_RATE
+    fps: float = FPS
+    frame_size: tuple[int, int] = LIP_SHAPE
     voices: str = "espeak"
     train_sentences: int = 0
 

@@ -93,6 +93,7 @@ import numpy as np
 from navir_avsr.lang.grammar import GRID, GrammarError
 from navir_avsr.media.io import MediaError, read_audio, read_video
 from navir_avsr.media.clip import Clip, read_align
+from navir_avsr.media.spec import LIP_SHAPE, SAMPLE_RATE
 
 __all__ = [
     "GridCorpus",
@@ -411,7 +412,7 @@ def _smooth(x: np.ndarray, width: int) -> np.ndarray:
 def crop_lips(
     frames: np.ndarray,
     *,
-    size: tuple[int, int] = (44, 88),
+    size: tuple[int, int] = LIP_SHAPE,
     detect_every: int = 5,
     smooth_frames: int = 5,
     detector: Callable[[np.ndarray], np.ndarray] | None = None,
@@ -508,8 +509,8 @@ def _crop_resize(frame: np.ndarray, x0: int, y0: int, w: int, h: int, out_w: int
 def load_clip(
     item: GridItem,
     *,
-    sample_rate: int = 16000,
-    size: tuple[int, int] = (44, 88),
+    sample_rate: int = SAMPLE_RATE,
+    size: tuple[int, int] = LIP_SHAPE,
     detect_every: int = 5,
 ) -> Clip:
     """Read one GRID utterance as a :class:`Clip` with lip-region frames.
@@ -679,7 +680,7 @@ class GridClipCorpus:
     """
 
     def __init__(self, root: str | os.PathLike | GridCorpus, *, cache_dir: str | os.PathLike | None = None,
-                 seed: int = 0, sample_rate: int = 16000, size: tuple[int, int] = (44, 88)) -> None:
+                 seed: int = 0, sample_rate: int = SAMPLE_RATE, size: tuple[int, int] = LIP_SHAPE) -> None:
         from .corpus import default_cache_dir
 
         self.corpus = root if isinstance(root, GridCorpus) else GridCorpus(root)

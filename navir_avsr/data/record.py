@@ -31,6 +31,7 @@ import numpy as np
 
 from navir_avsr.lang.grammar import NAVIR, Grammar
 from navir_avsr.media.clip import atomic_write
+from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["RecordingError", "Microphone", "Camera", "prompts", "capture", "record_session", "open_devices",
            "import_sounddevice"]
@@ -79,7 +80,7 @@ class Microphone:
         RecordingError: no input device, or PortAudio refuses the settings.
     """
 
-    def __init__(self, sample_rate: int = 16000, device: int | str | None = None, *, sounddevice: Any = None) -> None:
+    def __init__(self, sample_rate: int = SAMPLE_RATE, device: int | str | None = None, *, sounddevice: Any = None) -> None:
         sd = sounddevice or import_sounddevice()
         self.sample_rate = int(sample_rate)
         self._lock = threading.Lock()
@@ -197,7 +198,7 @@ def capture(microphone: Microphone, camera: Camera | None, seconds: float,
     return audio, np.stack(frames), len(frames) / seconds
 
 
-def open_devices(*, camera: int | str | None = 0, device: int | str | None = None, sample_rate: int = 16000,
+def open_devices(*, camera: int | str | None = 0, device: int | str | None = None, sample_rate: int = SAMPLE_RATE,
                  sounddevice: Any = None, capture_class: Callable[[Any], Any] | None = None
                  ) -> tuple[Microphone, Camera | None]:
     """The microphone and (``camera`` not None) the camera, both checked before the session starts.

@@ -1,0 +1,17 @@
+"""The clip contract and its files: rates and sizes, the Clip type, WAV/MP4 I/O, atomic writes.
+
+The bottom layer of the flow with :mod:`navir_avsr.lang`: every other stage
+(speech synthesis, corpora, the recognizer, the environment, episode videos)
+reads and writes clips through it.
+"""
+
+from .clip import ALIGN_UNITS_PER_SECOND, Clip, WordSpan, atomic_write, read_align, write_align
+from .io import MediaError, read_any_audio, read_audio, read_video, resample, resample_frames, to_mono_float, write_video, write_wav
+from .spec import FPS, LIP_SHAPE, MAX_CLIP_SECONDS, SAMPLE_RATE
+
+__all__ = [
+    "SAMPLE_RATE", "FPS", "LIP_SHAPE", "MAX_CLIP_SECONDS",
+    "Clip", "WordSpan", "ALIGN_UNITS_PER_SECOND", "read_align", "write_align", "atomic_write",
+    "MediaError", "read_audio", "read_any_audio", "write_wav", "read_video", "write_video", "to_mono_float",
+    "resample", "resample_frames",
+]

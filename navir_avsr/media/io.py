@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from .spec import SAMPLE_RATE
 
 __all__ = ["MediaError", "read_audio", "read_any_audio", "write_wav", "read_video", "write_video", "to_mono_float",
            "resample", "resample_frames"]
@@ -52,7 +53,7 @@ def resample(audio: np.ndarray, from_rate: int, to_rate: int) -> np.ndarray:
     return soxr.resample(audio, from_rate, to_rate, quality="HQ").astype(np.float32)
 
 
-def read_audio(path: str | os.PathLike, sample_rate: int = 16000) -> np.ndarray:
+def read_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
     """Read a sound file as mono float32 at ``sample_rate`` (down-mixed, resampled).
 
     Raises:
@@ -73,7 +74,7 @@ def read_audio(path: str | os.PathLike, sample_rate: int = 16000) -> np.ndarray:
     return resample(audio, int(rate), sample_rate)
 
 
-def read_any_audio(path: str | os.PathLike, sample_rate: int = 16000) -> np.ndarray:
+def read_any_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
     """Like :func:`read_audio`, for anything FFmpeg reads too: what libsndfile cannot open (MP3,
     M4A, the sound track of an MP4 or AVI) is decoded with PyAV.
 

@@ -52,6 +52,7 @@ from functools import lru_cache
 
 import numpy as np
 import scipy.fft
+from navir_avsr.media.spec import FPS, SAMPLE_RATE
 
 __all__ = [
     "FeatureConfig",
@@ -89,13 +90,13 @@ MAX_MISMATCH_S = 0.25
 class FeatureConfig:
     """Feature and windowing parameters (see the module docstring for the choices)."""
 
-    sample_rate: int = 16000
+    sample_rate: int = SAMPLE_RATE
     n_mels: int = 112
     hop: int = 160  # 10 ms
     win: int = 512  # 32 ms
     fmin: float = 0.0
     fmax: float = 8000.0
-    fps: float = 25.0
+    fps: float = FPS
     frame_size: tuple[int, int] = (32, 64)  # (height, width) the image encoder sees
     video_window: int = 18  # W, frames
     video_step: int = 3  # S, frames
@@ -227,7 +228,7 @@ def _check_audio(audio: np.ndarray, sample_rate: int, cfg: FeatureConfig) -> np.
     return a
 
 
-def log_mel(audio: np.ndarray, sample_rate: int = 16000, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
+def log_mel(audio: np.ndarray, sample_rate: int = SAMPLE_RATE, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
     """(n_mels, len // hop) log-mel power in dB; bin j covers samples [j*hop, (j+1)*hop).
 
     Resamples to ``cfg.sample_rate`` if needed.
@@ -349,7 +350,7 @@ def _audio_windows(spec: np.ndarray, bin_start: np.ndarray, A: int) -> np.ndarra
     return np.ascontiguousarray(spec[:, idx].transpose(1, 0, 2))  # (N, n_mels, A)
 
 
-def extract(audio: np.ndarray | None = None, sample_rate: int = 16000, frames: np.ndarray | None = None,
+def extract(audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE, frames: np.ndarray | None = None,
             cfg: FeatureConfig = FeatureConfig(), max_mismatch_s: float = MAX_MISMATCH_S) -> ClipFeatures:
     """Features and aligned windows of one clip; either stream may be absent.
 

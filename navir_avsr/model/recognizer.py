@@ -31,6 +31,7 @@ import numpy as np
 
 from navir_avsr.lang.grammar import NAVIR, Command, Grammar
 from .modelio import ModelFileError
+from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "SHIPPED", "models_dir", "model_path"]
 
@@ -215,7 +216,7 @@ class Recognizer:
         return is_quantized(self.model)
 
     # -- recognition ---------------------------------------------------------------
-    def features_of(self, audio: np.ndarray | None = None, sample_rate: int = 16000, frames: np.ndarray | None = None):
+    def features_of(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE, frames: np.ndarray | None = None):
         """The model's :class:`ClipFeatures` for the streams it reads (input checked)."""
         from .features import FeatureError, extract
 
@@ -232,12 +233,12 @@ class Recognizer:
         except FeatureError as exc:
             raise RecognitionError(str(exc)) from None
 
-    def logits(self, audio: np.ndarray | None = None, sample_rate: int = 16000,
+    def logits(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE,
                frames: np.ndarray | None = None) -> np.ndarray:
         """(windows, V) logits of one clip."""
         feats = self.features_of(audio, sample_rate, frames)
         if self._integer is not None:
-            from navir_avsr.training.trainer import model_inputs
+            from .nn.navir import model_inputs
 
             x, _ = model_inputs(self.model, [feats])
             out = self._integer(**{k: v.numpy() for k, v in x.items()})
@@ -247,7 +248,7 @@ class Recognizer:
             raise RecognitionError("the model produced non-finite logits on this input")
         return out
 
-    def recognize(self, audio: np.ndarray | None = None, sample_rate: int = 16000,
+    def recognize(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE,
                   frames: np.ndarray | None = None) -> Recognition:
         """Decode one spoken command.
 

@@ -21,6 +21,7 @@ import numpy as np
 from .speakers import Face
 from .tts import Phoneme
 from .visemes import OPEN, ROUND, SPREAD, TEETH, TONGUE, TUCK, frame_times, trajectory
+from navir_avsr.media.spec import FPS, LIP_SHAPE
 
 __all__ = ["render_lips", "SUPERSAMPLE", "luma"]
 
@@ -150,8 +151,8 @@ def render_lips(
     face: Face,
     rng: np.random.Generator,
     *,
-    fps: float = 25.0,
-    size: tuple[int, int] = (44, 88),
+    fps: float = FPS,
+    size: tuple[int, int] = LIP_SHAPE,
 ) -> np.ndarray:
     """Grayscale lip-region frames for a phoneme timeline.
 

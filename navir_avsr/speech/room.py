@@ -22,6 +22,7 @@ from dataclasses import replace
 import numpy as np
 
 from navir_avsr.media.clip import Clip
+from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["RoomError", "room_impulse_response", "reverberate", "check_rt60", "add_reverb", "RT60_RANGE", "REVERB_META"]
 
@@ -52,7 +53,7 @@ def check_rt60(rt60: float) -> float:
     return value
 
 
-def room_impulse_response(rt60: float, rng: np.random.Generator, sample_rate: int = 16000,
+def room_impulse_response(rt60: float, rng: np.random.Generator, sample_rate: int = SAMPLE_RATE,
                           split: str = "train") -> np.ndarray:
     """The impulse response (float32, 1-D) from a talker to a microphone in a random room of ``rt60``.
 

@@ -42,7 +42,6 @@ __all__ = [
     "FLITE_SHARE",
     "RATE_RANGE",
     "PITCH_RANGE",
-    "MAX_CLIP_SECONDS",
     "PAD_RANGE_S",
     "Face",
     "Speaker",
@@ -103,10 +102,6 @@ PITCH_RANGE: tuple[int, int] = (25, 75)
 INTONATION_RANGE: tuple[int, int] = (25, 80)
 #: Seeded silence before and after the speech, seconds.
 PAD_RANGE_S: tuple[float, float] = (0.10, 0.30)
-#: Every NAVIR clip fits in this many seconds: the slowest speaker (lowest rate,
-#: slowest variant, any accent) on the longest sentence measures under 3.0 s of
-#: speech (2.8 s measured with espeak-ng 1.52), plus at most 2 x 0.30 s of padding (tested in tests/test_speech_speakers.py).
-MAX_CLIP_SECONDS: float = 4.0
 
 
 def _rgb(c: np.ndarray) -> tuple[int, int, int]:

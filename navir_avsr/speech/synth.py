@@ -12,6 +12,7 @@ from .lips import render_lips
 from .speakers import PAD_RANGE_S, Speaker
 from .engines import synthesize_speaker
 from .tts import Phoneme
+from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 
 __all__ = ["speak", "speak_with_timeline", "NOISE_FLOOR_DB"]
 
@@ -24,9 +25,9 @@ def speak(
     speaker: Speaker,
     *,
     seed: int = 0,
-    sample_rate: int = 16000,
-    fps: float = 25.0,
-    size: tuple[int, int] = (44, 88),
+    sample_rate: int = SAMPLE_RATE,
+    fps: float = FPS,
+    size: tuple[int, int] = LIP_SHAPE,
     grammar: Grammar = NAVIR,
 ) -> Clip:
     """Synthesise ``sentence`` as said by ``speaker``: waveform, lip frames, word timings.
@@ -49,9 +50,9 @@ def speak_with_timeline(
     speaker: Speaker,
     *,
     seed: int = 0,
-    sample_rate: int = 16000,
-    fps: float = 25.0,
-    size: tuple[int, int] = (44, 88),
+    sample_rate: int = SAMPLE_RATE,
+    fps: float = FPS,
+    size: tuple[int, int] = LIP_SHAPE,
     grammar: Grammar = NAVIR,
 ) -> tuple[Clip, tuple[Phoneme, ...]]:
     """:func:`speak`, also returning the phoneme timeline in clip time (seconds)."""

@@ -22,6 +22,7 @@ import numpy as np
 
 from .speakers import Face
 from .tts import Phoneme, base_symbol, is_pause
+from navir_avsr.media.spec import FPS
 
 __all__ = ["PARAMS", "Viseme", "viseme_of", "trajectory", "mouth_opening", "frame_times"]
 
@@ -211,6 +212,6 @@ def trajectory(phonemes: Sequence[Phoneme], times: np.ndarray, face: Face) -> np
     return np.clip(out, 0.0, 1.3)
 
 
-def mouth_opening(phonemes: Sequence[Phoneme], n_frames: int, face: Face, fps: float = 25.0) -> np.ndarray:
+def mouth_opening(phonemes: Sequence[Phoneme], n_frames: int, face: Face, fps: float = FPS) -> np.ndarray:
     """Lip aperture per video frame (0 = lips together), the quantity the renderer draws."""
     return trajectory(phonemes, frame_times(n_frames, fps), face)[:, OPEN]

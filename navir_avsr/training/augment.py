@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel", "spec_augment",
            "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60"]
@@ -53,7 +54,7 @@ class NoiseBank:
     """
 
     def __init__(self, spec: str, split: str = "train", count: int = 256, seconds: float = 6.0,
-                 sample_rate: int = 16000, seed: int = 0):
+                 sample_rate: int = SAMPLE_RATE, seed: int = 0):
         from navir_avsr.speech.noise import noise_source
 
         specs = [s.strip() for s in str(spec).split(",") if s.strip()]
@@ -83,7 +84,7 @@ class RoomBank:
         seed: which rooms.
     """
 
-    def __init__(self, count: int = 96, sample_rate: int = 16000, seed: int = 0):
+    def __init__(self, count: int = 96, sample_rate: int = SAMPLE_RATE, seed: int = 0):
         from navir_avsr.speech.room import room_impulse_response
 
         rng = np.random.default_rng([seed, 0x700])
@@ -160,7 +161,7 @@ def stretch_tempo(features, factor: float):
 
 def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg, rng: np.random.Generator,
                  bank: NoiseBank | None, rooms: RoomBank | None = None,
-                 sample_rate: int = 16000) -> tuple[np.ndarray, np.ndarray, float | None]:
+                 sample_rate: int = SAMPLE_RATE) -> tuple[np.ndarray, np.ndarray, float | None]:
     """One augmented copy of a clean clip: (audio, frames, snr_db or None when clean).
 
     ``cfg`` is a :class:`navir_avsr.training.trainer.TrainConfig`; its probabilities say

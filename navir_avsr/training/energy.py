@@ -122,7 +122,7 @@ def estimate(model, feats, *, name: str = "model", rate_batches=None) -> EnergyE
             models only; None or a float model: no rate, no E_SNN).
     """
     from navir_avsr.model.nn.quant import firing_rates, is_quantized
-    from .trainer import model_inputs
+    from navir_avsr.model.nn.navir import model_inputs
 
     x, counts = model_inputs(model, [feats])
     n = counts[0]

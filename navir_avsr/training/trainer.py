@@ -61,6 +61,7 @@ import torch
 import torch.nn.functional as F
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
+from navir_avsr.model.nn.navir import model_inputs
 from navir_avsr.model.nn.quant import RANGE_FLOOR, range_parameters
 
 __all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
@@ -199,18 +200,6 @@ def _features(model_modality: str, audio: np.ndarray, sample_rate: int, frames: 
     use_a = model_modality in ("audio", "av")
     use_v = model_modality in ("video", "av")
     return extract(audio if use_a else None, sample_rate, frames if (use_v or not use_a) else None, fcfg)
-
-
-def model_inputs(model, feats: Sequence) -> tuple[dict[str, torch.Tensor], list[int]]:
-    """``collate`` the clips and keep only the streams ``model`` reads."""
-    from navir_avsr.model.nn.navir import collate
-
-    x, counts = collate(list(feats))
-    if not model.uses_video:
-        x.pop("frames", None), x.pop("frame_index", None)
-    if not model.uses_audio:
-        x.pop("spec", None)
-    return x, counts
 
 
 def ctc_batch_loss(logits: torch.Tensor, counts: Sequence[int], targets: Sequence[Sequence[int]]) -> torch.Tensor:

@@ -37,6 +37,7 @@ __all__ = [
     "PredictorHead",
     "NavirAVSR",
     "collate",
+    "model_inputs",
 ]
 
 Modality = Literal["audio", "video", "av"]
@@ -243,3 +244,13 @@ def collate(clips: Sequence["ClipFeatures"]) -> tuple[dict[str, torch.Tensor], l
     if specs:
         out["spec"] = torch.cat(specs).float()
     return out, counts
+
+
+def model_inputs(model: "NavirAVSR", feats: Sequence["ClipFeatures"]) -> tuple[dict[str, torch.Tensor], list[int]]:
+    """:func:`collate` the clips and keep only the streams ``model`` reads."""
+    x, counts = collate(list(feats))
+    if not model.uses_video:
+        x.pop("frames", None), x.pop("frame_index", None)
+    if not model.uses_audio:
+        x.pop("spec", None)
+    return x, counts
