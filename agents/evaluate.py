@@ -7,11 +7,14 @@ sees the command through one *modality*:
   reference upper bound for the control side; command accuracy is 1.0 by
   construction.
 - ``av``, ``audio``, ``video``: a recognizer decodes the noisy clip
-  (:class:`~navir_env.wrappers.DecodeCommand`); :func:`recognizer_factory`
-  loads the shipped model of that name (``navir_avsr.Recognizer``) in every
-  process; while a model is not shipped it raises
-  :class:`ModelUnavailableError` ("the shipped <modality> model is not
-  available yet") before any work starts.
+  (:class:`~navir_env.wrappers.DecodeCommand`);
+  :func:`agents.factory.recognizer_factory` loads the shipped model of that
+  name (``navir_avsr.Recognizer``) in every process; while a model is not
+  shipped it raises :class:`ModelUnavailableError` ("the shipped <modality>
+  model is not available yet") before any work starts.
+
+The env of a modality is built by :func:`agents.factory.make_env` (re-exported
+here with the modality names and checks, which live in :mod:`agents.factory`).
 
 Coverage: episode ``i`` uses seed ``seed + i`` and the command
 ``commands[i % len(commands)]``, round-robin over
@@ -32,7 +35,6 @@ at a time, so only the episode that kills its worker is recorded as failed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing
 import os
@@ -48,10 +50,11 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from navir_avsr.lang.grammar import COMMANDS, VERBS, Command
-from navir_env.wrappers import DecodeCommand, Recognize
+from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
+from navir_env.wrappers import Recognize
 
-from .oracle import OracleCommand
+from .factory import (MODALITIES, ModelUnavailableError, check_modality, check_model, make_env, model_name,
+                      recognizer_factory, resolve_recognizer)
 from .policy_io import SB3_PREFIX  # "sb3:NAME_OR_PATH" names a saved stable-baselines3 policy
 from .scripted import ScriptedExpert
 
@@ -71,93 +74,11 @@ __all__ = [
     "summarize",
 ]
 
-MODALITIES: tuple[str, ...] = ("oracle", "av", "audio", "video")
 #: Policy name -> zero-argument factory of an object with ``reset()`` and ``act(obs)``.
 POLICIES: dict[str, Callable[[], Any]] = {"scripted": ScriptedExpert}
 ORACLE_NOTE = "oracle: the policy is given the true command, so command_accuracy is 1.0 by construction"
 
 PolicySpec = str | Callable[[], Any]
-
-
-class ModelUnavailableError(RuntimeError):
-    """A modality whose recognizer model cannot be loaded (not shipped yet, or missing)."""
-
-
-def recognizer_factory(modality: str) -> Recognize | None:
-    """The recognizer ``(audio, frames) -> sentence`` of a modality; ``None`` for ``oracle``.
-
-    The one place decoded modalities plug in: ``av``, ``audio`` and ``video``
-    load the shipped model of that name (``navir_avsr.Recognizer.load``, one
-    torch thread per process, since evaluation parallelises over processes).
-    torch is imported only here, so ``oracle`` runs never pay for it.
-
-    Raises:
-        ValueError: an unknown modality.
-        ModelUnavailableError: the modality's shipped model is missing or cannot be loaded.
-    """
-    _check_modality(modality)
-    if modality == "oracle":
-        return None
-    if not _shipped_model_file(modality).is_file():
-        raise ModelUnavailableError(f"the shipped {modality} model is not available yet "
-                                    f"({_shipped_model_file(modality)} is missing)")
-    from navir_avsr.model.recognizer import ModelFileError, Recognizer
-
-    try:
-        return Recognizer.load(modality, threads=1)
-    except ModelFileError as exc:
-        raise ModelUnavailableError(f"the shipped {modality} model cannot be loaded: {exc}") from None
-
-
-def check_model(modality: str) -> None:
-    """Fail fast, without loading torch, when a decoded modality's shipped model file is missing.
-
-    A cheap pre-flight check for command lines; :func:`recognizer_factory` still
-    decides whether the file loads.
-
-    Raises:
-        ValueError: an unknown modality.
-        ModelUnavailableError: the model file of ``av`` / ``audio`` / ``video`` does not exist.
-    """
-    _check_modality(modality)
-    if modality != "oracle" and not _shipped_model_file(modality).is_file():
-        raise ModelUnavailableError(f"the shipped {modality} model is not available yet "
-                                    f"({_shipped_model_file(modality)} is missing)")
-
-
-def _shipped_model_file(modality: str) -> Path:
-    # navir_avsr.model.recognizer.models_dir() without importing torch
-    import navir_avsr
-
-    return Path(navir_avsr.__file__).resolve().parent / "models" / f"{modality}.pt"
-
-
-def model_name(modality: str, recognizer: Recognize | None = None) -> str:
-    """What produced the decoded commands, for the summary: ``oracle`` or the model's name, file and hash."""
-    _check_modality(modality)
-    if modality == "oracle":
-        return "oracle"
-    info = getattr(recognizer, "info", None)
-    if not callable(info):
-        return f"{modality}: {type(recognizer).__name__}"
-    d = info()
-    path = d.get("path")
-    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12] if path and Path(path).is_file() else "?"
-    return f"{d.get('name', modality)} ({d.get('modality', modality)}, {Path(path).name if path else '-'}, " \
-           f"sha256 {digest}, quant {d.get('quant')})"
-
-
-def make_env(env_kwargs: Mapping[str, Any], modality: str = "oracle",
-             recognizer: Recognize | None = None) -> gym.Env:
-    """``gym.make("NavirCell-v0", **env_kwargs)`` seen through the modality's command wrapper."""
-    import navir_env  # noqa: F401  (registers NavirCell-v0)
-
-    env = gym.make("NavirCell-v0", **dict(env_kwargs))
-    if modality == "oracle":
-        return OracleCommand(env)
-    if recognizer is None:
-        recognizer = recognizer_factory(modality)
-    return DecodeCommand(env, recognizer=recognizer)
 
 
 def episode_commands(verbs: Sequence[str] | None = None) -> tuple[Command, ...]:
@@ -167,10 +88,7 @@ def episode_commands(verbs: Sequence[str] | None = None) -> tuple[Command, ...]:
     move, ...), so even a short run covers every verb; a run of ``len(commands)``
     episodes still covers every command exactly once.
     """
-    verbs = tuple(VERBS if verbs is None else verbs)
-    unknown = [v for v in verbs if v not in VERBS]
-    if unknown or not verbs:
-        raise ValueError(f"unknown verbs {unknown}; expected a non-empty subset of {VERBS}")
+    verbs = check_verbs(VERBS if verbs is None else verbs)
     per_verb = [[c for c in COMMANDS if c.verb == v] for v in VERBS if v in verbs]
     longest = max(len(cs) for cs in per_verb)
     return tuple(cs[i] for i in range(longest) for cs in per_verb if i < len(cs))
@@ -303,11 +221,6 @@ def _run_job(job: tuple) -> dict:
 
 
 # -- a run ------------------------------------------------------------------------------
-def _check_modality(modality: str) -> None:
-    if modality not in MODALITIES:
-        raise ValueError(f"unknown modality {modality!r}; expected one of {MODALITIES}")
-
-
 def _check_count(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -343,10 +256,10 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     """
     n = _check_count("n_episodes", n_episodes)
     workers = _check_count("workers", workers)
-    _check_modality(modality)
+    check_modality(modality)
     _resolve_policy(policy)
     commands = episode_commands(verbs)
-    recognizer = recognizer_factory(modality)  # a missing model fails here, not in every worker
+    recognizer = resolve_recognizer(modality)  # a missing model fails here, not in every worker
     model = model_name(modality, recognizer)
     kwargs = {"snr_db": snr_db, "noise": noise, "speakers": speakers, **dict(env_kwargs or {})}
     # Only when set, so an env_kwargs clip_source (tests, custom speech) still works without them.

@@ -3,7 +3,11 @@
 The policy input is one flat float32 vector built from an *allow-list* of
 observation keys, in this order::
 
-    robot (20) | objects (8 x 7 = 56, row-major) | command (18 one-hots)  ->  (94,)
+    robot (ROBOT_SIZE = 20) | objects (OBJECTS_SHAPE = 8 x 7, row-major) | command (COMMAND_SIZE = 18 one-hots)
+        ->  (OBS_SIZE = 94,)
+
+The robot and objects layouts are :mod:`navir_env.obs`'s; the robot block comes
+first, so its named indices (``TCP_POS`` ...) index the flat vector as well.
 
 ``command`` must already be the decoded one-hot of
 :class:`~navir_env.wrappers.DecodeCommand` (or the reference
@@ -41,6 +45,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from navir_env.obs import OBJECTS_SHAPE, ROBOT_SIZE
 from navir_env.wrappers import COMMAND_SIZE
 
 __all__ = [
@@ -61,7 +66,7 @@ __all__ = [
 ]
 
 #: (key, shape) of the policy input, in order. The command is the decoded one-hot, never the clip.
-OBS_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("robot", (20,)), ("objects", (8, 7)),
+OBS_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("robot", (ROBOT_SIZE,)), ("objects", OBJECTS_SHAPE),
                                                        ("command", (COMMAND_SIZE,)))
 OBS_SIZE = sum(int(np.prod(s)) for _, s in OBS_LAYOUT)
 ACTION_SIZE = 5  # control="ee": dx, dy, dz, dyaw, gripper
@@ -70,7 +75,7 @@ SB3_PREFIX = "sb3:"
 
 
 def policy_vector(obs: Mapping[str, Any]) -> np.ndarray:
-    """The (94,) float32 policy input of one ``Dict`` observation (see :data:`OBS_LAYOUT`).
+    """The (:data:`OBS_SIZE`,) float32 policy input of one ``Dict`` observation (see :data:`OBS_LAYOUT`).
 
     Raises:
         ValueError: a key is missing or has the wrong shape (e.g. the command is still a clip).
@@ -99,7 +104,7 @@ def policy_space() -> spaces.Box:
 
 
 class PolicyObservation(gym.ObservationWrapper):
-    """Flatten a decoded-command observation to the policy's (94,) vector.
+    """Flatten a decoded-command observation to the policy's (:data:`OBS_SIZE`,) vector.
 
     Raises:
         ValueError: the env's observation is not robot / objects / decoded command

@@ -30,8 +30,10 @@ sync and the video is never shorter than the sound):
 
 Where the clip comes from: below a decoding wrapper the observation still
 holds the clip; above one, the observation carries only the decoded one-hot,
-so the clip is read from the base env's current command observation, for the
-video only (the policy still gets the wrapped observation).
+so the clip is read from the base env's ``command_clip``, for the video only
+(the policy still gets the wrapped observation). The scene is drawn with the
+base env's ``render_camera`` and timed by its ``dt``: the wrapper uses only the
+env's public API.
 
 Files: the video is written when the episode ends (terminated or truncated),
 when the next ``reset()`` cuts an episode short, or on ``close()``, each time
@@ -54,7 +56,7 @@ import gymnasium as gym
 import numpy as np
 
 from . import overlay
-from .mp4 import Mp4Writer
+from navir_avsr.media.mp4 import Mp4Writer
 from navir_avsr.media.spec import FPS, SAMPLE_RATE
 
 __all__ = ["RecordEpisode"]
@@ -78,6 +80,8 @@ class RecordEpisode(gym.Wrapper):
     Attributes:
         paths: files written so far, in order.
         last: facts about the last file written (path, frames, fps, seconds, speech_s, steps, ...).
+        dt: seconds per env step (the env's ``dt``).
+        render_backend: the GL backend the frames were drawn with (None before the first).
 
     Raises:
         ValueError: an env that is not a NavirCell env, an unknown camera, a bad size or fps.
@@ -90,7 +94,7 @@ class RecordEpisode(gym.Wrapper):
         from navir_env.scene import CAMERAS
 
         base = env.unwrapped
-        if not (hasattr(base, "model") and hasattr(base, "data") and hasattr(base, "control_dt")):
+        if not all(hasattr(base, name) for name in ("dt", "command_clip", "render_camera")):
             raise ValueError(f"RecordEpisode needs a NavirCell env, got {type(base).__name__}")
         if camera not in CAMERAS:
             raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
@@ -102,14 +106,13 @@ class RecordEpisode(gym.Wrapper):
             raise ValueError(f"tail_s must be >= 0, got {tail_s}")
         self.path_template = str(path)
         self.camera, self.width, self.height = camera, int(width), int(height)
-        self.control_dt = float(base.control_dt)
-        self.fps = float(fps) if fps is not None else 1.0 / self.control_dt
+        self.dt = float(base.dt)  # seconds per env step
+        self.fps = float(fps) if fps is not None else 1.0 / self.dt
         self.with_audio, self.captions, self.pip = bool(with_audio), bool(captions), bool(pip)
         self.label = label
         self.tail_s = float(tail_s)
         self.paths: list[Path] = []
         self.last: dict[str, Any] | None = None
-        self._renderer = None
         self.render_backend: str | None = None
         self._writer: Mp4Writer | None = None
         self._episode = -1
@@ -141,13 +144,10 @@ class RecordEpisode(gym.Wrapper):
             raise
 
     def close(self) -> None:
-        """Write an episode still being recorded (as far as it got), then close the env and the renderer."""
+        """Write an episode still being recorded (as far as it got), then close the env (and its renderers)."""
         try:
             self._finish("stopped by close()")
         finally:
-            if self._renderer is not None:
-                self._renderer.close()
-                self._renderer = None
             super().close()
 
     def abort(self) -> None:
@@ -193,7 +193,7 @@ class RecordEpisode(gym.Wrapper):
         """Emit the frames whose timestamps fall in this control step, rendering only if any does."""
         w = self._writer
         assert w is not None
-        end = (self._steps + 1) * self.control_dt * self.fps  # frames past the acting start, exclusive
+        end = (self._steps + 1) * self.dt * self.fps  # frames past the acting start, exclusive
         if w.frames - self._act_frame0 >= end - 1e-9:
             return
         self._state_img = image if image is not None else self._render()
@@ -234,20 +234,14 @@ class RecordEpisode(gym.Wrapper):
         if isinstance(cmd, Mapping) and "audio" in cmd:
             return cmd
         # Above DecodeCommand / OracleCommand the observation holds the decoded one-hot only; the
-        # clip spoken this episode is still the base env's command observation (video use only).
-        return getattr(self.env.unwrapped, "_command_obs", None) or None
+        # clip spoken this episode is still the base env's (video use only).
+        return self.env.unwrapped.command_clip
 
     def _render(self) -> np.ndarray:
-        if self._renderer is None:
-            from navir_env.rendering import make_renderer
-
-            base = self.env.unwrapped
-            vis = base.model.vis.global_
-            # The offscreen buffer must hold the frame; enlarging it changes nothing else.
-            vis.offwidth, vis.offheight = max(vis.offwidth, self.width), max(vis.offheight, self.height)
-            self._renderer, self.render_backend = make_renderer(base.model, self.height, self.width)
-        self._renderer.update_scene(self.env.unwrapped.data, camera=self.camera)
-        return self._renderer.render()
+        base = self.env.unwrapped
+        image = base.render_camera(self.camera, self.width, self.height)
+        self.render_backend = base.render_backend
+        return image
 
     def _compose(self, scene: np.ndarray, phase: str, t: float, info: Mapping | None = None) -> np.ndarray:
         img = scene
@@ -282,7 +276,7 @@ class RecordEpisode(gym.Wrapper):
             return [(f"operator speaking  {t:4.1f} / {self._speech_s:.1f} s", overlay.YELLOW),
                     (f"{noise}, speaker {i0.get('speaker', '?')}", overlay.GREY)]
         if phase == "acting":
-            return [(f"acting  step {self._steps}  ({self._steps * self.control_dt:4.1f} s)", overlay.WHITE),
+            return [(f"acting  step {self._steps}  ({self._steps * self.dt:4.1f} s)", overlay.WHITE),
                     (f"{noise}, speaker {i0.get('speaker', '?')}", overlay.GREY)]
         r = self._result
         if r["success"]:

@@ -6,7 +6,7 @@ policy sees only the decoded command), puts :class:`~agents.recording.RecordEpis
 on top and runs the policy to the episode's end. What the video shows, and
 its timeline (the scene held while the noisy command is spoken, then the
 robot acting in real time, then the outcome), is described in
-:mod:`agents.recording`; encoding and muxing (PyAV) in :mod:`agents.mp4`.
+:mod:`agents.recording`; encoding and muxing (PyAV) in :mod:`navir_avsr.media.mp4`.
 """
 
 from __future__ import annotations

@@ -25,11 +25,12 @@ rotate    grasp, lift 1 cm, turn the wrist clockwise, lower, release, rise
 ========  ==================================================================
 
 Waypoints become actions through a model of the env's end-effector
-controller (:class:`~navir_env.robot.EEController`): the expert keeps the
-controller's TCP target as the controller itself integrates it (action x step,
-clamped to ``lead`` around the measured TCP and to the workspace), so an
-action lands the target exactly on the waypoint instead of chasing the lagging
-arm and overshooting.
+controller (:class:`~navir_env.robot.EEController`): the expert keeps its own
+copy of the controller's TCP target and moves it with the controller's own
+:func:`~navir_env.robot.integrate_target` (action x step, clamped to ``lead``
+around the measured TCP and to the workspace), so an action lands the target
+exactly on the waypoint instead of chasing the lagging arm and overshooting.
+The observation layout it reads is :mod:`navir_env.obs`.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ from typing import Callable, Generator, Mapping
 import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
-from navir_env.robot import MAX_OPENING, EELimits, pose_tcp
+from navir_env.obs import GRIPPER, POSE_POS, POSE_QUAT, TCP_POS, TCP_QUAT, object_row
+from navir_env.robot import MAX_OPENING, EELimits, integrate_target, pose_tcp
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 from navir_env.tasks import GOTO_CLEARANCE, LIFT_HEIGHT, ROTATE_ANGLE, twist_about_z
 from navir_env.wrappers import COMMAND_SIZE, command_from_one_hot
@@ -101,13 +103,13 @@ class Waypoint:
     grip: float
 
 
-#: Where the TCP position lies in ``obs["robot"]`` (see ``NavirCellEnv``'s docstring).
-TCP_SLICE = slice(13, 16)
+#: Where the TCP position lies in ``obs["robot"]``: :data:`navir_env.obs.TCP_POS` (this name is kept for ``agents.bc``).
+TCP_SLICE = TCP_POS
 
 
 @dataclass(frozen=True)
 class View:
-    """The parts of an observation the expert uses, unpacked (see ``NavirCellEnv``'s docstring)."""
+    """The parts of an observation the expert uses, unpacked (layout: :mod:`navir_env.obs`)."""
 
     tcp: np.ndarray
     yaw: float
@@ -119,30 +121,30 @@ class View:
     def from_obs(cls, obs: Mapping[str, np.ndarray]) -> "View":
         robot = np.asarray(obs["robot"], float)
         poses = np.asarray(obs["objects"], float)
-        w, x, y, z = robot[16:20]
+        w, x, y, z = robot[TCP_QUAT]
         # heading of the TCP x axis, as EEController.tcp_yaw measures it
         yaw = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
         return cls(
-            tcp=robot[TCP_SLICE].copy(),
+            tcp=robot[TCP_POS].copy(),
             yaw=yaw,
-            opening=float(robot[12]),
-            object_pose={n: poses[i] for i, n in enumerate(OBJECTS)},
-            container_pos={n: poses[len(OBJECTS) + i, :3] for i, n in enumerate(CONTAINERS)},
+            opening=float(robot[GRIPPER]),
+            object_pose={n: poses[object_row(n)] for n in OBJECTS},
+            container_pos={n: poses[object_row(n), POSE_POS] for n in CONTAINERS},
         )
 
     def pos(self, name: str) -> np.ndarray:
-        return self.object_pose[name][:3].copy()
+        return self.object_pose[name][POSE_POS].copy()
 
     def yaw_of(self, name: str) -> float:
-        return twist_about_z([1.0, 0.0, 0.0, 0.0], self.object_pose[name][3:])
+        return twist_about_z([1.0, 0.0, 0.0, 0.0], self.object_pose[name][POSE_QUAT])
 
     def upright(self, name: str) -> bool:
-        w, x, y, _ = self.object_pose[name][3:]
+        w, x, y, _ = self.object_pose[name][POSE_QUAT]
         return name == "white_ball" or 1.0 - 2.0 * (x * x + y * y) > math.cos(math.radians(15.0))
 
 
 class _TargetModel:
-    """The env controller's TCP target, integrated exactly as ``EEController.step`` does."""
+    """The env controller's TCP target, integrated by the controller's own :func:`~navir_env.robot.integrate_target`."""
 
     def __init__(self, limits: EELimits):
         self.limits = limits
@@ -164,9 +166,7 @@ class _TargetModel:
         a[:3] = np.clip((goal - self.pos) / lim.step_pos, -1.0, 1.0)
         a[3] = np.clip((yaw_goal - self.yaw) / lim.step_yaw, -1.0, 1.0)
         a[4] = np.clip(wp.grip, -1.0, 1.0)
-        target = np.clip(self.pos + a[:3].astype(float) * lim.step_pos, view.tcp - lim.lead, view.tcp + lim.lead)
-        self.pos = np.clip(target, self.lower, self.upper)
-        self.yaw = float(np.clip(self.yaw + float(a[3]) * lim.step_yaw, -math.pi, math.pi))
+        self.pos, self.yaw = integrate_target(self.pos, self.yaw, a, view.tcp, lim)
         return a
 
 
@@ -251,7 +251,7 @@ class ScriptedExpert:
 
     def _track_turns(self, view: View) -> None:
         for name in OBJECTS:
-            q = view.object_pose[name][3:].astype(float)
+            q = view.object_pose[name][POSE_QUAT].astype(float)
             if name in self._quat:
                 self.turned[name] += twist_about_z(self._quat[name], q)
             else:

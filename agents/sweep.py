@@ -12,7 +12,7 @@ modality changes. The folder gets, as cells finish:
 - ``sweep.md``: Markdown tables of success rate, command accuracy and success
   given a correct decode (modality rows x SNR columns), rewritten after each cell;
 - ``success_vs_snr.png``: success rate against SNR per modality, with 95 %
-  Wilson intervals (OpenCV: matplotlib is not a dependency), rewritten after each cell;
+  Wilson intervals (matplotlib: :func:`success_figure`), rewritten after each cell;
 - ``versions.json``: settings, library versions (mujoco, gymnasium, numpy, python)
   and each modality's model (file and sha256) or why it is not available.
 
@@ -25,14 +25,14 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import numpy as np
+from navir_avsr.media.atomic import atomic_write
+from navir_avsr.training.evaluate import versions as software_versions
 
-__all__ = ["run_sweep", "markdown_table", "plot_success", "wilson"]
+__all__ = ["run_sweep", "markdown_table", "plot_success", "success_figure", "wilson"]
 
 # reverb and video_degrade read None from rows written before they existed, which is what they were.
 _KEY_FIELDS = ("modality", "snr_db", "episodes_requested", "seed", "noise", "speakers", "verbs", "policy", "model",
@@ -40,30 +40,22 @@ _KEY_FIELDS = ("modality", "snr_db", "episodes_requested", "seed", "noise", "spe
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a success proportion ``k / n`` (sound at 0 and n, unlike p +- 2 sigma)."""
+    """Wilson score interval of a success proportion ``k / n`` (sound at 0 and n, unlike p +- 2 sigma).
+
+    ``z`` is the normal quantile: 1.96 gives the usual 95 % interval. Computed by
+    ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")`` at the confidence level
+    ``2 * Phi(z) - 1`` of that ``z`` (0.9500042 for 1.96, so the bounds are those of z = 1.96
+    exactly). ``n <= 0`` (no episode) gives the uninformative ``(0.0, 1.0)``.
+
+    Raises:
+        ValueError: ``k`` outside ``0..n``.
+    """
     if n <= 0:
         return 0.0, 1.0
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, c - h), min(1.0, c + h)
+    from scipy.stats import binomtest, norm
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _versions(models: Mapping[str, str]) -> dict:
-    import gymnasium
-    import mujoco
-
-    from navir_avsr import __version__
-
-    return {"navir": __version__, "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__,
-            "numpy": np.__version__, "python": platform.python_version(), "models": dict(models)}
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=float(2 * norm.cdf(z) - 1), method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def _cell_name(modality: str, snr: float) -> str:
@@ -140,8 +132,9 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     settings = {"snrs": snrs, "modalities": modalities, "episodes": episodes, "noise": noise, "speakers": speakers,
                 "verbs": verbs_list, "workers": workers, "seed": seed, "policy": policy, "reverb": reverb,
                 "video_degrade": video_degrade}
-    versions = _versions(models)
-    _atomic_write(out / "versions.json", json.dumps({"settings": settings, **versions}, indent=2).encode())
+    versions = software_versions("navir", "mujoco", "gymnasium", "numpy", "python", models=dict(models))
+    versions_json = json.dumps({"settings": settings, **versions}, indent=2).encode()
+    atomic_write(out / "versions.json", lambda p: p.write_bytes(versions_json))
 
     results_path = out / "results.jsonl"
     previous: dict[tuple, dict] = {}
@@ -160,7 +153,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     table_path, plot_path = out / "sweep.md", out / "success_vs_snr.png"
 
     def publish() -> None:
-        _atomic_write(table_path, markdown_table(cells, settings, versions).encode())
+        table = markdown_table(cells, settings, versions).encode()
+        atomic_write(table_path, lambda p: p.write_bytes(table))
         plot_success(cells, plot_path, settings)
 
     def emit(row: dict, new: bool = True) -> None:
@@ -282,80 +276,87 @@ def markdown_table(cells: Sequence[Mapping], settings: Mapping, versions: Mappin
 
 
 # -- plot -------------------------------------------------------------------------------
-_COLOURS = {"av": (30, 30, 210), "audio": (200, 80, 30), "video": (40, 140, 40), "oracle": (110, 110, 110)}  # BGR
+_COLOURS = {"av": "#d21e1e", "audio": "#1e50c8", "video": "#288c28", "oracle": "#6e6e6e"}
+_OTHER_COLOUR = "#a0288c"
+_MUTED = "#787878"  # legend text of a modality with nothing to draw
 
 
-def plot_success(cells: Sequence[Mapping], path: str | os.PathLike, settings: Mapping) -> Path:
-    """Success rate (%) against SNR per modality, with 95 % Wilson intervals, drawn with OpenCV to a PNG."""
-    import cv2
+def success_figure(cells: Sequence[Mapping], settings: Mapping):
+    """The figure :func:`plot_success` saves, as a :class:`matplotlib.figure.Figure` (Agg canvas).
 
+    One axes: success rate (%) against SNR (dB), x ticks at ``settings["snrs"]``. Per modality
+    with finished cells (status ``ok``), in ``settings["modalities"]`` order: one line
+    (x = SNR, y = 100 * success_rate, circle markers; dashed for ``oracle``) labelled with the
+    modality (``"oracle (true command)"``), and one errorbar container over the same points whose
+    bars span the 95 % Wilson interval (:func:`wilson` of successes over episodes), in %. Modalities
+    drawn side by side are shifted a few pixels apart on screen (their data stay at the true SNR),
+    so equal rates keep their bars apart. A modality with no finished cell gets only a legend
+    entry: ``"<m>: model not available"``, ``"<m>: error"`` or ``"<m>: pending"``.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.transforms import offset_copy
+
+    # 960 x 580 px; fixed axes margins (no automatic layout), so the same data give the same picture.
     W, H, L, R, T, B = 960, 580, 80, 290, 60, 70
-    img = np.full((H, W, 3), 255, np.uint8)
+    fig = Figure(figsize=(W / 100, H / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((L / W, B / H, (W - L - R) / W, (H - T - B) / H))
     snrs = [float(s) for s in settings["snrs"]]
     x0, x1 = min(snrs), max(snrs)
     if x1 - x0 < 1e-9:
         x0, x1 = x0 - 5, x1 + 5
-
-    def px(x: float, y: float, dx: int = 0) -> tuple[int, int]:
-        return (int(round(L + (x - x0) / (x1 - x0) * (W - L - R))) + dx, int(round(T + (1 - y) * (H - T - B))))
-
-    font, aa, black = cv2.FONT_HERSHEY_SIMPLEX, cv2.LINE_AA, (0, 0, 0)
-    for y in np.linspace(0, 1, 6):
-        cv2.line(img, px(x0, y), px(x1, y), (225, 225, 225), 1)
-        cv2.putText(img, f"{100 * y:.0f}", (L - 42, px(x0, y)[1] + 5), font, 0.45, black, 1, aa)
-    for x in snrs:
-        cv2.line(img, px(x, 0), px(x, 1), (235, 235, 235), 1)
-        cv2.putText(img, f"{x:g}", (px(x, 0)[0] - 12, H - B + 22), font, 0.45, black, 1, aa)
-    cv2.rectangle(img, px(x0, 1), px(x1, 0), black, 1)
-    cv2.putText(img, "SNR (dB)", ((L + W - R) // 2 - 40, H - 20), font, 0.55, black, 1, aa)
-    cv2.putText(img, "success rate (%)", (8, T - 12), font, 0.5, black, 1, aa)
-    title = (f"Closed-loop success vs SNR ({settings['speakers']} speakers, {settings['noise']} noise"
-             f"{_conditions(settings)}, {settings['episodes']} episodes/point)")
-    cv2.putText(img, title, (L, 25), font, 0.52, black, 1, aa)
+    pad = 0.03 * (x1 - x0)  # room for the markers and bars at the end points
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(-3, 103)
+    ax.set_xticks(snrs, [f"{x:g}" for x in snrs])
+    ax.set_yticks(range(0, 101, 20))
+    ax.grid(True, color="#e1e1e1", linewidth=1)
+    ax.set_axisbelow(True)
+    ax.set_xlabel("SNR (dB)")
+    ax.set_ylabel("success rate (%)")
+    ax.set_title(f"Closed-loop success vs SNR ({settings['speakers']} speakers, {settings['noise']} noise"
+                 f"{_conditions(settings)}, {settings['episodes']} episodes/point)", fontsize=10, loc="left")
 
     n_mod = len(settings["modalities"])
+    muted: list[str] = []
     for i, m in enumerate(settings["modalities"]):
-        col = _COLOURS.get(m, (140, 40, 160))
-        dx = int(round((i - (n_mod - 1) / 2) * 5))  # side by side, so equal rates keep their bars apart
-        ly = T + 20 + 28 * i
-        ok = sorted((float(c["snr_db"]), c) for c in cells if c["modality"] == m and c["status"] == "ok")
-        status = {c["status"] for c in cells if c["modality"] == m}
-        label = m + (" (true command)" if m == "oracle" else "")
+        col = _COLOURS.get(m, _OTHER_COLOUR)
+        shifted = offset_copy(ax.transData, fig=fig, x=(i - (n_mod - 1) / 2) * 5, y=0, units="dots")
+        ok = sorted(((float(c["snr_db"]), c) for c in cells if c["modality"] == m and c["status"] == "ok"),
+                    key=lambda xc: xc[0])
+        ok = [(x, c) for x, c in ok if c.get("success_rate") is not None]
         if not ok:
+            status = {c["status"] for c in cells if c["modality"] == m}
             label = f"{m}: " + ("model not available" if "not available" in status else
                                 "error" if "error" in status else "pending")
-            cv2.putText(img, label, (W - R + 20, ly + 5), font, 0.45, (120, 120, 120), 1, aa)
+            ax.plot([], [], linestyle="none", label=label)
+            muted.append(label)
             continue
-        pts = [(x, c["success_rate"]) for x, c in ok if c.get("success_rate") is not None]
-        for (a, b), (c, d) in zip(pts, pts[1:]):
-            _line(img, px(a, b, dx), px(c, d, dx), col, dashed=m == "oracle")
-        for x, c in ok:
-            lo, hi = wilson(int(c.get("successes", round(c["success_rate"] * c["episodes"]))), int(c["episodes"]))
-            cv2.line(img, px(x, lo, dx), px(x, hi, dx), col, 1, aa)
-            for yy in (lo, hi):
-                u, v = px(x, yy, dx)
-                cv2.line(img, (u - 4, v), (u + 4, v), col, 1, aa)
-            cv2.circle(img, px(x, c["success_rate"], dx), 4, col, -1, aa)
-        _line(img, (W - R + 20, ly), (W - R + 50, ly), col, dashed=m == "oracle")
-        cv2.putText(img, label, (W - R + 58, ly + 5), font, 0.45, black, 1, aa)
-    cv2.putText(img, "bars: 95% Wilson intervals", (W - R + 20, H - B), font, 0.4, (90, 90, 90), 1, aa)
+        xs = [x for x, _ in ok]
+        ys = [100 * c["success_rate"] for _, c in ok]
+        bounds = [wilson(int(c.get("successes", round(c["success_rate"] * c["episodes"]))), int(c["episodes"]))
+                  for _, c in ok]
+        lo = [y - 100 * b[0] for y, b in zip(ys, bounds)]
+        hi = [100 * b[1] - y for y, b in zip(ys, bounds)]
+        style = "--" if m == "oracle" else "-"
+        ax.plot(xs, ys, color=col, linewidth=2, linestyle=style, marker="o", markersize=6, transform=shifted,
+                label=m + (" (true command)" if m == "oracle" else ""))
+        ax.errorbar(xs, ys, yerr=[lo, hi], fmt="none", ecolor=col, elinewidth=1, capsize=4, transform=shifted)
+    legend = ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False, fontsize=9)
+    for text in legend.get_texts():
+        if text.get_text() in muted:
+            text.set_color(_MUTED)
+    fig.text((W - R + 20) / W, B / H, "bars: 95% Wilson intervals", fontsize=8, color="#5a5a5a")
+    return fig
 
+
+def plot_success(cells: Sequence[Mapping], path: str | os.PathLike, settings: Mapping) -> Path:
+    """Draw :func:`success_figure` with matplotlib to the PNG ``path`` (atomically) and return ``path``.
+
+    The same cells and settings give the same bytes (fixed size and layout, no version stamp).
+    """
+    fig = success_figure(cells, settings)
     path = Path(path)
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise OSError(f"could not encode {path}")
-    _atomic_write(path, buf.tobytes())
+    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=fig.dpi, metadata={"Software": None}))  # no version stamp
     return path
-
-
-def _line(img: np.ndarray, p: tuple[int, int], q: tuple[int, int], col, dashed: bool = False) -> None:
-    import cv2
-
-    if not dashed:
-        cv2.line(img, p, q, col, 2, cv2.LINE_AA)
-        return
-    n = max(1, int(np.hypot(q[0] - p[0], q[1] - p[1]) // 8))
-    for i in range(0, n, 2):
-        a = (int(p[0] + (q[0] - p[0]) * i / n), int(p[1] + (q[1] - p[1]) * i / n))
-        b = (int(p[0] + (q[0] - p[0]) * (i + 1) / n), int(p[1] + (q[1] - p[1]) * (i + 1) / n))
-        cv2.line(img, a, b, col, 2, cv2.LINE_AA)

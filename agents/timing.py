@@ -5,24 +5,27 @@ that :class:`~navir_env.wrappers.DecodeCommand` calls once per reset;
 :class:`EnvTiming` (a wrapper above the command wrapper) times whole resets
 (clip synthesis and noise, layout, task setup, decoding) and steps, and hands
 the totals out through :meth:`EnvTiming.timing_stats`, which SB3's
-``VecEnv.env_method`` reaches in subprocesses too.
+``VecEnv.env_method`` reaches in subprocesses too; :func:`time_shares` turns
+the totals into shares of a run's wall time.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["TimedRecognizer", "EnvTiming", "sum_stats"]
+from navir_env.wrappers import Recognize
+
+__all__ = ["TimedRecognizer", "EnvTiming", "sum_stats", "time_shares"]
 
 
 class TimedRecognizer:
     """A recognizer callable that counts its calls and the seconds spent inside it."""
 
-    def __init__(self, recognize: Callable[[np.ndarray, np.ndarray], str]):
+    def __init__(self, recognize: Recognize):
         self.recognize = recognize
         self.calls = 0
         self.seconds = 0.0
@@ -81,3 +84,21 @@ def sum_stats(stats: list[dict[str, Any]]) -> dict[str, Any]:
     """Element-wise sum of several envs' :meth:`EnvTiming.timing_stats`."""
     keys = ("resets", "reset_s", "decode_calls", "decode_s", "steps", "step_s")
     return {k: sum(s.get(k, 0) for s in stats) for k in keys}
+
+
+def time_shares(timing: dict[str, Any], wall_s: float, n_envs: int, subproc: bool) -> dict[str, Any]:
+    """Time inside the recognizer, and in resets and steps, as shares of a loop's wall time.
+
+    ``timing`` is :func:`sum_stats` of the envs; ``wall_s`` the loop's wall time (for
+    training, ``model.learn`` with its held-out evaluations; env start-up is apart).
+    In one process (DummyVecEnv) the envs' times add up on the wall clock; with one
+    process per env they overlap, so each env's mean time is compared with the wall.
+    """
+    per = n_envs if subproc else 1
+    share = (lambda s: round(s / per / wall_s, 4) if wall_s > 0 else None)
+    return {**{k: (round(v, 4) if isinstance(v, float) else v) for k, v in timing.items()},
+            "learn_wall_s": round(wall_s, 3), "n_envs": n_envs, "processes": "one per env" if subproc else "one",
+            "decode_share_of_wall": share(timing["decode_s"]), "reset_share_of_wall": share(timing["reset_s"]),
+            "env_step_share_of_wall": share(timing["step_s"]),
+            "ms_per_decode": round(1000 * timing["decode_s"] / timing["decode_calls"], 3)
+            if timing["decode_calls"] else None}

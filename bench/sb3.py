@@ -57,7 +57,7 @@ def _shares(t: dict, wall: float, k: int, subproc: bool) -> dict:
 
 
 def _measure(venv, k: int, steps: int, run) -> dict:
-    from agents.sb3_callbacks import vec_timing
+    from agents.sb3.callbacks import vec_timing
 
     before = vec_timing(venv)
     t = time.perf_counter()

@@ -3,7 +3,10 @@
 Usable alone, without any robot: build corpora, train and evaluate recognizers.
 """
 
+from navir_avsr.errors import NavirError
+
 __version__ = "0.1.0"
+__all__ = ["NavirError", "Recognition", "RecognitionError", "Recognizer"]
 
 
 def __getattr__(name: str):

@@ -1,4 +1,4 @@
-"""``NavirCellEnv``: the xArm 6 cell as a Gymnasium environment (draft, not yet registered).
+"""``NavirCellEnv``: the xArm 6 cell as a Gymnasium environment, registered as ``NavirCell-v0`` (see :mod:`navir_env`).
 
 Each reset draws a command (or takes ``options={"command": ...}`` /
 ``options={"sentence": ...}``), picks one of its phrasings, lays the cell out,
@@ -26,10 +26,8 @@ fixes the clip.
 
 Observation (``Dict``, fixed shapes, no ground truth):
 
-- ``robot`` (20,): joint angles (6), joint velocities (6), gripper opening,
-  TCP position (3), TCP quaternion (w, x, y, z);
-- ``objects`` (8, 7): position and quaternion of every object
-  (:data:`~navir_avsr.lang.grammar.OBJECTS` order) then the box and the bin;
+- ``robot`` and ``objects``: the arm's state and the pose of every object and
+  container; their layout (sizes, order, named indices) lives in :mod:`navir_env.obs`;
 - ``command``: ``audio`` (max_audio_samples,) float32 zero-padded,
   ``audio_length`` (1,), ``video`` (max_video_frames, 44, 88) uint8
   zero-padded, ``video_length`` (1,).
@@ -38,11 +36,14 @@ Action: ``control="ee"``: Box(-1, 1, (5,)) = (dx, dy, dz, dyaw, gripper),
 scaled by :class:`~navir_env.robot.EELimits` (2 cm and 0.1 rad per step at
 20 Hz; gripper -1 closed .. +1 open) and mapped to joints by mink IK;
 ``control="joint"``: (7,) joint position targets and gripper opening (m).
+
+Besides the Gymnasium API, tools (recorders, benchmarks) read :attr:`NavirCellEnv.dt`
+(seconds per step), :attr:`NavirCellEnv.command_clip` (the spoken clip of the episode,
+also above a decoding wrapper) and draw any camera with :meth:`NavirCellEnv.render_camera`.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 from typing import Any, Callable, Mapping
@@ -52,11 +53,12 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from navir_avsr.lang.grammar import COMMANDS, CONTAINERS, OBJECTS, VERBS, Command, parse, sentences_for
+from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, parse, sentences_for
 from navir_avsr.media.spec import LIP_SHAPE
 
 from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
-from .rendering import make_renderer
+from .obs import OBJECT_NAMES, OBJECTS_SHAPE, ROBOT_SIZE, objects_array, robot_vector
+from .rendering import Renderers
 from .robot import MAX_OPENING, Arm, EEController, EELimits
 from .scene import CAMERAS, Cell, build_model, sample_layout
 from .tasks import Task, make_task
@@ -167,10 +169,9 @@ class NavirCellEnv(gym.Env):
         self.cell = Cell(self.model)
         self.arm = Arm(self.model)
         self.n_substeps = max(1, round(1.0 / (control_hz * self.model.opt.timestep)))
-        self.control_dt = self.n_substeps * self.model.opt.timestep
-        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_dt))}
-        self.controller = EEController(self.arm, self.control_dt, ee_limits)
-        self.object_names: tuple[str, ...] = OBJECTS + CONTAINERS
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}
+        self.controller = EEController(self.arm, self.dt, ee_limits)
+        self.object_names: tuple[str, ...] = OBJECT_NAMES
 
         if control == "ee":
             self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
@@ -179,8 +180,8 @@ class NavirCellEnv(gym.Env):
             hi = np.concatenate([self.arm.upper, [MAX_OPENING]]).astype(np.float32)
             self.action_space = spaces.Box(lo, hi, dtype=np.float32)
         self.observation_space = spaces.Dict({
-            "robot": spaces.Box(-np.inf, np.inf, (20,), np.float32),
-            "objects": spaces.Box(-np.inf, np.inf, (len(self.object_names), 7), np.float32),
+            "robot": spaces.Box(-np.inf, np.inf, (ROBOT_SIZE,), np.float32),
+            "objects": spaces.Box(-np.inf, np.inf, OBJECTS_SHAPE, np.float32),
             "command": spaces.Dict({
                 "audio": spaces.Box(-np.inf, np.inf, (self.max_audio_samples,), np.float32),
                 "audio_length": spaces.Box(0, self.max_audio_samples, (1,), np.int64),
@@ -193,9 +194,37 @@ class NavirCellEnv(gym.Env):
         self.sentence = ""
         self._command_obs: dict[str, np.ndarray] = {}
         self._clip_meta: dict[str, Any] = {}
-        self._renderer = None
-        self.render_backend: str | None = None
+        self._renderers = Renderers(self.model)
         self._viewer = None
+
+    # -- public state ------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """Seconds of simulated time per ``step()`` (``n_substeps`` physics steps), as every Gymnasium MuJoCo env has."""
+        return self.n_substeps * self.model.opt.timestep
+
+    @property
+    def control_dt(self) -> float:
+        """The same as :attr:`dt` (the older name; ``bench/env.py`` still reads it)."""
+        return self.dt
+
+    @property
+    def command_clip(self) -> dict[str, np.ndarray] | None:
+        """The spoken command clip of the current episode, or None before the first ``reset()``.
+
+        The same dict the bare env puts in ``obs["command"]`` (``audio``, ``audio_length``,
+        ``video``, ``video_length``, zero-padded), as fresh copies, whatever wrapper above
+        has replaced that key (a decoder's one-hot). For recording and inspection; a
+        policy must get its command only through its observation.
+        """
+        if not self._command_obs:
+            return None
+        return {k: v.copy() for k, v in self._command_obs.items()}
+
+    @property
+    def render_backend(self) -> str | None:
+        """The GL backend offscreen rendering runs on (``egl``, ``osmesa``, ...); None before the first render."""
+        return self._renderers.backend
 
     # -- episode -----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
@@ -301,12 +330,9 @@ class NavirCellEnv(gym.Env):
         return ""
 
     def _obs(self) -> dict[str, Any]:
-        arm, d = self.arm, self.data
-        robot = np.concatenate([arm.q(d), arm.qd(d), [arm.opening(d)], arm.tcp_pos(d), arm.tcp_quat(d)])
-        robot = np.nan_to_num(robot.astype(np.float32), posinf=0.0, neginf=0.0)
-        objects = np.nan_to_num(self.cell.poses(d).astype(np.float32), posinf=0.0, neginf=0.0)
         command = {k: v.copy() for k, v in self._command_obs.items()}
-        return {"robot": robot, "objects": objects, "command": command}
+        return {"robot": robot_vector(self.arm, self.data), "objects": objects_array(self.cell, self.data),
+                "command": command}
 
     def _info(self, outcome) -> dict[str, Any]:
         assert self.task is not None
@@ -322,11 +348,10 @@ class NavirCellEnv(gym.Env):
 
     # -- rendering -----------------------------------------------------------
     def render(self):
+        """``rgb_array``: the image of :meth:`render_camera` for ``camera``, ``width``, ``height``;
+        ``human``: update the viewer window (None)."""
         if self.render_mode == "rgb_array":
-            if self._renderer is None:
-                self._renderer, self.render_backend = make_renderer(self.model, self.height, self.width)
-            self._renderer.update_scene(self.data, camera=self.camera)
-            return self._renderer.render()
+            return self.render_camera(self.camera)
         if self.render_mode == "human":
             if self._viewer is None:
                 import mujoco.viewer
@@ -335,10 +360,31 @@ class NavirCellEnv(gym.Env):
             self._viewer.sync()
         return None
 
+    def render_camera(self, camera: str, width: int | None = None, height: int | None = None) -> np.ndarray:
+        """The current state seen from ``camera``, rendered offscreen whatever ``render_mode`` is.
+
+        Args:
+            camera: one of :data:`~navir_env.scene.CAMERAS`.
+            width, height: image size (default: the env's ``width`` / ``height``).
+
+        Returns:
+            (height, width, 3) uint8 RGB. One renderer per size is kept until :meth:`close`;
+            :attr:`render_backend` names its GL backend.
+
+        Raises:
+            ValueError: an unknown camera or a size below 1.
+            RuntimeError: no offscreen OpenGL backend works.
+        """
+        if camera not in CAMERAS:
+            raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+        w = self.width if width is None else int(width)
+        h = self.height if height is None else int(height)
+        if min(w, h) < 1:
+            raise ValueError(f"render size must be positive, got {w}x{h}")
+        return self._renderers.render(self.data, camera, w, h)
+
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderers.close()
         if self._viewer is not None:
             self._viewer.close()
             self._viewer = None

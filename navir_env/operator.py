@@ -26,14 +26,17 @@ import math
 import os
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from navir_avsr.data.corpus import Corpus, CorpusItem, CorpusSpec
 from navir_avsr.lang.grammar import parse
 from navir_avsr.media.clip import Clip
 from navir_avsr.media.spec import FPS, MAX_CLIP_SECONDS, SAMPLE_RATE
+
+if TYPE_CHECKING:  # the corpus (speech synthesis, cv2) loads only when an Operator is built
+    from navir_avsr.data.corpus import CorpusItem, CorpusSpec
+    from navir_avsr.data.folder import FolderCorpus
 
 __all__ = ["Operator", "Utterance", "SPEAKER_SPLITS", "MAX_AUDIO_SAMPLES", "MAX_VIDEO_FRAMES", "SnrSpec"]
 
@@ -93,6 +96,7 @@ class Operator:
         cache_dir: str | None = None,
         memory_clips: int = 512,
     ):
+        from navir_avsr.data.corpus import Corpus
         from navir_avsr.speech.camera import check_degradation
         from navir_avsr.speech.noise import noise_source
         from navir_avsr.speech.room import check_rt60

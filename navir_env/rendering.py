@@ -4,6 +4,10 @@ MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is imported. When
 the variable is set we respect it; when it is not, :func:`make_renderer`
 tries EGL and then OSMesa by handing the classic renderer the matching
 context class, and reports which one it used.
+
+:class:`Renderers` keeps one such renderer per image size for a model, made on
+first use; ``NavirCellEnv`` renders through it (``render()`` and
+``render_camera()``).
 """
 
 from __future__ import annotations
@@ -11,8 +15,9 @@ from __future__ import annotations
 import os
 
 import mujoco
+import numpy as np
 
-__all__ = ["make_renderer"]
+__all__ = ["make_renderer", "Renderers"]
 
 _BACKENDS = ("egl", "osmesa")
 
@@ -46,3 +51,43 @@ def make_renderer(model: mujoco.MjModel, height: int, width: int) -> tuple[mujoc
         except Exception as err:  # noqa: BLE001 - any failure means: try the next backend
             errors.append(f"{backend}: {err}")
     raise RuntimeError("no offscreen OpenGL backend works (" + "; ".join(errors) + ")")
+
+
+class Renderers:
+    """Offscreen renderers of one model, one per (height, width), made on first use by :func:`make_renderer`.
+
+    Args:
+        model: the model to draw. Its offscreen buffer (``vis.global_.offwidth`` /
+            ``offheight``) is enlarged when a requested size does not fit; that
+            changes nothing else about the model or its images.
+
+    Attributes:
+        backend: the GL backend of the last renderer made (None before the first).
+    """
+
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+        self.backend: str | None = None
+        self._by_size: dict[tuple[int, int], mujoco.Renderer] = {}
+
+    def render(self, data: mujoco.MjData, camera: str, width: int, height: int) -> np.ndarray:
+        """The (height, width, 3) uint8 RGB image of the state in ``data`` seen from ``camera``.
+
+        Raises:
+            RuntimeError: if no backend can create a context (see :func:`make_renderer`).
+        """
+        key = (int(height), int(width))
+        renderer = self._by_size.get(key)
+        if renderer is None:
+            vis = self.model.vis.global_
+            vis.offwidth, vis.offheight = max(vis.offwidth, key[1]), max(vis.offheight, key[0])
+            renderer, self.backend = make_renderer(self.model, *key)
+            self._by_size[key] = renderer
+        renderer.update_scene(data, camera=camera)
+        return renderer.render()
+
+    def close(self) -> None:
+        """Free every GL context; a later :meth:`render` makes new ones."""
+        for renderer in self._by_size.values():
+            renderer.close()
+        self._by_size.clear()

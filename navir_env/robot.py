@@ -37,6 +37,7 @@ __all__ = [
     "Arm",
     "EEController",
     "EELimits",
+    "integrate_target",
     "robot_model",
     "pose_q",
     "pose_tcp",
@@ -187,6 +188,36 @@ class EELimits:
     lead: float = 0.04
 
 
+def integrate_target(target_pos, target_yaw: float, action, tcp, limits: EELimits) -> tuple[np.ndarray, float]:
+    """The TCP target after one action: how :meth:`EEController.step` moves its target.
+
+    The action is clipped to [-1, 1]; only its first four entries (dx, dy, dz, dyaw) are
+    read. The position moves by ``action[:3] * limits.step_pos``, is then held within
+    ``limits.lead`` of the measured ``tcp`` on each axis (so a blocked arm cannot wind the
+    target up) and clipped to the workspace box ``limits.lower .. limits.upper``. The yaw
+    moves by ``action[3] * limits.step_yaw`` and is clipped (not wrapped) to [-pi, pi].
+    Code that models the controller (the scripted expert keeps its own copy of the target)
+    calls this same function, so its model matches the controller bit for bit.
+
+    Args:
+        target_pos: the current target position (3,), m.
+        target_yaw: the current target yaw, rad.
+        action: the action (at least 4 entries).
+        tcp: the measured TCP position (3,), m.
+        limits: action scale, lead and workspace.
+
+    Returns:
+        (new target position (3,) float64, new target yaw); the inputs are not modified.
+    """
+    a = np.clip(np.asarray(action, float), -1.0, 1.0)
+    tcp = np.asarray(tcp, float)
+    target = np.asarray(target_pos, float) + a[:3] * limits.step_pos
+    target = np.clip(target, tcp - limits.lead, tcp + limits.lead)
+    pos = np.clip(target, np.array(limits.lower), np.array(limits.upper))
+    yaw = float(np.clip(target_yaw + a[3] * limits.step_yaw, -math.pi, math.pi))
+    return pos, yaw
+
+
 class EEController:
     """Differential-IK end-effector control of the xArm 6 with mink.
 
@@ -241,16 +272,15 @@ class EEController:
     def step(self, data: mujoco.MjData, action) -> tuple[np.ndarray, float]:
         """Apply one action (5,) in [-1, 1]: dx, dy, dz, dyaw, gripper (-1 closed .. 1 open).
 
+        The target moves as :func:`integrate_target` says, then one IK step (:meth:`solve`) follows it.
+
         Returns:
             (arm joint targets (6,), gripper opening target in m). Also writes
             them into ``data.ctrl``.
         """
         a = np.clip(np.asarray(action, float), -1.0, 1.0)
-        tcp = self.arm.tcp_pos(data)
-        target = self.target_pos + a[:3] * self.limits.step_pos
-        target = np.clip(target, tcp - self.limits.lead, tcp + self.limits.lead)
-        self.target_pos = np.clip(target, self._lower, self._upper)
-        self.target_yaw = float(np.clip(self.target_yaw + a[3] * self.limits.step_yaw, -math.pi, math.pi))
+        self.target_pos, self.target_yaw = integrate_target(self.target_pos, self.target_yaw, a,
+                                                            self.arm.tcp_pos(data), self.limits)
         self.opening_cmd = float((a[4] + 1.0) / 2.0 * MAX_OPENING)
         self.solve(data)
         data.ctrl[self.arm.actuator_ids] = self.q_cmd

@@ -6,10 +6,11 @@ and replaces it by fixed-size one-hot vectors of the decoded
 whether it matches the spoken one go into ``info``. Recognition errors
 therefore cost task success, as in the paper's pipeline.
 
-The recognizer is a shipped model's name (``av`` by default, ``audio``,
-``video``), a path to a navir model file (both loaded with
-:meth:`navir_avsr.Recognizer.load`), or any callable
-``(audio float32 1-D, frames uint8 (T, H, W)) -> sentence``.
+The recognizer is any callable of the :class:`Recognize` protocol,
+``(audio float32 1-D, frames uint8 (T, H, W)) -> sentence``; navir's
+``navir_avsr.Recognizer`` is one. This package never loads a model: turning a
+model's name or path into a recognizer is :mod:`agents.factory`'s job, so the
+env does not depend on the recognizer's implementation (or on torch).
 
 ``obs["command"]`` becomes one flat float32 vector (SB3's ``MultiInputPolicy``
 takes it as is), the concatenation of
@@ -18,8 +19,7 @@ verb (len(VERBS)) | object (len(OBJECTS) + 1, last = none) | location (len(LOCAT
 
 from __future__ import annotations
 
-import os
-from typing import Any, Callable
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -29,7 +29,23 @@ from navir_avsr.lang.grammar import LOCATIONS, OBJECTS, VERBS, Command, GrammarE
 
 __all__ = ["CommandWrapper", "DecodeCommand", "Recognize", "COMMAND_SIZE", "command_one_hot", "command_from_one_hot"]
 
-Recognize = Callable[[np.ndarray, np.ndarray], str]
+
+class Recognize(Protocol):
+    """What :class:`DecodeCommand` calls once per reset: ``recognize(audio, frames) -> sentence``.
+
+    Args (positional):
+        audio: the clip's samples, float32 1-D at ``navir_avsr.media.spec.SAMPLE_RATE``
+            (the valid ``audio_length`` samples of ``obs["command"]``, no padding).
+        frames: its lip frames, uint8 ``(T, H, W)`` (the valid ``video_length`` frames).
+
+    Returns:
+        The decoded sentence. Anything outside the grammar decodes to "no command"
+        (an all-zero one-hot); raising aborts the reset.
+    """
+
+    def __call__(self, audio: np.ndarray, frames: np.ndarray, /) -> str: ...
+
+
 _SIZES = (len(VERBS), len(OBJECTS) + 1, len(LOCATIONS) + 1)
 COMMAND_SIZE = sum(_SIZES)
 
@@ -106,20 +122,18 @@ class DecodeCommand(CommandWrapper):
 
     Args:
         env: a :class:`~navir_env.env.NavirCellEnv` (or a wrapper of one).
-        recognizer: a shipped model name (``av``, ``audio``, ``video``), a model path,
-            or a callable ``(audio, frames) -> sentence``; called once per reset.
+        recognizer: a :class:`Recognize` callable ``(audio, frames) -> sentence``, called once
+            per reset (``agents.factory.make_env`` builds this wrapper from a modality or a model).
 
     Raises:
-        navir_avsr.model.recognizer.ModelFileError: the named model is missing, corrupt or not navir's.
+        ValueError: ``recognizer`` is not callable (a model's name or path is loaded by
+            ``agents.factory.load_recognizer``, not here).
     """
 
-    def __init__(self, env: gym.Env, recognizer: Recognize | str | os.PathLike = "av"):
-        if isinstance(recognizer, (str, os.PathLike)):
-            from navir_avsr.model.recognizer import Recognizer
-
-            recognizer = Recognizer.load(recognizer)
+    def __init__(self, env: gym.Env, recognizer: Recognize):
         if not callable(recognizer):
-            raise ValueError(f"recognizer must be a model name, a path or a callable, got {type(recognizer).__name__}")
+            raise ValueError(f"recognizer must be a callable (audio, frames) -> sentence, got "
+                             f"{type(recognizer).__name__} (agents.factory loads a model by name or path)")
         super().__init__(env)
         self.recognizer = recognizer
 

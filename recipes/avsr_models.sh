@@ -111,7 +111,7 @@ ship() {  # ship NAME STAGE...: the last stage's checkpoint, the wall time of al
         logs+=(--log "$RUNS/$s/log.jsonl")
         cmds+=(--command "$(grep " $s: navir" "$RUNS/stages.log" | tail -n 1 | sed 's/^\[[^]]*\] [^:]*: //')")
     done
-    python -m navir_avsr.training.ship "$RUNS/${*: -1}/last.pt" "$name" "${logs[@]}" "${cmds[@]}" \
+    navir avsr ship "$RUNS/${*: -1}/last.pt" "$name" "${logs[@]}" "${cmds[@]}" \
         --recipe "bash recipes/avsr_models.sh $RUNS"
 }
 ship av audio_clean video_float av_float av_more av_fuse av_qat

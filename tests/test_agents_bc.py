@@ -20,7 +20,7 @@ from agents import policy_io
 from agents.cli import main as _main
 from agents.policy_io import OBS_SIZE, load_sb3
 from navir_avsr.lang.grammar import COMMANDS, parse
-from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_one_hot
+from navir_env.wrappers import COMMAND_SIZE, command_one_hot
 
 from .agents_helpers import HEARD, SpyClips, always_go_home
 
@@ -54,6 +54,7 @@ def test_bc_run_saves_a_dataset_a_policy_and_a_card(bc_run):
     assert card["hyperparameters"]["augment"] == 1
     assert card["success"]["episodes"] == 2 and card["success"]["condition"]["speakers"] == "unseen"
     assert set(card["versions"]) >= {"stable_baselines3", "torch", "mujoco", "navir"}
+    assert list(card["versions"]) == ["navir", "stable_baselines3", "torch", "mujoco", "gymnasium", "numpy", "python"]  # the sb3 card's fields, in order
     with np.load(out / "dataset.npz") as d:
         assert d["obs"].shape == (card["timesteps"], OBS_SIZE) and d["act"].shape == (card["timesteps"], 5)
         assert set(np.unique(d["iteration"])) == {0, 1}
@@ -145,7 +146,7 @@ def test_training_episode_seeds_never_overlap_evaluation_seeds(monkeypatch, tmp_
         seeds.append(range(seed0, seed0 + episodes))
         return real(env, commands, episodes, seed0, **kw)
 
-    monkeypatch.setattr(bc, "collect", spy)
+    monkeypatch.setattr(bc.trainer, "collect", spy)
     bc.train_bc(["goto"], tmp_path / "run", modality="oracle", eval_episodes=0, seed=3,
                 env_kwargs={"clip_source": SpyClips()}, **TINY)
     assert len(seeds) == TINY["dagger_iters"] + 1
@@ -276,9 +277,9 @@ def test_shipped_policy_loads_acts_and_has_a_card(name):
 @pytest.mark.skipif("goto" not in SHIPPED, reason="no shipped goto policy")
 def test_shipped_goto_policy_reaches_what_the_recognizer_decoded():
     """Two seeded episodes, the shipped av recognizer decoding real (synthesised) clips: a correct decode succeeds."""
-    import navir_env  # noqa: F401
+    from agents.factory import make_env
 
-    env = DecodeCommand(gym.make("NavirCell-v0", verbs=("goto",), speakers="seen", snr_db=None), recognizer="av")
+    env = make_env({"verbs": ("goto",), "speakers": "seen", "snr_db": None}, "av")
     policy = policy_io.SB3PolicyFactory("sb3:goto")()
     goto = [c for c in COMMANDS if c.verb == "goto"]
     correct = 0

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import pytest
 
 from agents import evaluate as ev
+from agents import factory
 from agents import sweep
 
 EVAL_KEYS = {"episodes", "command_accuracy", "success_rate", "success_given_correct_decode", "per_verb",
@@ -27,8 +27,8 @@ def navir(*argv: str) -> int:
 @pytest.fixture
 def av_missing(monkeypatch, tmp_path):
     """The av model file is missing, whatever is shipped by the time the tests run."""
-    real = ev._shipped_model_file
-    monkeypatch.setattr(ev, "_shipped_model_file",
+    real = factory.shipped_model_file
+    monkeypatch.setattr(factory, "shipped_model_file",
                         lambda m: tmp_path / "no-such-model" / f"{m}.pt" if m == "av" else real(m))
 
 
@@ -71,6 +71,7 @@ def test_oracle_eval_prints_json(tmp_path, capsys):
     assert s["command_accuracy"] == 1.0 and 0.0 <= s["success_rate"] <= 1.0
     assert set(s["per_verb"]) == {"goto"} and s["per_verb"]["goto"]["episodes"] == 2
     assert s["versions"]["mujoco"] == s["mujoco_version"] and s["versions"]["model"] == "oracle"
+    assert list(s["versions"]) == ["navir", "mujoco", "gymnasium", "numpy", "model"]  # the fields eval records
     lines = out.read_text().splitlines()
     assert sorted(json.loads(line)["seed"] for line in lines) == [30, 31]
 
@@ -92,8 +93,18 @@ def test_sweep_writes_jsonl_table_and_plot(av_missing, tmp_path, capsys):
     assert "| av | not available | not available |" in md
     ok_rate = 100 * rows[0]["success_rate"]
     assert f"| oracle | {ok_rate:.1f} |" in md
-    img = cv2.imread(str(out / "success_vs_snr.png"))
-    assert img is not None and img.shape[0] > 200 and img.std() > 0
+    png = (out / "success_vs_snr.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and result["plot"] == str(out / "success_vs_snr.png")
+    versions = json.loads((out / "versions.json").read_text())
+    assert list(versions) == ["settings", "navir", "mujoco", "gymnasium", "numpy", "python", "models"]
+    settings = versions["settings"]
+    assert sweep.plot_success(rows, tmp_path / "again.png", settings).read_bytes() == png
+    (ax,) = sweep.success_figure(rows, settings).axes
+    oracle = ax.get_lines()[0]
+    assert oracle.get_label() == "oracle (true command)"
+    assert list(oracle.get_xdata()) == [-10.0, 0.0]
+    assert list(oracle.get_ydata()) == [100 * r["success_rate"] for r in rows[:2]]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["oracle (true command)", "av: model not available"]
     versions = json.loads((out / "versions.json").read_text())
     assert versions["mujoco"] and "not available" in versions["models"]["av"]
     assert len((out / "episodes" / "oracle_snrm10.jsonl").read_text().splitlines()) == 2
@@ -139,6 +150,77 @@ def test_wilson_interval():
     assert hi == 1.0 and 0.65 < lo < 0.75
     lo, hi = sweep.wilson(0, 10)
     assert lo == 0.0 and 0.25 < hi < 0.35
+    assert sweep.wilson(0, 0) == (0.0, 1.0)  # no episode: nothing known
+    with pytest.raises(ValueError):
+        sweep.wilson(11, 10)
+
+
+@pytest.mark.parametrize("k, n", [(0, 1), (1, 1), (3, 7), (29, 30), (15, 40), (250, 500)])
+def test_wilson_is_the_score_interval_of_z(k, n):
+    """The Wilson bounds, from the formula (Wilson 1927), for z = 1.96 and another z."""
+    import math
+
+    for z in (1.96, 2.5):
+        p = k / n
+        d = 1 + z * z / n
+        c = (p + z * z / (2 * n)) / d
+        h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+        lo, hi = sweep.wilson(k, n, z)
+        assert type(lo) is float and type(hi) is float
+        assert abs(lo - max(0.0, c - h)) < 1e-12 and abs(hi - min(1.0, c + h)) < 1e-12
+
+
+def _cells(modality, rates, episodes=40, status="ok"):
+    return [{"modality": modality, "snr_db": snr, "status": status, "episodes": episodes if status == "ok" else 0,
+             **({"success_rate": r, "successes": round(r * episodes)} if status == "ok" else {})}
+            for snr, r in rates]
+
+
+def test_success_figure_plots_rates_and_wilson_intervals():
+    settings = {"snrs": [-10.0, 0.0, 10.0], "modalities": ["av", "audio", "video", "oracle"], "speakers": "unseen",
+                "noise": "machinery", "episodes": 40, "reverb": 0.6, "video_degrade": None}
+    # av given out of SNR order; audio as rows written before "successes" existed (rate x episodes).
+    av = _cells("av", [(10.0, 1.0), (-10.0, 0.95), (0.0, 0.975)])
+    audio = [{k: v for k, v in c.items() if k != "successes"} for c in _cells("audio", [(-10.0, 0.25), (0.0, 0.5)])]
+    cells = av + audio + _cells("video", [(-10.0, None)], status="not available") + _cells(
+        "oracle", [(-10.0, 1.0), (0.0, 1.0), (10.0, 1.0)])
+    fig = sweep.success_figure(cells, settings)
+    (ax,) = fig.axes
+    lines = {line.get_label(): line for line in ax.get_lines() if not line.get_label().startswith("_")}
+    assert list(lines) == ["av", "audio", "video: model not available", "oracle (true command)"]
+    assert list(lines["av"].get_xdata()) == [-10.0, 0.0, 10.0] and list(lines["av"].get_ydata()) == [95.0, 97.5, 100.0]
+    assert list(lines["audio"].get_ydata()) == [25.0, 50.0]
+    assert len(lines["video: model not available"].get_xdata()) == 0  # a legend entry, nothing drawn
+    assert lines["oracle (true command)"].get_linestyle() == "--" and lines["av"].get_linestyle() == "-"
+    bars = list(ax.containers)
+    assert len(bars) == 3  # av, audio, oracle: the Wilson bars
+    for container, rates in zip(bars, ([0.95, 0.975, 1.0], [0.25, 0.5], [1.0, 1.0, 1.0])):
+        segments = container.lines[2][0].get_segments()
+        assert len(segments) == len(rates)
+        for seg, r in zip(segments, rates):
+            lo, hi = sweep.wilson(round(r * 40), 40)
+            assert seg[0][1] == pytest.approx(100 * lo, abs=1e-9) and seg[1][1] == pytest.approx(100 * hi, abs=1e-9)
+    assert ax.get_title(loc="left") == ("Closed-loop success vs SNR (unseen speakers, machinery noise, RT60 0.6 s, "
+                                         "40 episodes/point)")
+    assert ax.get_xlabel() == "SNR (dB)" and ax.get_ylabel() == "success rate (%)"
+    assert list(ax.get_xticks()) == [-10.0, 0.0, 10.0]
+    texts = {t.get_text(): t.get_color() for t in ax.get_legend().get_texts()}
+    assert texts["video: model not available"] != texts["av"]  # greyed out
+    assert any(t.get_text() == "bars: 95% Wilson intervals" for t in fig.texts)
+    pending = sweep.success_figure(_cells("av", [(-10.0, None)], status="error"),
+                                   {**settings, "modalities": ["av", "audio"]}).axes[0]
+    assert [t.get_text() for t in pending.get_legend().get_texts()] == ["av: error", "audio: pending"]
+
+
+def test_plot_success_writes_the_same_png_for_the_same_cells(tmp_path):
+    settings = {"snrs": [-5.0], "modalities": ["av"], "speakers": "unseen", "noise": "machinery", "episodes": 10}
+    cells = _cells("av", [(-5.0, 0.7)], episodes=10)
+    p = sweep.plot_success(cells, tmp_path / "a.png", settings)
+    assert p == tmp_path / "a.png" and sorted(x.name for x in tmp_path.iterdir()) == ["a.png"]  # no temporary left
+    data = p.read_bytes()
+    assert data.startswith(b"\x89PNG") and b"Software" not in data
+    assert sweep.plot_success(cells, tmp_path / "b.png", settings).read_bytes() == data
+    assert sweep.plot_success(_cells("av", [(-5.0, 0.6)], episodes=10), tmp_path / "c.png", settings).read_bytes() != data
 
 
 def test_decoded_modality_runs_once_a_model_is_shipped(tmp_path, monkeypatch, capsys):
@@ -152,7 +234,7 @@ def test_decoded_modality_runs_once_a_model_is_shipped(tmp_path, monkeypatch, ca
     models.mkdir()
     tiny_model_file(models / "av.pt", "av")
     monkeypatch.setattr(recognizer, "models_dir", lambda: models)
-    monkeypatch.setattr(ev, "_shipped_model_file", lambda m: models / f"{m}.pt")
+    monkeypatch.setattr(factory, "shipped_model_file", lambda m: models / f"{m}.pt")
     assert navir("eval", "--modality", "av", "--episodes", "1", "--seed", "30", "--verbs", "goto", "--json",
                  "--no-progress") == 0
     s = json.loads(capsys.readouterr().out)

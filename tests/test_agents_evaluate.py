@@ -8,6 +8,7 @@ import json
 import pytest
 
 from agents import evaluate as ev
+from agents import factory
 from agents.scripted import ScriptedExpert
 from navir_avsr.lang.grammar import COMMANDS
 
@@ -114,7 +115,7 @@ def test_bad_input_rejected_before_work(tmp_path, kwargs, match):
 @pytest.mark.parametrize("modality", ["av", "audio", "video"])
 def test_decoded_modalities_say_the_model_is_missing(tmp_path, modality, monkeypatch):
     # Whether or not this model ships, point the lookup at a file that does not exist.
-    monkeypatch.setattr(ev, "_shipped_model_file", lambda m: tmp_path / f"{m}.pt")
+    monkeypatch.setattr(factory, "shipped_model_file", lambda m: tmp_path / f"{m}.pt")
     out = tmp_path / "never.jsonl"
     with pytest.raises(ev.ModelUnavailableError, match=f"the shipped {modality} model is not available yet"):
         ev.evaluate(3, modality=modality, progress=False, out_jsonl=out)
@@ -151,11 +152,11 @@ def test_decoded_modality_plugs_in_through_recognizer_factory(monkeypatch, tmp_p
     """A recognizer that always hears 'go home': only the goto-home episode is decoded right."""
     heard = []
 
-    def factory(modality):
+    def fake_factory(modality):
         assert modality == "audio"
         return lambda audio, frames: heard.append(len(audio)) or "go home"
 
-    monkeypatch.setattr(ev, "recognizer_factory", factory)
+    monkeypatch.setattr(factory, "recognizer_factory", fake_factory)
     ev._ENV_CACHE.clear()
     goto = [c for c in COMMANDS if c.verb == "goto"]
     s = ev.evaluate(len(goto), modality="audio", verbs=("goto",), workers=1, progress=False,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import gymnasium as gym
 import mujoco
@@ -213,3 +214,59 @@ def test_eval_video_records_an_episode_of_the_run(tmp_path, capsys):
     v = s["video"]
     assert v["path"] == str(video) and video.is_file() and v["seed"] == SEED
     assert v["command"]["verb"] == "goto" and v["success"] == (s["success_rate"] == 1.0)
+
+
+class _PublicOnly(gym.Env):
+    """Only the public NavirCell API RecordEpisode may use: dt, command_clip, render_camera, render_backend."""
+
+    observation_space = gym.spaces.Dict({"command": gym.spaces.Box(0, 1, (COMMAND_SIZE,), np.float32)})
+    action_space = gym.spaces.Box(-1, 1, (5,), np.float32)
+    dt = 0.05
+    render_backend = "stub"
+
+    def __init__(self):
+        self.rendered = []
+        self.n = 0
+
+    @property
+    def command_clip(self):
+        audio = np.zeros(8000, np.float32)
+        audio[:4000] = 0.1 * np.sin(np.arange(4000) / 5.0)
+        video = np.zeros((50, 44, 88), np.uint8)
+        video[:10] = 128
+        return {"audio": audio, "audio_length": np.array([4000]), "video": video, "video_length": np.array([10])}
+
+    def render_camera(self, camera, width=None, height=None):
+        self.rendered.append((camera, width, height))
+        return np.full((height, width, 3), 90, np.uint8)
+
+    def reset(self, *, seed=None, options=None):
+        self.n = 0
+        return {"command": np.zeros(COMMAND_SIZE, np.float32)}, {"sentence": "grab the mouse"}
+
+    def step(self, action):
+        self.n += 1
+        done = self.n == 3
+        return ({"command": np.zeros(COMMAND_SIZE, np.float32)}, 0.0, done, False,
+                {"sentence": "grab the mouse", "is_success": done, "reason": ""})
+
+
+def test_record_episode_uses_only_the_public_env_api(tmp_path):
+    base = _PublicOnly()
+    env = RecordEpisode(base, tmp_path / "ep.mp4", camera="wrist", width=96, height=64, tail_s=0.1)
+    assert env.dt == 0.05 and env.fps == 20.0
+    env.reset()
+    for _ in range(3):
+        env.step(np.zeros(5, np.float32))
+    env.close()
+    last = env.last
+    assert last["success"] is True and last["steps"] == 3 and last["render_backend"] == "stub"
+    assert last["audio_samples"] == 4000 and last["speaking_frames"] == math.ceil(4000 / SAMPLE_RATE * 20)
+    assert base.rendered and set(base.rendered) == {("wrist", 96, 64)}
+    _, chunks, frames = _decode(tmp_path / "ep.mp4")
+    assert frames[0].shape == (64, 96, 3) and len(frames) == last["frames"] and chunks
+
+
+def test_record_episode_refuses_other_envs(tmp_path):
+    with pytest.raises(ValueError, match="needs a NavirCell env"):
+        RecordEpisode(gym.make("CartPole-v1"), tmp_path / "x.mp4")

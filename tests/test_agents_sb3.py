@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from agents import evaluate as ev
+from agents import factory
 from agents import policy_io
 from agents import sb3
 from agents.policy_io import OBS_SIZE, PolicyObservation, load_sb3
@@ -55,6 +56,7 @@ def test_sac_run_saves_checkpoints_logs_and_a_card(sac_run):
     for key in ("command", "wall_s_total", "success", "versions", "decode_timing_last_run", "hyperparameters"):
         assert key in first, key
     assert set(first["versions"]) >= {"stable_baselines3", "torch", "mujoco", "navir"}
+    assert list(first["versions"]) == ["navir", "stable_baselines3", "torch", "mujoco", "gymnasium", "numpy", "python"]  # the card's fields, in order
     assert first["success"]["episodes"] == 2 and first["success"]["seed0"] == sb3.EVAL_SEED0
     timing = first["decode_timing_last_run"]
     assert timing["decode_calls"] == timing["resets"] >= 8  # once per episode, at reset (25-step episodes)
@@ -109,7 +111,7 @@ def test_card_success_is_what_agents_evaluate_reports(sac_run, monkeypatch):
     """The card's held-out figure uses evaluate's episode recipe: same seeds and commands give the same outcome."""
     out, _, second, _ = sac_run
     n = second["success"]["episodes"]
-    monkeypatch.setattr(ev, "recognizer_factory", lambda modality: always_go_home)  # what training decoded with
+    monkeypatch.setattr(factory, "recognizer_factory", lambda modality: always_go_home)  # what training decoded with
     ev._ENV_CACHE.clear()
     s = ev.evaluate(n, modality="av", verbs=("goto",), seed=sb3.EVAL_SEED0, snr_db=-10.0, speakers="unseen",
                     progress=False, policy=f"sb3:{out / 'policy.zip'}",
@@ -147,7 +149,7 @@ def test_training_env_seeds_never_overlap_evaluation_seeds(monkeypatch, tmp_path
         got.append((seed, n_envs))
         raise Stop
 
-    monkeypatch.setattr(sb3, "make_training_env", spy)
+    monkeypatch.setattr(sb3.trainer, "make_training_env", spy)
     with pytest.raises(Stop):
         sb3.train("sac", ["goto"], 100, 3, tmp_path / "run", modality="oracle", algo_kwargs=TINY_SAC, **RUN)
     (seed, n), = got
@@ -247,9 +249,9 @@ def test_train_policy_rejects_bad_input_before_any_work(monkeypatch, tmp_path, c
         raise AssertionError("work started despite bad input")
 
     monkeypatch.setattr(sb3, "train", forbidden)
-    monkeypatch.setattr(sb3, "make_training_env", forbidden)
-    real = ev._shipped_model_file  # the av model is missing, whatever is shipped by the time the tests run
-    monkeypatch.setattr(ev, "_shipped_model_file",
+    monkeypatch.setattr(sb3.trainer, "make_training_env", forbidden)
+    real = factory.shipped_model_file  # the av model is missing, whatever is shipped by the time the tests run
+    monkeypatch.setattr(factory, "shipped_model_file",
                         lambda m: tmp_path / "no-model" / f"{m}.pt" if m == "av" else real(m))
     occupied, *_ = sac_run
     afile = tmp_path / "a-file"

@@ -10,6 +10,7 @@ import navir_env  # noqa: F401  (registers NavirCell-v0)
 from agents.oracle import OracleCommand
 from agents.scripted import ScriptedExpert
 from navir_avsr.lang.grammar import Command
+from navir_env.obs import POSE_POS, TCP_POS, object_row
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_from_one_hot, command_one_hot
 
 # Real operator speech (espeak, cached under the test NAVIR_CACHE); clean, so resets stay quick.
@@ -119,12 +120,12 @@ def test_nothing_decoded_holds_still():
     assert not obs["command"].any()
     expert = ScriptedExpert()
     expert.reset()
-    tcp0 = obs["robot"][13:16].copy()
-    mouse0 = obs["objects"][4, :3].copy()
+    tcp0 = obs["robot"][TCP_POS].copy()
+    mouse0 = obs["objects"][object_row("mouse"), POSE_POS].copy()
     for _ in range(30):
         obs, _, _, _, info = env.step(expert.act(obs))
-    assert np.linalg.norm(obs["robot"][13:16] - tcp0) < 0.01
-    assert np.linalg.norm(obs["objects"][4, :3] - mouse0) < 0.01
+    assert np.linalg.norm(obs["robot"][TCP_POS] - tcp0) < 0.01
+    assert np.linalg.norm(obs["objects"][object_row("mouse"), POSE_POS] - mouse0) < 0.01
     assert not info["is_success"]
     env.close()
 
@@ -150,3 +151,16 @@ def test_replans_when_the_target_moves(oracle_env):
     assert info["is_success"], info["reason"]
     assert np.allclose(obs["objects"][0, :2], [0.30, -0.20], atol=0.01)
 
+
+
+def test_target_model_tracks_the_controllers_target(oracle_env):
+    """The expert's copy of the TCP target moves as EEController's own (one shared integrate_target)."""
+    obs, _ = oracle_env.reset(seed=5, options={"command": Command("move", "blue_cube", "box")})
+    expert = ScriptedExpert()
+    expert.reset()
+    ctrl = oracle_env.unwrapped.controller
+    for _ in range(60):
+        obs, *_ = oracle_env.step(expert.act(obs))
+        # the expert reads the TCP from the float32 observation, the controller from the simulator
+        assert np.allclose(expert._model.pos, ctrl.target_pos, atol=1e-5)
+        assert expert._model.yaw == pytest.approx(ctrl.target_yaw, abs=1e-6)

@@ -1,22 +1,21 @@
-"""``navir avsr ...`` through a tiny argparse harness (the lead wires add_commands into ``navir``)."""
+"""``navir avsr ...`` through a harness that raises the handlers' UserError (``navir`` itself prints it, exit 2)."""
 
-import argparse
 import json
 
 import pytest
 import torch
 
 from agents.cli import avsr as avsr_cli
-from agents.cli.corpus import UserError
+from agents.cli.args import NavirParser, UserError
 from navir_avsr.model.recognizer import Recognizer
 
-from .avsr_helpers import SPEC, tiny_corpus, tiny_model_file
+from .avsr_helpers import SPEC, tiny_model_file
 
 CORPUS = ["--train-speakers", "1", "--unseen-speakers", "1", "--corpus-seed", str(SPEC.seed)]
 
 
 def navir(*argv):
-    p = argparse.ArgumentParser(prog="navir")
+    p = NavirParser(prog="navir")
     avsr_cli.add_commands(p.add_subparsers(dest="command", required=True))
     args = p.parse_args(list(argv))
     return args.func(args)
@@ -94,7 +93,7 @@ def test_energy_and_report(env, capsys):
     table = capsys.readouterr().out
     assert "| av (av) |" in table and "video (GRID, paper)" in table
     assert navir("avsr", "report", "--model", f"av_noisy/float={av}", "--model", f"audio_noisy/float={audio}",
-                 "--count", "1", "--snrs=-10,0", "--out", str(root / "rep"), "--cache", str(root / "cache"),
+                 "--count", "1", "--snrs", "-10,0", "--out", str(root / "rep"), "--cache", str(root / "cache"),
                  *CORPUS) == 0
     md = (root / "rep" / "report.md").read_text()
     assert md.count("not trained") >= 2 * 5 and (root / "rep" / "results.json").is_file()
@@ -110,6 +109,8 @@ def test_energy_and_report(env, capsys):
     assert all(blob["conditions"][f]["audio"] == blob["conditions"]["clean"]["audio"] for f in faults)
     with pytest.raises(UserError, match="ROW/VARIANT"):
         navir("avsr", "report", "--model", "nonsense", "--out", str(root / "rep2"))
+    with pytest.raises(UserError, match="--snrs: SNR must be a number"):
+        navir("avsr", "report", "--model", f"av_noisy/float={av}", "--snrs", "-10,loud", "--out", str(root / "rep2"))
 
 
 def test_conditions_table_flags_a_fusion_below_the_better_stream():

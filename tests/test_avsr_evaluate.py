@@ -8,7 +8,7 @@ import pytest
 from navir_avsr.training.evaluate import evaluate, sample_items, score
 from navir_avsr.lang.grammar import parse
 from navir_avsr.model.recognizer import RecognitionError
-from navir_avsr.training.report import markdown_table, paper_table, plot_snr_curves
+from navir_avsr.training.report import markdown_table, paper_table, plot_snr_curves, snr_curves_figure
 from navir_avsr.media.clip import Clip
 
 
@@ -98,7 +98,7 @@ def test_sample_items_is_seeded_and_without_replacement():
     assert sample_items(items, None) == items
 
 
-def test_report_table_marks_missing_models_not_trained(tmp_path):
+def test_report_table_marks_missing_models_not_trained():
     r = {"wer": 0.01, "command_accuracy": 0.99}
     md = markdown_table({"av_noisy": {"qat": {"clean": r, "noisy": r}}})
     lines = md.splitlines()
@@ -107,8 +107,32 @@ def test_report_table_marks_missing_models_not_trained(tmp_path):
     assert av.count("not trained") == 4 and av.count("1.0 | 99.0") == 2
     assert next(l for l in lines if l.startswith("| Video")).count("not trained") == 8
     assert "98.6" in paper_table()
-    p = plot_snr_curves({"av": [(-20, 0.5), (0, 1.0)], "video": [(-20, 0.9), (0, 0.9)]}, tmp_path / "c.png")
-    import cv2
 
-    img = cv2.imread(str(p))
-    assert img is not None and img.shape[2] == 3 and (img < 200).any()
+
+def test_snr_curves_figure_plots_each_curve_in_percent_sorted_by_snr():
+    curves = {"av": [(0, 1.0), (-20, 0.5), (-10, 0.75)], "video (no audio: flat)": [(-20, 0.9), (0, 0.9)]}
+    fig = snr_curves_figure(curves, title="T", ylabel="Y (%)")
+    (ax,) = fig.axes
+    lines = ax.get_lines()
+    assert [line.get_label() for line in lines] == list(curves)
+    assert list(lines[0].get_xdata()) == [-20, -10, 0] and list(lines[0].get_ydata()) == [50.0, 75.0, 100.0]
+    assert list(lines[1].get_xdata()) == [-20, 0] and list(lines[1].get_ydata()) == [90.0, 90.0]
+    assert lines[0].get_color() != lines[1].get_color()
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == list(curves)
+    assert ax.get_title(loc="left") == "T" and ax.get_ylabel() == "Y (%)" and ax.get_xlabel() == "SNR (dB)"
+    lo, hi = ax.get_xlim()
+    assert lo < -20 and hi > 10  # at least -20..+10 dB, the end points inside the frame
+    assert list(ax.get_xticks()) == [-20, -15, -10, -5, 0, 5, 10]
+    wide = snr_curves_figure({"a": [(-30, 0.1), (20, 0.2)]}).axes[0]
+    assert wide.get_xticks()[0] == -30 and wide.get_xticks()[-1] == 20
+    assert wide.get_title(loc="left").startswith("Command accuracy vs SNR")
+
+
+def test_plot_snr_curves_writes_the_same_png_for_the_same_curves(tmp_path):
+    curves = {"av": [(-20, 0.5), (0, 1.0)], "video": [(-20, 0.9), (0, 0.9)]}
+    p = plot_snr_curves(curves, tmp_path / "sub" / "c.png")
+    assert p == tmp_path / "sub" / "c.png"
+    data = p.read_bytes()
+    assert data.startswith(b"\x89PNG") and b"Software" not in data  # no version stamp in the file
+    assert plot_snr_curves(curves, tmp_path / "d.png").read_bytes() == data
+    assert plot_snr_curves({"av": [(-20, 0.4), (0, 1.0)]}, tmp_path / "e.png").read_bytes() != data

@@ -186,3 +186,66 @@ def test_render_rgb_array():
     img = e.render()
     assert img.shape == (64, 96, 3) and img.dtype == np.uint8 and img.std() > 5
     e.close()
+
+
+def test_dt_is_seconds_per_step():
+    e = NavirCellEnv(clip_source=fixed_clip, control_hz=10.0)
+    assert e.dt == pytest.approx(0.1) and e.dt == e.n_substeps * e.model.opt.timestep
+    assert e.control_dt == e.dt and e.metadata["render_fps"] == 10
+    e.reset(seed=0)
+    t0 = e.data.time
+    e.step(np.zeros(5, np.float32))
+    assert e.data.time - t0 == pytest.approx(e.dt)
+    e.close()
+
+
+def test_command_clip_is_the_episodes_clip(env):
+    fresh = NavirCellEnv(clip_source=tagged_clip)
+    assert fresh.command_clip is None  # before the first reset
+    fresh.close()
+    obs, _ = env.reset(seed=8)
+    clip = env.command_clip
+    assert set(clip) == set(obs["command"])
+    assert all(np.array_equal(clip[k], obs["command"][k]) for k in clip)
+    clip["audio"][:] = 1.0  # a copy: changing it changes nothing in the env
+    assert not np.array_equal(env.command_clip["audio"], clip["audio"])
+    env.step(np.zeros(5, np.float32))
+    assert np.array_equal(env.command_clip["video"], obs["command"]["video"])  # fixed for the episode
+
+
+def test_command_clip_above_a_decoder():
+    from navir_env.wrappers import DecodeCommand
+
+    e = DecodeCommand(NavirCellEnv(clip_source=tagged_clip), recognizer=lambda a, f: "grab the mouse")
+    obs, _ = e.reset(seed=1)
+    clip = e.unwrapped.command_clip
+    assert obs["command"].ndim == 1 and clip["video"].shape[1:] == LIP_SHAPE
+    assert clip["audio_length"][0] >= 1000  # tagged_clip's audio
+    e.close()
+
+
+def test_render_camera_any_camera_and_size():
+    if "MUJOCO_GL" not in os.environ:
+        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
+    e = NavirCellEnv(clip_source=fixed_clip, render_mode="rgb_array", width=96, height=64, camera="overhead")
+    e.reset(seed=0)
+    with pytest.raises(ValueError, match="unknown camera"):
+        e.render_camera("ceiling")
+    assert e.render_backend is None
+    img = e.render_camera("overhead")
+    assert e.render_backend in ("egl", "osmesa")
+    assert np.array_equal(img, e.render())  # render() is render_camera of the env's camera and size
+    front = e.render_camera("front", 80, 48)
+    assert front.shape == (48, 80, 3) and front.dtype == np.uint8 and not np.array_equal(front[:, :80], img[:48, :80])
+    e.close()
+    assert np.array_equal(e.render_camera("front", 80, 48), front)  # close() frees; a later call makes anew
+    e.close()
+
+
+def test_render_camera_without_render_mode():
+    if "MUJOCO_GL" not in os.environ:
+        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
+    e = NavirCellEnv(clip_source=fixed_clip)
+    e.reset(seed=0)
+    assert e.render() is None and e.render_camera("wrist", 64, 64).shape == (64, 64, 3)
+    e.close()

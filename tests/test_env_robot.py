@@ -188,3 +188,39 @@ def test_empty_gripper_does_not_lift_object(sim):
     _go(model, d, ctl, [0.45, 0, 0.025], 0.0, 1, 30)
     _go(model, d, ctl, [0.45, 0, 0.3], 0.0, 1, 20)
     assert cell.object_pos(d, "blue_cube")[2] == pytest.approx(0.025, abs=3e-3)
+
+
+def test_integrate_target_is_the_controllers_target_update(sim):
+    model, d, _, arm = sim
+    limits = robot.EELimits()
+    ctl = robot.EEController(arm, CONTROL_DT, limits)
+    ctl.reset(d)
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        action = rng.uniform(-1.3, 1.3, 5)  # beyond [-1, 1] too: both clip
+        pos, yaw, tcp = ctl.target_pos.copy(), ctl.target_yaw, arm.tcp_pos(d)
+        want = robot.integrate_target(pos, yaw, action, tcp, limits)
+        _run(model, d, ctl, action, 1)
+        assert np.array_equal(ctl.target_pos, want[0]) and ctl.target_yaw == want[1]  # bit for bit
+
+
+def test_integrate_target_contract():
+    lim = robot.EELimits()
+    tcp = np.array([0.4, 0.0, 0.3])
+    pos0 = tcp.copy()
+    # one full step moves by step_pos / step_yaw
+    pos, yaw = robot.integrate_target(pos0, 0.2, [1, -1, 0, 1, 0.5], tcp, lim)
+    assert np.allclose(pos, tcp + [lim.step_pos, -lim.step_pos, 0]) and yaw == pytest.approx(0.2 + lim.step_yaw)
+    assert np.array_equal(pos0, tcp)  # the input is not modified
+    # the action is clipped to [-1, 1]
+    assert np.array_equal(robot.integrate_target(pos0, 0.0, [5, 0, 0, 0], tcp, lim)[0],
+                          robot.integrate_target(pos0, 0.0, [1, 0, 0, 0], tcp, lim)[0])
+    # the target never leads the measured TCP by more than `lead` on an axis
+    ahead = tcp + [lim.lead, 0, 0]
+    pos, _ = robot.integrate_target(ahead, 0.0, [1, 0, 0, 0], tcp, lim)
+    assert pos[0] == pytest.approx(tcp[0] + lim.lead)
+    # ... and stays in the workspace box
+    pos, _ = robot.integrate_target(np.array(lim.lower), 0.0, [-1, -1, -1, 0], np.array(lim.lower), lim)
+    assert np.allclose(pos, lim.lower)
+    # the yaw is clipped at +-pi, not wrapped
+    assert robot.integrate_target(pos0, math.pi - 0.01, [0, 0, 0, 1], tcp, lim)[1] == pytest.approx(math.pi)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from navir_avsr.lang.grammar import COMMANDS, SENTENCES, Command, parse
+from navir_avsr.lang.grammar import COMMANDS, SENTENCES, Command
 from navir_avsr.media.spec import LIP_SHAPE
 from navir_env.env import NavirCellEnv
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_from_one_hot, command_one_hot
@@ -65,42 +65,19 @@ def test_wrapped_env_passes_checkers():
         sb3_check_env(DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=oracle), warn=True)
 
 
-def test_recognizer_by_path_runs_a_real_model(tmp_path):
-    from tests.avsr_helpers import tiny_model_file
-
-    path = tiny_model_file(tmp_path / "tiny.pt", modality="av")
-    from navir_env.operator import Operator
-
-    env = DecodeCommand(NavirCellEnv(clip_source=Operator(snr_db=-5.0)), recognizer=str(path))
-    obs, info = env.reset(seed=0, options={"sentence": "go home"})
-    # An untrained model decodes some grammatical sentence: the wrapper reports it faithfully.
-    assert parse(info["decoded_sentence"]) == info["decoded_command"]
-    assert np.array_equal(obs["command"], command_one_hot(info["decoded_command"]))
-    assert info["decoded_correct"] == (info["decoded_command"] == parse("go home"))
+def test_the_wrapper_takes_only_a_callable():
+    """Loading a model by name or path is agents' job (agents.factory); navir_env never imports the model."""
+    for bad in (42, "av", None):
+        with pytest.raises(ValueError, match="callable"):
+            DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=bad)
 
 
-def test_bad_recognizers_are_refused(tmp_path):
-    from navir_avsr.model.recognizer import ModelFileError
+def test_navir_env_never_imports_the_recognizer_model():
+    import subprocess
+    import sys
 
-    (tmp_path / "junk.pt").write_bytes(b"not a model")
-    with pytest.raises(ModelFileError):
-        DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=str(tmp_path / "junk.pt"))
-    with pytest.raises(ModelFileError):
-        DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=str(tmp_path / "missing.pt"))
-    with pytest.raises(ValueError, match="callable"):
-        DecodeCommand(NavirCellEnv(clip_source=coded_clip), recognizer=42)
-
-
-def test_default_recognizer_is_the_shipped_av_model():
-    from navir_avsr.model.recognizer import Recognizer
-
-    env = DecodeCommand(NavirCellEnv(speakers="unseen"))
-    assert isinstance(env.recognizer, Recognizer) and env.recognizer.name == "av"
-    correct = 0
-    for seed in range(6):
-        obs, info = env.reset(seed=seed)
-        assert parse(info["decoded_sentence"]) == info["decoded_command"]
-        assert np.array_equal(obs["command"], command_one_hot(info["decoded_command"]))
-        correct += info["decoded_correct"]
-    # Clean speech from unseen speakers: the shipped model's card reports well above chance (1/47).
-    assert correct >= 3
+    code = ("import sys, navir_env, navir_env.env, navir_env.wrappers, navir_env.operator; "
+            "bad = sorted(m for m in sys.modules if m.startswith(('navir_avsr.model', 'navir_avsr.training', 'torch'))); "
+            "print(bad); sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr

@@ -1,44 +1,48 @@
 """The ``navir`` command.
 
-Each layer contributes its own sub-commands (``agents.cli.corpus`` for corpora,
-``agents.cli.avsr`` for recognizers, ``agents.cli.run`` for closed-loop
-evaluation and episode videos, ``agents.cli.policy`` for SB3 policies); this module only assembles them, so the top of the stack is
-the one place that knows every layer.
+One module per sub-command group, each with an ``add_commands(sub)`` that
+registers its commands: :mod:`.corpus` (``navir corpus ...``), :mod:`.avsr`
+(``navir avsr ...``), :mod:`.run` (``navir eval``, with ``--sweep``, and
+``navir render``), :mod:`.policy` (``navir train-policy``) and
+:mod:`.snapshot` (``navir snapshot``). What they share (the parser class,
+argument types, checks, :class:`~.args.UserError`) lives in :mod:`.args`.
+This module only assembles them, so the top of the stack is the one place
+that knows every layer.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 from typing import Sequence
 
-from . import run as agent_commands
-from . import policy as train_policy_cli
 from navir_avsr import __version__
-from . import avsr as avsr_cli
-from . import corpus as corpus_cli
+
+from . import avsr, corpus, policy, run, snapshot
+from .args import NavirParser, UserError
+
+__all__ = ["build_parser", "main"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+def build_parser() -> NavirParser:
+    """The ``navir`` parser, every sub-command registered."""
+    parser = NavirParser(
         prog="navir",
         description="Spoken-command robot manipulation benchmark: corpora, recognizers, environments.",
     )
     parser.add_argument("--version", action="version", version=f"navir {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    corpus_cli.add_commands(sub)
-    avsr_cli.add_commands(sub)
-    agent_commands.add_commands(sub)
-    train_policy_cli.add_commands(sub)
+    for group in (corpus, avsr, run, policy, snapshot):
+        group.add_commands(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``navir ARGV`` (default ``sys.argv[1:]``); its exit code: 0, 2 for bad input (argparse exits itself)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except corpus_cli.UserError as exc:
+    except UserError as exc:
         print(f"navir: error: {exc}", file=sys.stderr)
         return 2
 

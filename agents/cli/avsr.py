@@ -1,7 +1,7 @@
-"""``navir avsr ...`` sub-commands: train, eval, report, recognize, energy, finetune (:mod:`.finetune_cli`).
+"""``navir avsr ...``: train, eval, report, recognize, energy, finetune and ship recognizers.
 
 Heavy imports (torch, the model) happen inside the handlers so that
-``navir --help`` stays fast.  Bad input raises :class:`agents.cli.corpus.UserError`
+``navir --help`` stays fast.  Bad input raises :class:`agents.cli.args.UserError`
 (printed without a traceback by the ``navir`` command).
 """
 
@@ -13,64 +13,14 @@ import sys
 import time
 from pathlib import Path
 
-from .corpus import UserError, _count, _positive_int, _snr, add_condition_args, noise_help
-from navir_avsr.model.features import SPEC_NORMS
-from navir_avsr.speech.speakers import VOICE_SETS
 from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
+from navir_avsr.model.features import SPEC_NORMS
+from navir_avsr.training.ship import CARD_CONDITIONS
 
-__all__ = ["add_commands", "UserError"]
+from .args import (SubCommands, UserError, add_condition_args, add_corpus_args, check_noise, corpus_of, count,
+                   noise_help, positive_int, snr, snr_list, snr_values)
 
-
-def _corpus_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("corpus")
-    g.add_argument("--corpus-seed", type=int, default=0, help="corpus seed (default 0)")
-    g.add_argument("--train-speakers", type=_positive_int, default=20)
-    g.add_argument("--unseen-speakers", type=_positive_int, default=8)
-    g.add_argument("--voices", choices=VOICE_SETS, default="espeak",
-                   help="training voices: espeak (espeak-ng only) or wide (espeak-ng and flite, wider pitch and "
-                        "tempo; needs flite); default espeak")
-    g.add_argument("--train-sentences", type=_count, default=0,
-                   help="sentences per training speaker, spread evenly over the grammar (default 0: all)")
-    g.add_argument("--cache", type=Path, default=None, help="cache root (default $NAVIR_CACHE or ~/.cache/navir)")
-    g.add_argument("--corpus", default=None, metavar="SPEC",
-                   help="another corpus instead of the synthetic one: a folder written by 'navir corpus import', "
-                        "or grid:ROOT for the GRID corpus (GRID grammar, LipNet splits); the options above "
-                        "then do not apply")
-
-
-def _corpus(args, needs_video: bool = False):
-    """The corpus ``--corpus`` names (video-less clips dropped if ``needs_video``), else the synthetic one."""
-    from navir_avsr.data.corpus import Corpus, CorpusSpec
-
-    if getattr(args, "corpus", None):
-        from navir_avsr.data.corpora import CorpusError, open_corpus
-
-        try:
-            return open_corpus(args.corpus, cache_dir=args.cache, needs_video=needs_video)
-        except CorpusError as exc:
-            raise UserError(str(exc)) from exc
-    spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers,
-                      voices=args.voices, train_sentences=args.train_sentences)
-    return Corpus(spec, cache_dir=args.cache)
-
-
-def _check_noise(spec: str, mixture: bool = False) -> None:
-    from navir_avsr.speech.noise import noise_source
-
-    try:
-        for part in (spec.split(",") if mixture else [spec]):
-            noise_source(part.strip())
-    except ValueError as exc:
-        raise UserError(str(exc)) from exc
-
-
-def _snr_list(text: str | None) -> tuple[float, ...] | None:
-    if text is None:
-        return None
-    try:
-        return tuple(_snr(t.strip()) for t in text.split(",") if t.strip()) or None
-    except argparse.ArgumentTypeError as exc:
-        raise UserError(f"--train-snrs: {exc}") from exc
+__all__ = ["add_commands", "main"]
 
 
 def _load(model: str, threads: int | None = None, backend: str = "torch"):
@@ -82,8 +32,8 @@ def _load(model: str, threads: int | None = None, backend: str = "torch"):
         raise UserError(str(exc)) from exc
 
 
-def add_commands(sub: argparse._SubParsersAction) -> None:
-    """Register ``avsr`` and its sub-commands on the top-level parser."""
+def add_commands(sub: SubCommands) -> None:
+    """Register ``avsr`` and its actions on the top-level ``navir`` parser."""
     avsr = sub.add_parser("avsr", help="train, evaluate and run the emulated-Akida audio-visual speech recognizer")
     asub = avsr.add_subparsers(dest="avsr_command", metavar="ACTION", required=True)
 
@@ -107,9 +57,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
     t.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"),
                    help="train on this protocol's train split (default unseen)")
-    t.add_argument("--epochs", type=_positive_int, default=6)
+    t.add_argument("--epochs", type=positive_int, default=6)
     t.add_argument("--epoch-clips", type=int, default=0, help="clips per epoch (default 0: all)")
-    t.add_argument("--batch", type=_positive_int, default=8)
+    t.add_argument("--batch", type=positive_int, default=8)
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--weight-decay", type=float, default=1e-4)
     t.add_argument("--warmup", type=int, default=100)
@@ -118,7 +68,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--noise", default="machinery",
                    help="augmentation noise spec, or several joined by commas for an even mixture "
                         "(e.g. machinery,babble,white,pink; default machinery)")
-    t.add_argument("--train-snrs", default=None, metavar="DB,DB,...",
+    t.add_argument("--train-snrs", default=None, metavar="DB,DB,...", numbers=True,
                    help="SNRs drawn for noisy clips (default the paper's -15,-10,-5,0)")
     t.add_argument("--seed", type=int, default=0, help="order/augmentation seed")
     t.add_argument("--room-p", type=float, default=0.0, metavar="P",
@@ -134,7 +84,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "first); default clip")
     t.add_argument("--warp", type=float, default=0.12, metavar="W",
                    help="with --spec-aug: vocal-tract warp factors in 1 -+ W (default 0.12)")
-    t.add_argument("--spec-lifter", type=_count, default=0, metavar="K",
+    t.add_argument("--spec-lifter", type=count, default=0, metavar="K",
                    help="keep K cepstral coefficients of each log-mel frame: the envelope without the pitch "
                         "harmonics (default 0: all)")
     t.add_argument("--geom-p", type=float, default=0.0,
@@ -146,26 +96,26 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--alpha-image", type=float, default=None,
                    help="lip-frame AkidaNet width multiplier (default: the model's, 0.25)")
     t.add_argument("--save-every", type=int, default=200, help="steps between mid-epoch checkpoints")
-    t.add_argument("--threads", type=_positive_int, default=2)
+    t.add_argument("--threads", type=positive_int, default=2)
     t.add_argument("--no-progress", action="store_true")
-    _corpus_args(t)
+    add_corpus_args(t, other_corpora=True)
     t.set_defaults(func=_cmd_train)
 
     e = asub.add_parser("eval", help="WER and command accuracy on a corpus split under noise (JSON)")
     e.add_argument("--model", default="av", help="shipped name (av, audio, video) or a .pt path")
     e.add_argument("--split", default="unseen", help="train, test, unseen, overlapped or all (default unseen)")
     e.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"))
-    e.add_argument("--snr-db", type=_snr, default=None, help="noise SNR in dB (default: clean)")
+    e.add_argument("--snr-db", type=snr, default=None, numbers=True, help="noise SNR in dB (default: clean)")
     e.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(e, video_degrade=True)
-    e.add_argument("--count", type=_positive_int, default=None, help="clips (seeded sample; default all)")
+    e.add_argument("--count", type=positive_int, default=None, help="clips (seeded sample; default all)")
     e.add_argument("--seed", type=int, default=0, help="clip sample and noise draws")
-    e.add_argument("--threads", type=_positive_int, default=None)
+    e.add_argument("--threads", type=positive_int, default=None)
     e.add_argument("--backend", choices=("torch", "integer"), default="torch",
                    help="torch (fake-quant forward) or integer (the exported Akida arithmetic; QAT models)")
     e.add_argument("--json", action="store_true", help="print the full JSON (default: the same, indented)")
     e.add_argument("--no-progress", action="store_true")
-    _corpus_args(e)
+    add_corpus_args(e, other_corpora=True)
     e.set_defaults(func=_cmd_eval)
 
     r = asub.add_parser("report", help="the paper's NAVIR table (Markdown) and accuracy-vs-SNR plot (PNG)")
@@ -174,14 +124,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "audio_clean audio_noisy video av_noisy av_clean; variants: float qat. Default: the shipped "
                         "models in the slots their cards name")
     r.add_argument("--out", type=Path, required=True, help="folder for report.md, results.json, snr_curves.png")
-    r.add_argument("--count", type=_positive_int, default=200, help="clips per cell (default 200)")
+    r.add_argument("--count", type=positive_int, default=200, help="clips per cell (default 200)")
     r.add_argument("--noise", default="machinery", help=noise_help())
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--snrs", default="-20,-15,-10,-5,0,5,10", help="SNRs of the plot, dB (write --snrs=-20,-10 so the minus is not read as an option)")
-    r.add_argument("--threads", type=_positive_int, default=None)
+    r.add_argument("--snrs", default="-20,-15,-10,-5,0,5,10", numbers=True,
+                   help="comma list of the plot's SNRs in dB (default -20,-15,-10,-5,0,5,10)")
+    r.add_argument("--threads", type=positive_int, default=None)
     r.add_argument("--no-conditions", action="store_true",
                    help="skip the fusion table (audio, video and av under babble, rooms and camera faults)")
-    _corpus_args(r)
+    add_corpus_args(r, other_corpora=True)
     r.set_defaults(func=_cmd_report)
 
     g = asub.add_parser("recognize", help="decode a spoken command from a WAV (and an MP4 of the lips)")
@@ -189,21 +140,66 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--video", type=Path, default=None, help="lip video (MP4)")
     g.add_argument("--model", default=None, help="shipped name or .pt path (default: av with both files, else audio/video)")
     g.add_argument("--json", action="store_true", help="print JSON")
-    g.add_argument("--threads", type=_positive_int, default=None)
+    g.add_argument("--threads", type=positive_int, default=None)
     g.add_argument("--backend", choices=("torch", "integer"), default="torch")
     g.set_defaults(func=_cmd_recognize)
 
     n = asub.add_parser("energy", help="parameters, MACs, firing rate, E_ANN and E_SNN beside the paper's (Markdown)")
     n.add_argument("--model", action="append", default=[], help="shipped name or .pt (repeatable; default all shipped)")
-    n.add_argument("--count", type=_positive_int, default=32, help="real clips for the firing rate (default 32)")
+    n.add_argument("--count", type=positive_int, default=32, help="real clips for the firing rate (default 32)")
     n.add_argument("--seconds", type=float, default=3.0, help="sentence length for the per-sentence counts (default 3)")
     n.add_argument("--json", action="store_true")
-    _corpus_args(n)
+    add_corpus_args(n, other_corpora=True)
     n.set_defaults(func=_cmd_energy)
 
-    from .finetune import add_command as add_finetune
+    _add_finetune(asub)
+    _add_ship(asub)
 
-    add_finetune(asub)
+
+def _add_finetune(asub: SubCommands) -> None:
+    """Register ``finetune`` on ``navir avsr``'s sub-parsers: adapt a model to a few new speakers."""
+    f = asub.add_parser("finetune", help="adapt a model to new speakers with K clips each; held-out accuracy "
+                                         "before and after")
+    f.add_argument("--model", default="av", help="shipped name (av, audio, video) or a .pt path (default av)")
+    f.add_argument("--corpus", required=True, metavar="SPEC",
+                   help="the new speakers: a folder written by 'navir corpus import', or grid:ROOT")
+    f.add_argument("--out", type=Path, required=True, help="run folder: last.pt (the adapted model), finetune.json")
+    f.add_argument("--clips-per-speaker", type=count, default=20, metavar="K",
+                   help="clips of each speaker trained on; the others are held out (default 20; 0: evaluate only)")
+    f.add_argument("--heldout-per-speaker", type=positive_int, default=None, metavar="H",
+                   help="hold out only this many clips of each speaker (default: all but the K), so runs with "
+                        "different K score the same clips")
+    f.add_argument("--split", default="all", help="corpus split the speakers' clips come from (default all)")
+    f.add_argument("--steps", type=positive_int, default=100, help="optimizer steps (default 100)")
+    f.add_argument("--lr", type=float, default=3e-4, help="peak learning rate (default 3e-4)")
+    f.add_argument("--batch", type=positive_int, default=8)
+    f.add_argument("--noise-train", choices=("clean", "noisy"), default="noisy",
+                   help="machinery-noise augmentation while adapting (default noisy, as the shipped models)")
+    f.add_argument("--noise", default="machinery", help="augmentation and evaluation noise (default machinery)")
+    f.add_argument("--snr-db", type=snr, default=None, numbers=True,
+                   help="SNR of the held-out evaluation (default: clean)")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--threads", type=positive_int, default=2)
+    f.add_argument("--cache", type=Path, default=None, help="cache root for GRID crops")
+    f.add_argument("--no-progress", action="store_true")
+    f.set_defaults(func=_cmd_finetune)
+
+
+def _add_ship(asub: SubCommands) -> None:
+    """Register ``ship`` on ``navir avsr``'s sub-parsers: a checkpoint becomes a shipped model file + card."""
+    default_snrs = ",".join("clean" if s is None else f"{s:g}" for s in CARD_CONDITIONS)
+    s = asub.add_parser("ship", help="write a checkpoint as a shipped model (fp16 unless QAT) and its card, with "
+                                     "metrics measured on the shipped file (JSON)")
+    s.add_argument("checkpoint", type=Path, help="the training checkpoint (e.g. RUN/last.pt)")
+    s.add_argument("name", help="the model's name: writes NAME.pt and NAME.json")
+    s.add_argument("--log", action="append", default=[], help="run logs (float run, QAT run) for the wall time")
+    s.add_argument("--command", action="append", default=[], help="the training commands, in order")
+    s.add_argument("--recipe", default=None, help="the one command that redoes every stage (recipes/avsr_models.sh)")
+    s.add_argument("--count", type=positive_int, default=None, help="unseen clips per condition (default all)")
+    s.add_argument("--snrs", default=default_snrs, numbers=True,
+                   help=f"conditions measured for the card: SNRs in dB or 'clean' (default {default_snrs})")
+    s.add_argument("--dest", type=Path, default=None, help="folder to write to (default: the shipped models' folder)")
+    s.set_defaults(func=_cmd_ship)
 
 
 # --- handlers -------------------------------------------------------------------------
@@ -215,8 +211,8 @@ def _cmd_train(args) -> int:
         raise UserError("--qat fine-tunes a float model: give --init FLOAT_CHECKPOINT")
     if args.init and not Path(args.init).is_file():
         raise UserError(f"--init {args.init}: no such file")
-    _check_noise(args.noise, mixture=True)
-    snrs = _snr_list(args.train_snrs)
+    check_noise(args.noise, mixture=True, flag=None)
+    snrs = None if args.train_snrs is None else snr_list(args.train_snrs, "--train-snrs")
     model_kwargs = {k: v for k, v in (("alpha_spec", args.alpha_spec), ("alpha_image", args.alpha_image))
                     if v is not None}
     if any(not 0 < v <= 1 for v in model_kwargs.values()):
@@ -236,7 +232,7 @@ def _cmd_train(args) -> int:
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
-                       corpus=_corpus(args, needs_video=args.modality != "audio"))
+                       corpus=corpus_of(args, needs_video=args.modality != "audio"))
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     print(json.dumps({**result, "wall_s": round(result["wall_s"], 1), "command": " ".join(sys.argv)}))
@@ -247,9 +243,9 @@ def _cmd_eval(args) -> int:
     from navir_avsr.training.evaluate import evaluate
 
     if args.snr_db is not None:
-        _check_noise(args.noise)
+        check_noise(args.noise, flag=None)
     rec = _load(args.model, args.threads, args.backend)
-    corpus = _corpus(args, needs_video=rec.needs_video)
+    corpus = corpus_of(args, needs_video=rec.needs_video)
     if rec.grammar is not corpus.grammar:
         raise UserError(f"model {rec.name!r} decodes the {rec.grammar.name} grammar; this corpus speaks "
                         f"{corpus.grammar.name}")
@@ -295,17 +291,14 @@ def _cmd_report(args) -> int:
         slots = _default_slots()
     for model in set(slots.values()):
         _load(model)  # fail on a bad model before any evaluation
-    try:
-        snrs = [float(x) for x in args.snrs.split(",") if x.strip()]
-    except ValueError as exc:
-        raise UserError(f"--snrs {args.snrs!r}: {exc}") from exc
-    _check_noise(args.noise)
+    snrs = list(snr_list(args.snrs, "--snrs"))
+    check_noise(args.noise, flag=None)
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
     try:
-        blob = make_report(slots, _corpus(args), args.out, count=args.count, snrs=snrs, noise=args.noise,
+        blob = make_report(slots, corpus_of(args), args.out, count=args.count, snrs=snrs, noise=args.noise,
                            seed=args.seed, log=lambda m: print(m, file=sys.stderr, flush=True),
                            conditions=not args.no_conditions)
     except ValueError as exc:
@@ -375,7 +368,7 @@ def _cmd_energy(args) -> int:
     names = args.model or shipped_models()
     if not names:
         raise UserError("no shipped models; give --model PATH")
-    corpus = _corpus(args)
+    corpus = corpus_of(args)
     items = sample_items(corpus.items("unseen"), args.count, 0)
     rows = []
     for name in names:
@@ -397,17 +390,56 @@ def _cmd_energy(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    """``python -m agents.cli.avsr ACTION ...``: the same as ``navir avsr ACTION ...``."""
-    parser = argparse.ArgumentParser(prog="navir")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_commands(sub)
-    args = parser.parse_args(["avsr", *(sys.argv[1:] if argv is None else argv)])
+def _cmd_finetune(args: argparse.Namespace) -> int:
+    from navir_avsr.data.corpora import CorpusError, open_corpus
+    from navir_avsr.training.finetune import FinetuneConfig, finetune
+    from navir_avsr.model.modelio import load_model_file
+    from navir_avsr.model.recognizer import ModelFileError, model_path
+    from navir_avsr.speech.noise import noise_source
+
     try:
-        return int(args.func(args) or 0)
-    except UserError as exc:
-        print(f"navir: error: {exc}", file=sys.stderr)
-        return 2
+        modality = load_model_file(model_path(args.model))["config"]["model"]["modality"]
+        noise_source(args.noise)
+        cfg = FinetuneConfig(model=args.model, out=str(args.out), clips_per_speaker=args.clips_per_speaker,
+                             heldout_per_speaker=args.heldout_per_speaker, split=args.split, steps=args.steps,
+                             lr=args.lr, batch=args.batch, noise_train=args.noise_train, noise=args.noise,
+                             eval_snr_db=args.snr_db, seed=args.seed, threads=args.threads)
+        corpus = open_corpus(args.corpus, cache_dir=args.cache, needs_video=modality != "audio")
+        result = finetune(cfg, corpus, progress=not args.no_progress,
+                          log=lambda m: print(m, file=sys.stderr, flush=True))
+    except (ModelFileError, CorpusError, ValueError) as exc:
+        raise UserError(str(exc)) from exc
+    keys = ("command_accuracy", "wer", "sentence_accuracy", "n")
+    print(json.dumps({"model": result["model"], "model_sha256": result["model_sha256"],
+                      "finetuned": result["finetuned"], "speakers": result["speakers"],
+                      "train_clips": result["train_clips"], "heldout_clips": result["heldout_clips"],
+                      "steps": result["steps"], "before": {k: result["before"][k] for k in keys},
+                      "after": {k: result["after"][k] for k in keys}, "wall_s": result["wall_s"],
+                      "report": str(args.out / "finetune.json")}))
+    return 0
+
+
+def _cmd_ship(args) -> int:
+    from navir_avsr.model.recognizer import ModelFileError
+    from navir_avsr.training.ship import ship
+
+    conditions = snr_values(args.snrs, "--snrs")
+    if not conditions:
+        raise UserError(f"--snrs {args.snrs!r}: give at least one SNR or 'clean'")
+    try:
+        out = ship(args.checkpoint, args.name, logs=args.log, commands=args.command, recipe=args.recipe,
+                   count=args.count, conditions=conditions, dest=args.dest)
+    except ModelFileError as exc:
+        raise UserError(str(exc)) from exc
+    print(json.dumps(out))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m agents.cli.avsr ACTION ...``: the same as ``navir avsr ACTION ...``."""
+    from . import main as navir
+
+    return navir(["avsr", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

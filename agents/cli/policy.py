@@ -4,7 +4,7 @@ Heavy imports (torch, stable-baselines3, mujoco) happen inside the handler so
 ``navir --help`` stays fast. Every check of the input (algorithm, verbs,
 counts, modality and its shipped model, SNR range, noise, the output folder
 and, with ``--resume``, that its run has the same settings) runs before any
-env or network is built; a bad input raises :class:`agents.cli.corpus.UserError`
+env or network is built; a bad input raises :class:`agents.cli.args.UserError`
 (the ``navir`` command prints it and exits 2).
 
     navir train-policy --algo sac --verbs goto --timesteps 200000 --envs 2
@@ -25,78 +25,65 @@ import shlex
 import sys
 from pathlib import Path
 
-from .corpus import UserError, _positive_int, noise_help
+from .args import SubCommands, UserError, check_noise, check_verbs, count, names, noise_help, positive_int, snr_value
 
-from .run import _allow_negative_values, _names, _snr_value
-
-__all__ = ["add_commands", "UserError"]
+__all__ = ["add_commands"]
 
 _ALGOS = ("sac", "ppo", "bc")
 _MODALITIES = ("av", "audio", "video", "oracle")
 _MAX_ENVS = 64
 
 
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected 0 or more, got {value}")
-    return value
-
-
-def add_commands(sub: argparse._SubParsersAction) -> None:
+def add_commands(sub: SubCommands) -> None:
     """Register ``train-policy`` on the top-level ``navir`` parser."""
     t = sub.add_parser(
         "train-policy", help="train a stable-baselines3 SAC/PPO policy on decoded commands (NavirCell-v0)",
         description="Train a policy on robot + object state + the recognizer's decoded command (never the clip), "
                     "with the tasks' dense shaping, in K parallel envs; checkpoints, --resume, held-out evaluation, "
                     "a JSONL log and a final policy.zip + policy.json card in --out.")
-    _allow_negative_values(t)
     t.add_argument("--algo", required=True,
                    help="sac, ppo, or bc (behaviour cloning of the scripted expert on decoded commands + DAgger)")
     t.add_argument("--verbs", required=True, help="comma list of verbs to train on (move,pick,place,goto,rotate)")
-    t.add_argument("--timesteps", type=_positive_int, default=None,
+    t.add_argument("--timesteps", type=positive_int, default=None,
                    help="sac/ppo (required): total env steps (with --resume: train on until this total)")
-    t.add_argument("--envs", type=_positive_int, default=1, help=f"parallel envs, one process each when > 1 "
+    t.add_argument("--envs", type=positive_int, default=1, help=f"parallel envs, one process each when > 1 "
                                                                   f"(default 1, at most {_MAX_ENVS})")
     t.add_argument("--modality", default="av",
                    help="av, audio, video (the shipped recognizer decodes each episode's noisy command) or oracle "
                         "(the true command: a control-side reference only) (default av)")
-    t.add_argument("--snr-db", default="-15,0",
+    t.add_argument("--snr-db", default="-15,0", numbers=True,
                    help="training noise: LO,HI (drawn per episode), one number, or 'clean' (default -15,0)")
     t.add_argument("--noise", default="machinery", help=noise_help())
     t.add_argument("--speakers", default="seen", choices=("seen", "unseen"),
                    help="training speaker pool (default seen: the recognizer's training speakers)")
     t.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<verbs>_<modality>)")
     t.add_argument("--resume", action="store_true", help="continue the newest checkpoint in --out")
-    t.add_argument("--seed", type=_nonnegative_int, default=0,
+    t.add_argument("--seed", type=count, default=0,
                    help="seed of the networks and of the training episodes; training episodes are seeded from "
                         "10000000 + SEED up (agents.sb3.TRAIN_SEED0), never from an evaluation seed (default 0)")
-    t.add_argument("--eval-freq", type=_nonnegative_int, default=10_000,
+    t.add_argument("--eval-freq", type=count, default=10_000,
                    help="env steps between held-out evaluations; 0 = only at the end (default 10000)")
-    t.add_argument("--eval-episodes", type=_positive_int, default=20, help="held-out episodes per evaluation")
-    t.add_argument("--eval-snr-db", default="-10", help="evaluation SNR in dB or 'clean' (default -10)")
-    t.add_argument("--checkpoint-freq", type=_positive_int, default=20_000, help="env steps between checkpoints")
+    t.add_argument("--eval-episodes", type=positive_int, default=20, help="held-out episodes per evaluation")
+    t.add_argument("--eval-snr-db", default="-10", numbers=True, help="evaluation SNR in dB or 'clean' (default -10)")
+    t.add_argument("--checkpoint-freq", type=positive_int, default=20_000, help="env steps between checkpoints")
     b = t.add_argument_group("behaviour cloning (--algo bc)")
-    b.add_argument("--bc-episodes", type=_positive_int, default=200, help="expert episodes of iteration 0 (default 200)")
-    b.add_argument("--dagger-iters", type=_nonnegative_int, default=4,
+    b.add_argument("--bc-episodes", type=positive_int, default=200, help="expert episodes of iteration 0 (default 200)")
+    b.add_argument("--dagger-iters", type=count, default=4,
                    help="DAgger iterations after the expert data (default 4)")
-    b.add_argument("--dagger-episodes", type=_positive_int, default=200,
+    b.add_argument("--dagger-episodes", type=positive_int, default=200,
                    help="learner episodes per DAgger iteration, labelled by the expert (default 200)")
     b.add_argument("--dagger-beta", type=float, default=0.0,
                    help="per-step probability that the expert's action is executed in DAgger rollouts (default 0)")
-    b.add_argument("--bc-steps", type=_positive_int, default=4000,
+    b.add_argument("--bc-steps", type=positive_int, default=4000,
                    help="gradient steps (minibatches of 256) of each fit, on all data so far (default 4000)")
     b.add_argument("--bc-net", default="256,256", help="actor hidden layer widths (default 256,256)")
     b.add_argument("--bc-noise", type=float, default=0.3,
                    help="Gaussian noise on the expert's executed actions in the expert rollouts (DART; default 0.3)")
-    b.add_argument("--bc-augment", type=_nonnegative_int, default=0,
+    b.add_argument("--bc-augment", type=count, default=0,
                    help="fit each goto sample also in N copies with another sample's objects, relabelled by the "
                         "expert, and each pick sample with another sample's other objects (more layouts per command "
                         "than episodes run; default 0)")
-    b.add_argument("--bc-max-steps", type=_positive_int, default=None,
+    b.add_argument("--bc-max-steps", type=positive_int, default=None,
                    help="cut collection episodes after this many steps (default: the env's 300)")
     t.add_argument("--json", action="store_true", help="print the final card as one JSON object")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -104,12 +91,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def _snr_range(text: str):
-    parts = _names(text) or []
+    parts = names(text) or []
     if len(parts) == 1:
-        return _snr_value(parts[0])
+        return snr_value(parts[0])
     if len(parts) != 2:
         raise UserError(f"--snr-db {text!r}: expected LO,HI, one number of dB, or 'clean'")
-    lo, hi = (_snr_value(p) for p in parts)
+    lo, hi = (snr_value(p) for p in parts)
     if lo is None or hi is None:
         raise UserError(f"--snr-db {text!r}: a range needs two numbers of dB")
     if lo > hi:
@@ -119,11 +106,10 @@ def _snr_range(text: str):
 
 def _check(args: argparse.Namespace):
     from agents import evaluate as ev
-    from .run import _check_noise, _check_verbs
 
     if args.algo not in _ALGOS:
         raise UserError(f"--algo: unknown algorithm {args.algo!r}; expected one of {', '.join(_ALGOS)}")
-    verbs = _check_verbs(ev, args.verbs)
+    verbs = check_verbs(args.verbs)
     if args.algo != "bc" and args.timesteps is None:
         raise UserError(f"--algo {args.algo} needs --timesteps")
     if args.algo == "bc":
@@ -136,7 +122,7 @@ def _check(args: argparse.Namespace):
         if not 0.0 <= args.dagger_beta <= 1.0:
             raise UserError(f"--dagger-beta {args.dagger_beta}: expected a probability in [0, 1]")
         try:
-            args.bc_net_arch = tuple(int(w) for w in _names(args.bc_net) or [])
+            args.bc_net_arch = tuple(int(w) for w in names(args.bc_net) or [])
         except ValueError:
             args.bc_net_arch = ()
         if not args.bc_net_arch or min(args.bc_net_arch) < 1:
@@ -146,8 +132,8 @@ def _check(args: argparse.Namespace):
     if args.modality not in _MODALITIES:
         raise UserError(f"--modality: unknown modality {args.modality!r}; expected one of {', '.join(_MODALITIES)}")
     snr = _snr_range(args.snr_db)
-    eval_snr = _snr_value(args.eval_snr_db)
-    _check_noise(args.noise)
+    eval_snr = snr_value(args.eval_snr_db)
+    check_noise(args.noise)
     try:
         ev.check_model(args.modality)
     except ev.ModelUnavailableError as exc:

@@ -3,78 +3,51 @@
 Heavy imports (gymnasium, mujoco, torch, PyAV) happen inside the handlers so
 that ``navir --help`` stays fast. Every check of the user's input (names,
 counts, noise, model files, output paths, the GL backend) runs before the
-first episode; a bad input raises :class:`agents.cli.corpus.UserError`, which
+first episode; a bad input raises :class:`agents.cli.args.UserError`, which
 the ``navir`` command prints without a traceback and exits 2 on.
 
-Negative SNR lists work as written (``--snr-db -20,-15,-10``): the eval
-parser reads a leading ``-`` followed by a digit as a value, not an option
-(``--snr-db=-20,-15`` works everywhere too).
+Negative SNR lists work as written (``--snr-db -20,-15,-10``, as
+``--snr-db=-20,-15,-10``): ``--snr-db`` is a number option of
+:class:`agents.cli.args.NavirParser`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
-import re
 import sys
 from pathlib import Path
 
-from .corpus import UserError, _positive_int, add_condition_args, noise_help
+from .args import (SubCommands, UserError, add_condition_args, check_camera, check_noise, check_verbs, names,
+                   noise_help, positive_int, snr_value, snr_values)
 
-__all__ = ["add_commands", "UserError"]
+__all__ = ["add_commands"]
 
 _SPEAKERS = ("unseen", "seen")
 
 
-def _allow_negative_values(p: argparse.ArgumentParser) -> None:
-    # argparse (before 3.13) reads "-20,-15" as an unknown option; no option of these
-    # parsers starts with "-<digit>", so reading such strings as values is unambiguous.
-    p._negative_number_matcher = re.compile(r"^-\.?\d")
-
-
-def _snr_value(text: str) -> float | None:
-    t = text.strip().lower()
-    if t in ("clean", "none", "inf"):
-        return None
-    try:
-        value = float(t)
-    except ValueError:
-        raise UserError(f"--snr-db: expected a number of dB or 'clean', got {text!r}") from None
-    if not math.isfinite(value):
-        raise UserError(f"--snr-db: expected a finite number of dB, got {text!r}")
-    return value
-
-
-def _names(text: str | None) -> list[str] | None:
-    if text is None:
-        return None
-    return [t.strip() for t in text.split(",") if t.strip()]
-
-
-def add_commands(sub: argparse._SubParsersAction) -> None:
+def add_commands(sub: SubCommands) -> None:
     """Register ``eval`` and ``render`` on the top-level ``navir`` parser."""
     e = sub.add_parser(
         "eval", help="closed-loop evaluation: spoken command -> decoded command -> robot -> success (JSON)",
         description="Run seeded NavirCell episodes with a policy that hears the command through one modality and "
                     "print the summary. --sweep runs every SNR x modality cell into a results folder "
                     "(results.jsonl, sweep.md, success_vs_snr.png, versions.json).")
-    _allow_negative_values(e)
     e.add_argument("--policy", default="scripted",
                    help="scripted, or sb3:NAME_OR_PATH for a saved stable-baselines3 policy zip (a shipped name "
                         "under agents/policies/ or a path) (default scripted)")
     e.add_argument("--modality", default="av",
                    help="av, audio, video (the shipped recognizer) or oracle (the true command, a reference) "
                         "(default av)")
-    e.add_argument("--snr-db", default=None,
+    e.add_argument("--snr-db", default=None, numbers=True,
                    help="noise SNR in dB, or 'clean'; with --sweep a comma list (default -10; sweep default "
                         "-20,-15,-10,-5,0,5,10)")
     e.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(e, video_degrade=True)
     e.add_argument("--speakers", default="unseen", choices=_SPEAKERS, help="speaker pool (default unseen)")
     e.add_argument("--verbs", default=None, help="comma list of verbs to cover (default all: move,pick,place,goto,rotate)")
-    e.add_argument("--episodes", type=_positive_int, default=50, help="episodes (per cell with --sweep; default 50)")
-    e.add_argument("--workers", type=_positive_int, default=1, help="worker processes (default 1)")
+    e.add_argument("--episodes", type=positive_int, default=50, help="episodes (per cell with --sweep; default 50)")
+    e.add_argument("--workers", type=positive_int, default=1, help="worker processes (default 1)")
     e.add_argument("--seed", type=int, default=0, help="episode i uses seed + i (default 0)")
     e.add_argument("--out", type=Path, default=None, help="write every episode record to this JSON-lines file")
     e.add_argument("--video", nargs="?", const="", default=None, metavar="FILE.mp4",
@@ -93,20 +66,19 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "render", help="record one episode to MP4: noisy command as sound, lip clip inset, captions, outcome",
         description="Record one seeded episode offscreen: the scene is held while the noisy command plays (its lip "
                     "clip in a picture-in-picture), then the robot acts in real time, then the outcome is held.")
-    _allow_negative_values(r)
     r.add_argument("--out", type=Path, required=True, help="the .mp4 to write")
     r.add_argument("--seed", type=int, default=0,
                    help="episode seed; the command is the one episode SEED of 'navir eval --seed 0' speaks (default 0)")
     r.add_argument("--sentence", default=None, help="speak this sentence instead (must be in the grammar)")
-    r.add_argument("--snr-db", default="-10", help="noise SNR in dB, or 'clean' (default -10)")
+    r.add_argument("--snr-db", default="-10", numbers=True, help="noise SNR in dB, or 'clean' (default -10)")
     r.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(r, video_degrade=True)
     r.add_argument("--speakers", default="unseen", choices=_SPEAKERS)
     r.add_argument("--camera", default="front", help="front, overhead or wrist (default front)")
     r.add_argument("--modality", default="av", help="av, audio, video or oracle (default av)")
     r.add_argument("--policy", default="scripted", help="scripted or sb3:NAME_OR_PATH (default scripted)")
-    r.add_argument("--width", type=_positive_int, default=480)
-    r.add_argument("--height", type=_positive_int, default=480)
+    r.add_argument("--width", type=positive_int, default=480)
+    r.add_argument("--height", type=positive_int, default=480)
     r.add_argument("--fps", type=float, default=None, help="video frame rate (default: the env's control rate, 20)")
     r.set_defaults(func=_cmd_render)
 
@@ -136,25 +108,6 @@ def _check_model(ev, modality: str) -> None:
         raise UserError(f"{exc}; use --modality oracle for the control-side reference until it is shipped") from None
 
 
-def _check_noise(spec: str) -> None:
-    from navir_avsr.speech.noise import noise_source
-
-    try:
-        noise_source(spec)  # names and paths (missing, unreadable) alike
-    except ValueError as exc:
-        raise UserError(f"--noise: {exc}") from None
-
-
-def _check_verbs(ev, text: str | None) -> list[str] | None:
-    verbs = _names(text)
-    if verbs is None:
-        return None
-    unknown = [v for v in verbs if v not in ev.VERBS]
-    if unknown or not verbs:
-        raise UserError(f"--verbs: unknown verbs {unknown or text!r}; expected a comma list of {', '.join(ev.VERBS)}")
-    return verbs
-
-
 def _check_out_file(path: Path | None, flag: str, suffix: str | None = None) -> None:
     if path is None:
         return
@@ -174,22 +127,12 @@ def _condition_kwargs(args: argparse.Namespace) -> dict:
     return {k: v for k, v in (("reverb", args.reverb), ("video_degrade", args.video_degrade)) if v is not None}
 
 
-def _versions(summary: dict) -> dict:
-    import gymnasium
-    import numpy
-
-    from navir_avsr import __version__
-
-    return {"navir": __version__, "mujoco": summary.get("mujoco_version"), "gymnasium": gymnasium.__version__,
-            "numpy": numpy.__version__, "model": summary.get("model")}
-
-
 # -- navir eval -------------------------------------------------------------------------
 def _cmd_eval(args: argparse.Namespace) -> int:
     from agents import evaluate as ev
 
     _check_policy(ev, args.policy)
-    verbs = _check_verbs(ev, args.verbs)
+    verbs = check_verbs(args.verbs)
     if args.sweep:
         return _cmd_sweep(args, ev, verbs)
     for flag, value in (("--modalities", args.modalities), ("--out-dir", args.out_dir), ("--resume", args.resume)):
@@ -199,8 +142,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     snr_text = "-10" if args.snr_db is None else args.snr_db
     if "," in snr_text:
         raise UserError(f"--snr-db {snr_text}: a list of SNRs needs --sweep")
-    snr = _snr_value(snr_text)
-    _check_noise(args.noise)
+    snr = snr_value(snr_text)
+    check_noise(args.noise)
     _check_out_file(args.out, "--out")
     _check_model(ev, args.modality)
     video = _video_path(args, Path("episode.mp4"))
@@ -213,7 +156,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     except ValueError as exc:  # evaluate validates everything before its first episode
         raise UserError(str(exc)) from None
-    summary["versions"] = _versions(summary)
+    from navir_avsr.training.evaluate import versions
+
+    summary["versions"] = versions("navir", "mujoco", "gymnasium", "numpy", model=summary.get("model"))
     if video is not None:
         summary["video"] = _record_one(video, summary, args.modality, snr, args)
     if args.json:
@@ -254,16 +199,16 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
 
     if args.out is not None:
         raise UserError("--out writes one run's episodes; a sweep writes its folder, give --out-dir")
-    modalities = _names(args.modalities) or ["audio", "video", "av"]
+    modalities = names(args.modalities) or ["audio", "video", "av"]
     for m in modalities:
         _check_modality(ev, m, "--modalities")
     snr_text = "-20,-15,-10,-5,0,5,10" if args.snr_db is None else args.snr_db
-    snrs = [_snr_value(t) for t in _names(snr_text) or []]
+    snrs = snr_values(snr_text)
     if not snrs or any(s is None for s in snrs):
         raise UserError(f"--snr-db {snr_text}: a sweep needs a comma list of numbers of dB")
     if len(set(snrs)) != len(snrs):
         raise UserError(f"--snr-db {snr_text}: repeated values")
-    _check_noise(args.noise)
+    check_noise(args.noise)
     out_dir = args.out_dir or Path("results")
     if out_dir.exists() and not out_dir.is_dir():
         raise UserError(f"--out-dir: {out_dir} is a file")
@@ -353,13 +298,11 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from agents.render import render_episode
 
     from navir_avsr.lang.grammar import GrammarError, parse
-    from navir_env.scene import CAMERAS
 
     _check_out_file(args.out, "--out", ".mp4")
     _check_policy(ev, args.policy)
     _check_modality(ev, args.modality)
-    if args.camera not in CAMERAS:
-        raise UserError(f"--camera: unknown camera {args.camera!r}; expected one of {', '.join(CAMERAS)}")
+    check_camera(args.camera)
     if args.width % 2 or args.height % 2 or min(args.width, args.height) < 64:
         raise UserError(f"--width/--height: even numbers of at least 64 pixels, got {args.width}x{args.height}")
     if args.fps is not None and not 1 <= args.fps <= 120:
@@ -371,8 +314,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
             parse(command)
         except GrammarError as exc:
             raise UserError(f"--sentence: {exc}") from None
-    snr = _snr_value(args.snr_db)
-    _check_noise(args.noise)
+    snr = snr_value(args.snr_db)
+    check_noise(args.noise)
     _check_model(ev, args.modality)
     _check_gl()
     try:

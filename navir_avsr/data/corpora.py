@@ -27,6 +27,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Protocol, runtime_checkable
 
+from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import Grammar
 from navir_avsr.media.clip import Clip
 
@@ -36,7 +37,7 @@ __all__ = ["ClipCorpus", "CorpusError", "GRID_PREFIX", "open_corpus", "speakers_
 GRID_PREFIX = "grid:"
 
 
-class CorpusError(ValueError):
+class CorpusError(NavirError, ValueError):
     """A corpus that cannot be used: a bad ``--corpus`` spec, a missing or malformed corpus
     folder, a split it cannot make (too few speakers or sentences), or a clip ``import`` rejects."""
 

@@ -90,6 +90,7 @@ from typing import Any, Callable, Generic, Iterable, Iterator, TypeVar
 
 import numpy as np
 
+from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import GRID, GrammarError
 from navir_avsr.media.io import MediaError, read_audio, read_video
 from navir_avsr.media.clip import Clip, read_align
@@ -139,7 +140,7 @@ _FACE_CASCADE = "haarcascade_frontalface_default.xml"
 _LENGTH_SLACK_S = 0.04
 
 
-class GridLayoutError(ValueError):
+class GridLayoutError(NavirError, ValueError):
     """A GRID root that is missing, empty, or lacks what was asked of it."""
 
 

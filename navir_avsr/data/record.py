@@ -29,6 +29,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import NAVIR, Grammar
 from navir_avsr.media.clip import atomic_write
 from navir_avsr.media.spec import SAMPLE_RATE
@@ -37,7 +38,7 @@ __all__ = ["RecordingError", "Microphone", "Camera", "prompts", "capture", "reco
            "import_sounddevice"]
 
 
-class RecordingError(RuntimeError):
+class RecordingError(NavirError, RuntimeError):
     """No camera or microphone, a device that fails mid-recording, or no PortAudio / sounddevice."""
 
 

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Iterable, Iterator, Mapping, Sequence
 
+from navir_avsr.errors import NavirError
+
 __all__ = [
     "VERBS",
     "OBJECTS",
@@ -27,6 +29,7 @@ __all__ = [
     "Command",
     "Grammar",
     "GrammarError",
+    "check_verbs",
     "NAVIR",
     "GRID",
     "GRAMMARS",
@@ -75,8 +78,21 @@ POSE_PHRASES: Mapping[str, tuple[str, ...]] = {
 }
 
 
-class GrammarError(ValueError):
+class GrammarError(NavirError, ValueError):
     """A sentence that is not in the grammar, or a word that is not in its vocabulary."""
+
+
+def check_verbs(verbs: Iterable[str]) -> tuple[str, ...]:
+    """``verbs`` as a tuple, checked: a non-empty selection of :data:`VERBS` (the one home of this check).
+
+    Raises:
+        ValueError: no verbs, or a name not in :data:`VERBS` (the message lists the unknown ones).
+    """
+    verbs = tuple(verbs)
+    unknown = [v for v in verbs if v not in VERBS]
+    if unknown or not verbs:
+        raise ValueError(f"unknown verbs {unknown}; expected a non-empty subset of {VERBS}")
+    return verbs
 
 
 @dataclass(frozen=True)

@@ -5,13 +5,15 @@ The bottom layer of the flow with :mod:`navir_avsr.lang`: every other stage
 reads and writes clips through it.
 """
 
-from .clip import ALIGN_UNITS_PER_SECOND, Clip, WordSpan, atomic_write, read_align, write_align
+from .atomic import AtomicFile, atomic_write
+from .clip import ALIGN_UNITS_PER_SECOND, Clip, WordSpan, read_align, write_align
+from .mp4 import Mp4Writer
 from .io import MediaError, read_any_audio, read_audio, read_video, resample, resample_frames, to_mono_float, write_video, write_wav
 from .spec import FPS, LIP_SHAPE, MAX_CLIP_SECONDS, SAMPLE_RATE
 
 __all__ = [
     "SAMPLE_RATE", "FPS", "LIP_SHAPE", "MAX_CLIP_SECONDS",
-    "Clip", "WordSpan", "ALIGN_UNITS_PER_SECOND", "read_align", "write_align", "atomic_write",
+    "Clip", "WordSpan", "ALIGN_UNITS_PER_SECOND", "read_align", "write_align", "atomic_write", "AtomicFile",
     "MediaError", "read_audio", "read_any_audio", "write_wav", "read_video", "write_video", "to_mono_float",
-    "resample", "resample_frames",
+    "resample", "resample_frames", "Mp4Writer",
 ]

@@ -22,6 +22,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .atomic import atomic_write  # re-exported: the clip's files are written with it
 from .io import MediaError, read_audio, read_video, write_video, write_wav
 
 __all__ = ["WordSpan", "Clip", "ALIGN_UNITS_PER_SECOND", "read_align", "write_align", "atomic_write"]
@@ -155,19 +156,6 @@ class Clip:
             snr_db=rec.get("snr_db"),
             meta=rec.get("meta", {}),
         )
-
-
-def atomic_write(path: str | os.PathLike, write) -> None:
-    """Call ``write(tmp_path)`` then rename onto ``path``, so readers never see a partial file."""
-    path = Path(path)
-    # No real suffix on the temporary, so globs for finished files ("*.npz") never match it.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def write_align(path: str | os.PathLike, words: Sequence[WordSpan], duration: float) -> None:

@@ -3,7 +3,8 @@
 Libraries, and why: ``soundfile`` (libsndfile) reads every WAV flavour (PCM of
 any width, float, WAVE_FORMAT_EXTENSIBLE) and reports truncation; ``soxr`` is a
 fast, high-quality resampler; PyAV wraps FFmpeg, which decodes GRID's MPEG-1
-and encodes H.264 MP4 with an optional sound track, without a system ffmpeg.
+and encodes H.264 MP4 with an optional sound track, without a system ffmpeg
+(encoding: :class:`navir_avsr.media.mp4.Mp4Writer`, the one MP4 writer).
 
 All audio leaves this module as 1-D float32 in [-1, 1] at the requested rate.
 """
@@ -16,13 +17,15 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from navir_avsr.errors import NavirError
+from .mp4 import AUDIO_FRAME, Mp4Writer
 from .spec import SAMPLE_RATE
 
 __all__ = ["MediaError", "read_audio", "read_any_audio", "write_wav", "read_video", "write_video", "to_mono_float",
            "resample", "resample_frames"]
 
 
-class MediaError(ValueError):
+class MediaError(NavirError, ValueError):
     """A media file that is missing, unreadable, truncated, or holds unusable samples."""
 
 
@@ -145,51 +148,42 @@ def write_video(
     sample_rate: int | None = None,
     crf: int = 18,
 ) -> None:
-    """Encode frames as H.264 MP4, with an optional AAC sound track.
+    """Encode frames as H.264 MP4, with an optional AAC sound track (atomically, by :class:`Mp4Writer`).
+
+    Encoding is single-threaded, so the bytes do not depend on the machine's CPU count.
 
     Args:
         frames: uint8, (T, H, W) grayscale or (T, H, W, 3) RGB. Odd sizes are padded
             by one pixel (H.264 in yuv420p needs even sizes) and cropped back by
             :func:`read_video` callers that know the size.
-        audio: mono float32 to mux beside the picture.
-    """
-    import av
+        fps: frame rate (read as the nearest fraction with a denominator of at most 1000).
+        audio: mono float32 to mux beside the picture (clipped to [-1, 1]).
+        sample_rate: the rate of ``audio``; required with it.
+        crf: libx264 quality.
 
+    Raises:
+        MediaError: frames that are empty or not uint8 (T,H,W[,3]), or audio without a sample rate.
+    """
     f = np.asarray(frames)
     if f.dtype != np.uint8 or f.ndim not in (3, 4) or len(f) == 0:
         raise MediaError(f"{path}: frames must be non-empty uint8 (T,H,W[,3]), got {f.dtype} {f.shape}")
+    if audio is not None and sample_rate is None:
+        raise MediaError("sample_rate is required with audio")
     if f.ndim == 3:
         f = np.repeat(f[..., None], 3, axis=3)
     pad_h, pad_w = f.shape[1] % 2, f.shape[2] % 2
     if pad_h or pad_w:
         f = np.pad(f, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
-    rate = Fraction(fps).limit_denominator(1000)
-    with av.open(str(path), mode="w", format="mp4") as container:
-        vstream = container.add_stream("libx264", rate=rate)
-        vstream.width, vstream.height = f.shape[2], f.shape[1]
-        vstream.pix_fmt = "yuv420p"
-        # Deterministic, single-threaded encoding: same frames give the same file.
-        vstream.options = {"crf": str(crf), "preset": "veryfast", "threads": "1"}
-        vstream.codec_context.thread_count = 1
-        astream = None
-        if audio is not None:
-            if sample_rate is None:
-                raise MediaError("sample_rate is required with audio")
-            astream = container.add_stream("aac", rate=sample_rate)
-            astream.layout = "mono"
+    with Mp4Writer(path, f.shape[2], f.shape[1], Fraction(fps).limit_denominator(1000), crf=crf, preset="veryfast",
+                   threads=1, faststart=False, audio_rate=None if audio is None else sample_rate,
+                   audio_bitrate=None) as writer:
         for img in f:
-            for packet in vstream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                container.mux(packet)
-        for packet in vstream.encode():
-            container.mux(packet)
-        if astream is not None:
-            a = np.clip(to_mono_float(audio), -1, 1).astype(np.float32)[None, :]
-            aframe = av.AudioFrame.from_ndarray(a, format="fltp", layout="mono")
-            aframe.sample_rate = sample_rate
-            for packet in astream.encode(aframe):
-                container.mux(packet)
-            for packet in astream.encode():
-                container.mux(packet)
+            writer.write_frame(img)
+        if audio is not None:
+            # The picture first, then the sound, one AAC frame late: the packet order and timing of
+            # the files this function has always written (same input, same bytes).
+            writer.end_video()
+            writer.write_audio(to_mono_float(audio), delay=AUDIO_FRAME)
 
 
 def read_video(path: str | os.PathLike, *, gray: bool = True, size: Sequence[int] | None = None) -> tuple[np.ndarray, float]:

@@ -52,6 +52,7 @@ from functools import lru_cache
 
 import numpy as np
 import scipy.fft
+from navir_avsr.errors import NavirError
 from navir_avsr.media.spec import FPS, SAMPLE_RATE
 
 __all__ = [
@@ -74,7 +75,7 @@ __all__ = [
 ]
 
 
-class FeatureError(ValueError):
+class FeatureError(NavirError, ValueError):
     """Input that cannot be turned into model features (empty, silent, NaN, bad shape)."""
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import torch
 
+from navir_avsr.errors import NavirError
 from navir_avsr.media.clip import atomic_write
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model_file", "load_model_file", "build_model"]
@@ -31,7 +32,7 @@ FORMAT = "navir-avsr-model"
 FORMAT_VERSION = 1
 
 
-class ModelFileError(ValueError):
+class ModelFileError(NavirError, ValueError):
     """A file that is not a navir model, is corrupt, or does not match its config."""
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import NAVIR, Command, Grammar
 from .modelio import ModelFileError
 from navir_avsr.media.spec import SAMPLE_RATE
@@ -39,7 +40,7 @@ __all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "S
 SHIPPED: tuple[str, ...] = ("av", "audio", "video")
 
 
-class RecognitionError(ValueError):
+class RecognitionError(NavirError, ValueError):
     """Input the recognizer cannot turn into a trustworthy answer (see the module docstring)."""
 
 

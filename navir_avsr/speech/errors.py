@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from navir_avsr.errors import NavirError
+
 __all__ = ["SynthesisError"]
 
 
-class SynthesisError(RuntimeError):
+class SynthesisError(NavirError, RuntimeError):
     """A speech engine is missing or unusable, or it failed on a text (base of every engine's error)."""

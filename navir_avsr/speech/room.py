@@ -21,6 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from navir_avsr.errors import NavirError
 from navir_avsr.media.clip import Clip
 from navir_avsr.media.spec import SAMPLE_RATE
 
@@ -38,7 +39,7 @@ _MAX_ORDER = 40
 _MIN_SIDE = 1.6
 
 
-class RoomError(ValueError):
+class RoomError(NavirError, ValueError):
     """A bad RT60, or pyroomacoustics is not installed."""
 
 

@@ -9,7 +9,7 @@ section 5; NAVIR corpus, 2 speakers, 80/20 sentence split, so not the same test)
 printed in a second table for comparison.
 
 The plot draws command accuracy against SNR (-20..+10 dB) for the audio,
-video and audio-video models, with OpenCV (matplotlib is not a dependency).
+video and audio-video models, with matplotlib (:func:`snr_curves_figure`).
 The video model reads no audio, so its curve is measured once, on clean
 clips, and drawn flat (marked so in the legend).
 
@@ -30,7 +30,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 __all__ = ["ROWS", "VARIANTS", "PAPER_QAT", "PAPER_GRID_QAT", "row_of_card", "markdown_table", "paper_table",
-           "grid_table", "paper_grid_table", "plot_snr_curves", "make_report"]
+           "grid_table", "paper_grid_table", "snr_curves_figure", "plot_snr_curves", "make_report"]
 
 ROWS: tuple[tuple[str, str], ...] = (
     ("audio_clean", "Clean audio"),
@@ -167,46 +167,60 @@ def paper_table() -> str:
     return "\n".join(lines)
 
 
-def plot_snr_curves(curves: Mapping[str, Sequence[tuple[float, float]]], path: str | os.PathLike,
-                    title: str = "Command accuracy vs SNR (unseen speakers, machinery noise)",
-                    ylabel: str = "command accuracy (%)") -> Path:
-    """Draw ``curves[label] = [(snr_db, accuracy 0..1), ...]`` to a PNG with OpenCV."""
-    import cv2
+#: Line colours of the SNR plot, in curve order (repeating).
+_CURVE_COLOURS = ("#1e50c8", "#288c28", "#d21e1e", "#a0288c", "#c88c00")
+_DEFAULT_TITLE = "Command accuracy vs SNR (unseen speakers, machinery noise)"
+_DEFAULT_YLABEL = "command accuracy (%)"
 
+
+def snr_curves_figure(curves: Mapping[str, Sequence[tuple[float, float]]], title: str = _DEFAULT_TITLE,
+                      ylabel: str = _DEFAULT_YLABEL):
+    """The figure :func:`plot_snr_curves` saves, as a :class:`matplotlib.figure.Figure` (Agg canvas).
+
+    One axes, x = SNR (dB) over at least -20..+10 with ticks every 5 dB, y = accuracy in %
+    (0..100). One line per curve, in ``curves`` order: its points sorted by SNR,
+    x = snr_db, y = 100 * accuracy, circle markers, labelled with the curve's key in the legend.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    # 900 x 580 px; fixed axes margins (no automatic layout), so the same data give the same picture.
     W, H, L, R, T, B = 900, 580, 80, 230, 70, 70
-    img = np.full((H, W, 3), 255, np.uint8)
+    fig = Figure(figsize=(W / 100, H / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((L / W, B / H, (W - L - R) / W, (H - T - B) / H))
     xs = [x for c in curves.values() for x, _ in c] or [-20, 10]
     x0, x1 = min(min(xs), -20.0), max(max(xs), 10.0)
-
-    def px(x: float, y: float) -> tuple[int, int]:
-        return (int(L + (x - x0) / (x1 - x0) * (W - L - R)), int(T + (1 - y) * (H - T - B)))
-
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    for y in np.linspace(0, 1, 6):
-        cv2.line(img, px(x0, y), px(x1, y), (225, 225, 225), 1)
-        cv2.putText(img, f"{100 * y:.0f}", (L - 45, px(x0, y)[1] + 5), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    for x in np.arange(x0, x1 + 1e-9, 5):
-        cv2.line(img, px(x, 0), px(x, 1), (225, 225, 225), 1)
-        cv2.putText(img, f"{x:g}", (px(x, 0)[0] - 12, H - B + 22), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.rectangle(img, px(x0, 1), px(x1, 0), (0, 0, 0), 1)
-    cv2.putText(img, "SNR (dB)", (L + (W - L - R) // 2 - 40, H - 20), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, ylabel, (8, T - 12), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, title, (L, 25), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    colours = [(200, 80, 30), (40, 140, 40), (30, 30, 210), (140, 40, 160), (0, 140, 200)]
+    pad = 0.03 * (x1 - x0)  # room for the markers at the end points
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(-3, 103)
+    ax.set_xticks(np.arange(x0, x1 + 1e-9, 5))
+    ax.set_yticks(range(0, 101, 20))
+    ax.grid(True, color="#e1e1e1", linewidth=1)
+    ax.set_axisbelow(True)
+    ax.set_xlabel("SNR (dB)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=11, loc="left")
     for i, (label, pts) in enumerate(curves.items()):
-        col = colours[i % len(colours)]
         pts = sorted(pts)
-        for (a, b), (c, d) in zip(pts, pts[1:]):
-            cv2.line(img, px(a, b), px(c, d), col, 2, cv2.LINE_AA)
-        for a, b in pts:
-            cv2.circle(img, px(a, b), 4, col, -1, cv2.LINE_AA)
-        ly = T + 20 + 25 * i
-        cv2.line(img, (W - R + 15, ly), (W - R + 45, ly), col, 2)
-        cv2.putText(img, label, (W - R + 52, ly + 5), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        ax.plot([x for x, _ in pts], [100 * y for _, y in pts], color=_CURVE_COLOURS[i % len(_CURVE_COLOURS)],
+                linewidth=2, marker="o", markersize=6, label=label)
+    if curves:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False, fontsize=9)
+    return fig
+
+
+def plot_snr_curves(curves: Mapping[str, Sequence[tuple[float, float]]], path: str | os.PathLike,
+                    title: str = _DEFAULT_TITLE, ylabel: str = _DEFAULT_YLABEL) -> Path:
+    """Draw ``curves[label] = [(snr_db, accuracy 0..1), ...]`` with matplotlib to the PNG ``path``.
+
+    The figure is :func:`snr_curves_figure`; the same curves give the same bytes (fixed size
+    and layout, no version stamp). The folder is created. Returns ``path``.
+    """
+    fig = snr_curves_figure(curves, title=title, ylabel=ylabel)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
+    fig.savefig(path, format="png", dpi=fig.dpi, metadata={"Software": None})  # no version stamp
     return path
 
 

@@ -12,18 +12,20 @@ training commands, corpus seed and split, the training config, wall time
 file size, and metrics measured by :func:`navir_avsr.training.evaluate.evaluate` *on
 the shipped file* (not on the fp32 checkpoint).
 
-    python -m navir_avsr.training.ship CHECKPOINT NAME --log RUN/log.jsonl [--log ...] --command "..." [--count N]
+    navir avsr ship CHECKPOINT NAME --log RUN/log.jsonl [--log ...] --command "..." [--count N]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 from pathlib import Path
 from typing import Sequence
 
-__all__ = ["wall_time_s", "ships_half", "ship_model", "measure", "main"]
+__all__ = ["CARD_CONDITIONS", "wall_time_s", "ships_half", "ship_model", "measure", "ship"]
+
+#: The SNRs (dB; None = clean) a card's metrics are measured at, unless :func:`ship` is told others.
+CARD_CONDITIONS: tuple[float | None, ...] = (None, -10.0, -15.0)
 
 
 def wall_time_s(log: str | os.PathLike) -> float:
@@ -71,37 +73,41 @@ def measure(model_path: str | os.PathLike, corpus, conditions: Sequence[float | 
     return out
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def ship(checkpoint: str | os.PathLike, name: str, *, logs: Sequence[str | os.PathLike] = (),
+         commands: Sequence[str] = (), recipe: str | None = None, count: int | None = None,
+         conditions: Sequence[float | None] = CARD_CONDITIONS, dest: str | os.PathLike | None = None) -> dict:
+    """Ship a checkpoint as ``<dest>/<name>.pt`` (:func:`ship_model`) and write its card ``<name>.json`` beside it.
+
+    The card's metrics are measured on the shipped file (:func:`measure`): the
+    unseen-speaker clips of the checkpoint's own corpus (its train config's
+    seed, pools, voices and sentences), ``count`` per condition (None: all), at
+    each SNR of ``conditions`` (None: clean). ``logs`` are the run logs whose
+    wall times the card sums (:func:`wall_time_s`), ``commands`` the training
+    commands in order, ``recipe`` the one command that redoes every stage.
+
+    Returns:
+        ``{"model", "card", "bytes", "metrics"}``: the two paths (as strings), the
+        model file's size and the card's metrics.
+    """
     from navir_avsr.data.corpus import Corpus, CorpusSpec
     from .evaluate import versions
     from navir_avsr.model.modelio import load_model_file
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("name")
-    ap.add_argument("--log", action="append", default=[], help="run logs (float run, QAT run) for the wall time")
-    ap.add_argument("--command", action="append", default=[], help="the training commands, in order")
-    ap.add_argument("--recipe", default=None, help="the one command that redoes every stage (recipes/avsr_models.sh)")
-    ap.add_argument("--count", type=int, default=None, help="unseen clips per condition (default all)")
-    ap.add_argument("--snrs", default="clean,-10,-15", help="conditions measured for the card")
-    ap.add_argument("--dest", default=None)
-    args = ap.parse_args(argv)
-    ck = load_model_file(args.checkpoint)
+    ck = load_model_file(checkpoint)
     tc = ck["extra"].get("train_config", {})
-    path = ship_model(args.checkpoint, args.name, dest=args.dest)
+    path = ship_model(checkpoint, name, dest=dest)
     corpus = Corpus(CorpusSpec(seed=tc.get("corpus_seed", 0), train_speakers=tc.get("train_speakers", 20),
                                unseen_speakers=tc.get("unseen_speakers", 8), voices=tc.get("voices", "espeak"),
                                train_sentences=tc.get("train_sentences", 0)))
-    conds = [None if s.strip() == "clean" else float(s) for s in args.snrs.split(",")]
-    metrics = measure(path, corpus, conds, args.count)
-    walls = {str(p): round(wall_time_s(p), 1) for p in args.log}
+    metrics = measure(path, corpus, list(conditions), count)
+    walls = {str(p): round(wall_time_s(p), 1) for p in logs}
     card = {
-        "name": args.name, "file": path.name, "file_bytes": path.stat().st_size,
+        "name": name, "file": path.name, "file_bytes": path.stat().st_size,
         "weights": f"{'fp16' if ships_half(ck['config']) else 'fp32'} state dict",
         "modality": ck["config"]["model"]["modality"], "quant": ck["config"].get("quant"),
         "params": int(sum(v.numel() for k, v in ck["state_dict"].items() if "running" not in k and "act_max" not in k
                           and "num_batches" not in k)),
-        "recipe": args.recipe, "train_commands": args.command, "train_config": tc, "steps": ck["extra"].get("step"),
+        "recipe": recipe, "train_commands": list(commands), "train_config": tc, "steps": ck["extra"].get("step"),
         "train_wall_s": walls, "train_wall_s_total": round(sum(walls.values()), 1),
         "corpus": {"seed": corpus.spec.seed, "fingerprint": corpus.spec.fingerprint,
                    "train_speakers": corpus.spec.train_speakers, "unseen_speakers": corpus.spec.unseen_speakers,
@@ -112,9 +118,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     card_path = path.with_suffix(".json")
     card_path.write_text(json.dumps(card, indent=2) + "\n")
-    print(json.dumps({"model": str(path), "card": str(card_path), "bytes": path.stat().st_size, "metrics": metrics}))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return {"model": str(path), "card": str(card_path), "bytes": path.stat().st_size, "metrics": metrics}

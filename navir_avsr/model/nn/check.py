@@ -25,12 +25,14 @@ from __future__ import annotations
 
 from torch import nn
 
+from navir_avsr.errors import NavirError
+
 from .layers import AkidaBlock, AkidaConv, AkidaSeparable
 
 __all__ = ["AkidaIncompatible", "akd1000_problems", "check_akd1000"]
 
 
-class AkidaIncompatible(ValueError):
+class AkidaIncompatible(NavirError, ValueError):
     """A model that the AKD1000 cannot run; the message names the layer."""
 
 

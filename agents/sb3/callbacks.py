@@ -24,8 +24,8 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
 from navir_avsr.lang.grammar import Command
 
-from .policy_io import SB3Policy
-from .timing import sum_stats
+from ..policy_io import SB3Policy
+from ..timing import sum_stats
 
 __all__ = ["JsonlLog", "TqdmProgress", "TrainLog", "Checkpoints", "save_checkpoint", "prune_checkpoints",
            "HeldOutEval", "held_out_success", "vec_timing"]

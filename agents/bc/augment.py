@@ -1,0 +1,131 @@
+"""Augmentation of BC data: more layouts per command than episodes were run, labels kept exact."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from navir_env.robot import EELimits
+
+from ..policy_io import OBS_LAYOUT
+from ..scripted import TCP_SLICE
+
+__all__ = ["augment_goto", "augment_distractors", "goto_position_labels", "DISTRACTOR_CLEARANCE"]
+
+# Sizes of the robot and objects blocks of a policy vector, and the TCP's columns in it.
+_ROBOT, _OBJECTS = (int(np.prod(shape)) for _, shape in OBS_LAYOUT[:2])
+_TCP = TCP_SLICE  # the robot block comes first in the vector
+
+
+def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,
+                 donors: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``copies`` relabelled copies of every goto-decoded sample, each with the objects of another sample.
+
+    A goto label's position part is a function of the observation alone (``ExpertLabeler``:
+    ``clip((target - tcp) / step)``, the target read off the objects block and the decoded
+    command), so a state with the robot and command of one sample and the object/container
+    poses of another (drawn at random from the data) is labelled exactly as the expert would
+    label it; the yaw and gripper labels (which depend on the expert's integrated yaw target
+    and the hand) are kept. This shows the actor many more layouts per command than episodes
+    were run, which is what a goto actor fit to ~1000 layouts lacked (it stopped a few cm
+    short on new ones). Samples decoded as another verb are not copied (their labels depend
+    on the plan's progress, not on the observation alone). ``donors``: the samples whose objects
+    are drawn (default ``obs``).
+
+    Returns:
+        ``(obs, act)`` of the new samples only (``copies * n_goto`` rows).
+    """
+    rows = np.flatnonzero(_decoded_verb(obs, "goto"))
+    if copies < 1 or rows.size == 0:
+        return obs[:0], act[:0]
+    pool = obs if donors is None else donors
+    src = np.repeat(rows, copies)
+    x = obs[src].copy()
+    x[:, _ROBOT:_ROBOT + _OBJECTS] = pool[rng.integers(0, len(pool), src.size), _ROBOT:_ROBOT + _OBJECTS]
+    y = act[src].copy()
+    y[:, :3] = goto_position_labels(x)
+    return x, y
+
+
+def _decoded_verb(obs: np.ndarray, verb: str) -> np.ndarray:
+    """Rows of policy vectors whose decoded verb is ``verb`` (verb one-hot, first block of the command)."""
+    from navir_avsr.lang.grammar import VERBS
+
+    return obs[:, _ROBOT + _OBJECTS + VERBS.index(verb)] > 0.5
+
+
+#: A copy whose swapped-in object lies this close (horizontally) to the hand or the named object is not made.
+DISTRACTOR_CLEARANCE = 0.08
+
+
+def augment_distractors(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,
+                        donors: np.ndarray | None = None, verb: str = "pick") -> tuple[np.ndarray, np.ndarray]:
+    """``copies`` copies of every ``verb``-decoded sample with the *other* objects and the containers of another.
+
+    For ``pick`` the expert's action depends on the robot, the named object and how far its
+    plan has come, never on where the other objects and the containers stand (unless one is
+    in the hand), so a copy that keeps the robot state, the command and the named object's
+    pose and takes every other row of the objects block from a random donor sample keeps its
+    label. Copies where a swapped-in object would lie within :data:`DISTRACTOR_CLEARANCE`
+    (horizontally) of the TCP or of the named object are dropped. This teaches the actor which
+    object the command names instead of memorising layouts.
+
+    Returns:
+        ``(obs, act)`` of the new samples only.
+    """
+    from navir_avsr.lang.grammar import OBJECTS, VERBS
+
+    c0 = _ROBOT + _OBJECTS + len(VERBS)
+    rows = np.flatnonzero(_decoded_verb(obs, verb) & (obs[:, c0:c0 + len(OBJECTS) + 1].argmax(axis=1) < len(OBJECTS)))
+    if copies < 1 or rows.size == 0:
+        return obs[:0], act[:0]
+    pool = obs if donors is None else donors
+    src = np.repeat(rows, copies)
+    x = obs[src].copy()
+    named = x[:, c0:c0 + len(OBJECTS)].argmax(axis=1)
+    block = x[:, _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7)
+    donor = pool[rng.integers(0, len(pool), src.size), _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7)
+    keep = np.zeros((len(x), 8), bool)
+    keep[np.arange(len(x)), named] = True
+    new = np.where(keep[:, :, None], block, donor)
+    target_xy = block[np.arange(len(x)), named, :2]
+    others = new[:, :, :2][~keep].reshape(len(x), 7, 2)
+    near = lambda p: (np.linalg.norm(others - p[:, None, :], axis=2) < DISTRACTOR_CLEARANCE).any(axis=1)  # noqa: E731
+    ok = ~near(target_xy) & ~near(x[:, _TCP][:, :2])
+    x[:, _ROBOT:_ROBOT + _OBJECTS] = new.reshape(len(x), -1)
+    return x[ok], act[src][ok].copy()
+
+
+def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.ndarray:
+    """The expert's goto position labels (N, 3) for policy vectors decoded as goto, vectorised.
+
+    Exactly what :class:`ExpertLabeler` gives for them (the tests check it):
+    ``clip((clip(target) - clip(tcp)) / step_pos, -1, 1)`` with both points clipped to the
+    workspace and the target that of ``ScriptedExpert._goto`` (object + clearance, container
+    rim + clearance, or the named pose's TCP).
+    """
+    from navir_avsr.lang.grammar import CONTAINERS, LOCATIONS, OBJECTS, VERBS
+    from navir_env.robot import pose_tcp
+    from navir_env.scene import CONTAINER_SPECS
+    from navir_env.tasks import GOTO_CLEARANCE
+
+    n_obj, c0 = len(OBJECTS), _ROBOT + _OBJECTS + len(VERBS)
+    obj = x[:, c0:c0 + n_obj + 1].argmax(axis=1)
+    loc = x[:, c0 + n_obj + 1:c0 + n_obj + 1 + len(LOCATIONS) + 1].argmax(axis=1)
+    poses = x[:, _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7).astype(np.float64)
+    target = np.full((len(x), 3), np.nan)
+    is_obj = obj < n_obj
+    target[is_obj] = poses[np.flatnonzero(is_obj), obj[is_obj], :3] + [0.0, 0.0, GOTO_CLEARANCE]
+    for j, name in enumerate(LOCATIONS):
+        m = ~is_obj & (loc == j)
+        if not m.any():
+            continue
+        if name in CONTAINERS:
+            k = n_obj + CONTAINERS.index(name)
+            target[m] = poses[m, k, :3] + [0.0, 0.0, CONTAINER_SPECS[name].height + GOTO_CLEARANCE]
+        else:
+            target[m] = pose_tcp(name)
+    if np.isnan(target).any():
+        raise ValueError("a goto policy vector names neither an object nor a location")
+    lo, hi = np.array(limits.lower), np.array(limits.upper)
+    tcp = np.clip(x[:, _TCP].astype(np.float64), lo, hi)
+    return np.clip((np.clip(target, lo, hi) - tcp) / limits.step_pos, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,167 @@
+"""agents.cli.args: the parser every ``navir`` command uses, its negative numbers, and the shared types and checks."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import pytest
+
+from agents.cli import args as cli_args
+from agents.cli import build_parser
+from agents.cli.args import NavirParser, UserError, bind_number_values, is_negative_number
+from agents.errors import AgentsError
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def navir(*argv: str) -> int:
+    """``navir ARGV`` as the console command runs it: its exit code (2 for bad input)."""
+    from agents.cli import main
+
+    try:
+        return main(list(argv))
+    except SystemExit as exc:  # argparse's own errors
+        return int(exc.code)
+
+
+# Every option that takes an SNR or a list of SNRs: (command and its required arguments, option, dest, value).
+SNR_OPTIONS = [
+    (["eval"], "--snr-db", "snr_db", "-20,-10"),
+    (["eval", "--sweep"], "--snr-db", "snr_db", "-20,-15,-10"),
+    (["render", "--out", "x.mp4"], "--snr-db", "snr_db", "-5"),
+    (["train-policy", "--algo", "sac", "--verbs", "goto"], "--snr-db", "snr_db", "-15,0"),
+    (["train-policy", "--algo", "sac", "--verbs", "goto"], "--eval-snr-db", "eval_snr_db", "-5"),
+    (["avsr", "train", "--out", "run"], "--train-snrs", "train_snrs", "-15,-10,-5,0"),
+    (["avsr", "eval"], "--snr-db", "snr_db", "-5"),
+    (["avsr", "report", "--out", "rep"], "--snrs", "snrs", "-20,-10"),
+    (["avsr", "finetune", "--corpus", "c", "--out", "run"], "--snr-db", "snr_db", "-2.5"),
+    (["avsr", "ship", "ck.pt", "x"], "--snrs", "snrs", "-10,clean"),
+    (["corpus", "export", "--count", "1", "--out", "out"], "--snr-db", "snr_db", "-5"),
+]
+
+
+@pytest.mark.parametrize("command, option, dest, value", SNR_OPTIONS, ids=lambda v: v if isinstance(v, str) else None)
+def test_every_snr_option_takes_negative_values_in_every_spelling(command, option, dest, value):
+    parser = build_parser()
+    spellings = [[option, value], [f"{option}={value}"], [option[:-1], value]]  # the last: an abbreviation
+    got = [getattr(parser.parse_args([*command, *s]), dest) for s in spellings]
+    expected = float(value) if isinstance(got[0], float) else value  # a type=snr option, or the text its handler reads
+    assert got == [expected] * 3
+
+
+def _parsers(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
+    """Every parser under ``parser`` with its command path (argparse keeps sub-parsers in a private action)."""
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, (*path, name))
+
+
+def test_every_snr_option_of_navir_is_a_number_option():
+    """A new SNR option that forgets numbers=True fails here."""
+    listed = {(tuple(c[: 2 if c[0] in ("avsr", "corpus") else 1]), o) for c, o, _, _ in SNR_OPTIONS}
+    found = set()
+    for path, p in _parsers(build_parser()):
+        assert isinstance(p, NavirParser), path
+        for action in p._actions:
+            for opt in action.option_strings:
+                if "snr" in opt:
+                    assert opt in p.number_options, (path, opt)
+                    found.add((path, opt))
+    assert found == listed
+
+
+def test_bind_number_values_joins_only_negative_numbers_after_number_options():
+    opts = {"--snrs", "--snr-db"}
+    assert bind_number_values(["--snrs", "-20,-10", "--seed", "-1"], opts) == ["--snrs=-20,-10", "--seed", "-1"]
+    assert bind_number_values(["--snr", "-.5"], opts) == ["--snr=-.5"]  # unique or not, argparse judges the prefix
+    assert bind_number_values(["--snr", "-5"], opts, abbrev=False) == ["--snr", "-5"]
+    assert bind_number_values(["--snrs", "--json"], opts) == ["--snrs", "--json"]
+    assert bind_number_values(["--snrs", "clean"], opts) == ["--snrs", "clean"]
+    assert bind_number_values(["--", "--snrs", "-5"], opts) == ["--", "--snrs", "-5"]
+    assert bind_number_values(["--snrs"], opts) == ["--snrs"]
+    assert [t for t in ("-5", "-20,-10", "-0.5,3", "-.5", "-1e3", "-10,clean", "-10,loud") if is_negative_number(t)] \
+        == ["-5", "-20,-10", "-0.5,3", "-.5", "-1e3", "-10,clean", "-10,loud"]
+    assert not any(is_negative_number(t) for t in ("--json", "-", "-clean", "5", "", "-inf"))
+
+
+def test_number_options_need_one_value_and_other_options_are_unchanged():
+    p = NavirParser(prog="t")
+    with pytest.raises(ValueError, match="one value"):
+        p.add_argument("--flag", action="store_true", numbers=True)
+    with pytest.raises(ValueError, match="one value"):
+        p.add_argument("pos", numbers=True)
+    p.add_argument("--snrs", numbers=True)
+    p.add_argument("--name")
+    assert p.parse_args(["--snrs", "-1,-2"]).snrs == "-1,-2"
+    with pytest.raises(SystemExit):  # not a number option: argparse's usual reading
+        p.parse_args(["--name", "-1,-2"])
+
+
+def test_user_error_is_an_agents_error():
+    assert issubclass(UserError, AgentsError)
+
+
+def test_shared_types_and_checks():
+    assert cli_args.positive_int("3") == 3 and cli_args.count("0") == 0
+    for bad, fn, needle in (("0", cli_args.positive_int, "at least 1"), ("-1", cli_args.count, "at least 0"),
+                            ("x", cli_args.count, "whole number"), ("nan", cli_args.snr, "NaN"),
+                            ("loud", cli_args.snr, "number of dB")):
+        with pytest.raises(argparse.ArgumentTypeError, match=needle):
+            fn(bad)
+    assert cli_args.snr_value("clean") is None and cli_args.snr_value(" -5 ") == -5.0
+    assert cli_args.snr_values("-20, -10,,clean") == [-20.0, -10.0, None]
+    assert cli_args.snr_list("-20,,-10", "--snrs") == (-20.0, -10.0)
+    with pytest.raises(UserError, match="^--eval: expected a finite"):
+        cli_args.snr_value("nan", "--eval")
+    with pytest.raises(UserError, match="^--train-snrs: SNR must be"):
+        cli_args.snr_list("-5,x", "--train-snrs")
+    assert cli_args.names(None) is None and cli_args.names(" a, ,b ") == ["a", "b"]
+    assert cli_args.check_verbs("goto,pick") == ["goto", "pick"] and cli_args.check_verbs(None) is None
+    with pytest.raises(UserError, match="--verbs: unknown verbs \\['fly'\\]"):
+        cli_args.check_verbs("goto,fly")
+    cli_args.check_noise("machinery")
+    cli_args.check_noise("machinery, white", mixture=True)
+    with pytest.raises(UserError, match="^--noise: .*thunder"):
+        cli_args.check_noise("thunder")
+    with pytest.raises(UserError, match="^(?!--noise).*thunder"):
+        cli_args.check_noise("machinery,thunder", mixture=True, flag=None)
+    with pytest.raises(UserError, match="unknown camera 'ceiling'"):
+        cli_args.check_camera("ceiling")
+
+
+def test_python_m_avsr_is_navir_avsr(capsys):
+    from agents.cli import avsr
+
+    assert avsr.main(["recognize"]) == 2
+    assert "navir: error: give a WAV file" in capsys.readouterr().err
+
+
+# -- navir snapshot -------------------------------------------------------------------------
+def test_snapshot_writes_a_png(tmp_path, capsys):
+    import cv2
+
+    out = tmp_path / "cell.png"
+    assert navir("snapshot", str(out), "--width", "64", "--height", "48", "--seed", "2", "--pose", "home") == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(f"wrote {out} (64x48, camera front, GL backend ")
+    img = cv2.imread(str(out))
+    assert img.shape == (48, 64, 3) and img.std() > 0
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--camera", "ceiling"], "unknown camera 'ceiling'"),
+    (["--pose", "dance"], "invalid choice: 'dance'"),
+    (["--width", "0"], "at least 1"),
+])
+def test_snapshot_bad_input_exits_2(tmp_path, capsys, argv, needle):
+    out = tmp_path / "x.png"
+    assert navir("snapshot", str(out), *argv) == 2
+    assert needle in capsys.readouterr().err and not out.exists()
+
+
+def test_snapshot_reports_an_unwritable_path(tmp_path, capsys):
+    assert navir("snapshot", str(tmp_path / "no" / "such" / "x.png"), "--width", "32", "--height", "32") == 2
+    assert "cannot write" in capsys.readouterr().err
