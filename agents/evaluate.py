@@ -40,11 +40,12 @@ import multiprocessing
 import os
 import time
 import traceback
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -53,8 +54,16 @@ import numpy as np
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
 from navir_env.wrappers import Recognize
 
-from .factory import (MODALITIES, ModelUnavailableError, check_modality, check_model, make_env, model_name,
-                      recognizer_factory, resolve_recognizer)
+from .factory import (
+    MODALITIES,
+    ModelUnavailableError,
+    check_modality,
+    check_model,
+    make_env,
+    model_name,
+    recognizer_factory,
+    resolve_recognizer,
+)
 from .policy_io import SB3_PREFIX  # "sb3:NAME_OR_PATH" names a saved stable-baselines3 policy
 from .scripted import ScriptedExpert
 

@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence, Union
+from typing import Any, Union
 
 import gymnasium as gym
 
 from agents.errors import AgentsError
+from navir_avsr.model.shipped import SHIPPED, shipped_file
 from navir_env.wrappers import DecodeCommand, Recognize
 
 from .oracle import OracleCommand
@@ -50,10 +52,8 @@ __all__ = [
 
 #: The modality whose policy is given the true command (no recognizer; a reference only).
 ORACLE = "oracle"
-#: The shipped models' names: ``navir_avsr.model.recognizer.SHIPPED``, restated here because importing
-#: that module imports torch, which oracle runs must not pay for (tests/test_agents_factory.py checks
-#: that the two agree).
-MODEL_MODALITIES: tuple[str, ...] = ("av", "audio", "video")
+#: The modalities that decode with a shipped model (:data:`navir_avsr.model.shipped.SHIPPED`).
+MODEL_MODALITIES: tuple[str, ...] = SHIPPED
 #: Every modality, in the order messages list them.
 MODALITIES: tuple[str, ...] = (ORACLE, *MODEL_MODALITIES)
 
@@ -79,14 +79,8 @@ def check_modality(modality: str, expected: Sequence[str] = MODALITIES) -> None:
 
 
 def shipped_model_file(modality: str) -> Path:
-    """The ``.pt`` of a model modality's shipped model, found without importing torch.
-
-    The same file as ``navir_avsr.model.recognizer.models_dir() / f"{modality}.pt"``
-    (tests/test_agents_factory.py checks it).
-    """
-    import navir_avsr
-
-    return Path(navir_avsr.__file__).resolve().parent / "models" / f"{modality}.pt"
+    """The ``.pt`` of a model modality's shipped model, found without importing torch."""
+    return shipped_file(modality)
 
 
 def check_model(modality: str) -> None:

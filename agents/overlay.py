@@ -6,7 +6,7 @@ the frame so that 480 x 480 and larger videos look alike.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -49,15 +49,17 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from . import overlay
 from navir_avsr.media.mp4 import Mp4Writer
 from navir_avsr.media.spec import FPS, SAMPLE_RATE
+
+from . import overlay
 
 __all__ = ["RecordEpisode"]
 

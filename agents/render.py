@@ -12,8 +12,9 @@ robot acting in real time, then the outcome), is described in
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from navir_avsr.lang.grammar import COMMANDS, Command
 

@@ -36,8 +36,8 @@ The observation layout it reads is :mod:`navir_env.obs`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass
-from typing import Callable, Generator, Mapping
 
 import numpy as np
 
@@ -103,10 +103,6 @@ class Waypoint:
     grip: float
 
 
-#: Where the TCP position lies in ``obs["robot"]``: :data:`navir_env.obs.TCP_POS` (this name is kept for ``agents.bc``).
-TCP_SLICE = TCP_POS
-
-
 @dataclass(frozen=True)
 class View:
     """The parts of an observation the expert uses, unpacked (layout: :mod:`navir_env.obs`)."""
@@ -118,7 +114,7 @@ class View:
     container_pos: Mapping[str, np.ndarray]
 
     @classmethod
-    def from_obs(cls, obs: Mapping[str, np.ndarray]) -> "View":
+    def from_obs(cls, obs: Mapping[str, np.ndarray]) -> View:
         robot = np.asarray(obs["robot"], float)
         poses = np.asarray(obs["objects"], float)
         w, x, y, z = robot[TCP_QUAT]
@@ -211,6 +207,23 @@ class ScriptedExpert:
         self.turned: dict[str, float] = {}  # accumulated turn about +z since the episode's first step
         self.view: View | None = None
         self.phase = "idle"
+
+    @property
+    def synced(self) -> bool:
+        """Whether this episode's target model has been set from a measured TCP (the first :meth:`act` does it)."""
+        return not self._fresh
+
+    @property
+    def target(self) -> tuple[np.ndarray, float]:
+        """The expert's model of the controller's TCP target: (position (3,) copy, yaw)."""
+        return self._model.pos.copy(), float(self._model.yaw)
+
+    def set_target(self, pos, yaw: float | None = None) -> None:
+        """Overwrite the model of the controller's target; ``pos`` is clipped to the workspace
+        (as the controller's reset does), ``yaw`` (None: kept) is taken as given."""
+        self._model.pos = np.clip(np.asarray(pos, float), self._model.lower, self._model.upper)
+        if yaw is not None:
+            self._model.yaw = float(yaw)
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The action (5,) float32 for one observation (robot, objects, decoded-command one-hot)."""

@@ -26,8 +26,9 @@ import json
 import math
 import os
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from navir_avsr.media.atomic import atomic_write
 from navir_avsr.training.evaluate import versions as software_versions
@@ -105,9 +106,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     ev.resolve_policy(policy)
     verbs_list = sorted({c.verb for c in ev.episode_commands(verbs)}, key=ev.VERBS.index)
-    from navir_avsr.speech.noise import noise_source
-
     from navir_avsr.speech.camera import check_degradation
+    from navir_avsr.speech.noise import noise_source
     from navir_avsr.speech.room import check_rt60
 
     noise_source(noise)  # a bad noise spec fails here, before any cell

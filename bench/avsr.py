@@ -65,8 +65,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8, help="clips per model call for the throughput figure")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    from navir_avsr.model.recognizer import Recognizer
     from navir_avsr.model.nn.navir import model_inputs
+    from navir_avsr.model.recognizer import Recognizer
 
     rec = Recognizer.load(args.model)
     audio, frames, source = clip_3s()

@@ -23,9 +23,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from navir_avsr.lang.grammar import NAVIR  # noqa: E402
 from navir_avsr.model.decode import BeamDecoder  # noqa: E402
 from navir_avsr.model.features import FeatureConfig, extract  # noqa: E402
-from navir_avsr.lang.grammar import NAVIR  # noqa: E402
 from navir_avsr.model.nn.layers import AkidaConv, AkidaDense, AkidaSeparable  # noqa: E402
 from navir_avsr.model.nn.navir import NavirAVSR, collate  # noqa: E402
 from navir_avsr.model.nn.quant import prepare_qat, qat_blocks  # noqa: E402

@@ -49,7 +49,7 @@ def _steps_per_second(env, steps: int, seed: int = 0) -> dict:
             env.reset()
             resets += 1
     dt = time.perf_counter() - t
-    control_dt = env.unwrapped.dt if hasattr(env.unwrapped, "dt") else env.unwrapped.control_dt
+    control_dt = env.unwrapped.dt
     return {"steps_per_s": round(steps / dt, 1), "sim_seconds_per_s": round(steps * control_dt / dt, 1),
             "steps": steps, "resets_during": resets}
 
@@ -59,7 +59,7 @@ def bench_navir(steps: int, renders: int) -> dict:
 
     out: dict = {}
     env = NavirCellEnv(render_mode="rgb_array")
-    out["control_hz"] = round(1.0 / env.control_dt, 2)
+    out["control_hz"] = round(1.0 / env.dt, 2)
     out["physics_substeps"] = env.n_substeps
     out["ee_random"] = _steps_per_second(env, steps)
 

@@ -20,8 +20,9 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -46,8 +47,8 @@ def write_session(raw: Path, voices: Sequence[str], per_speaker: int, seed: int,
     """Synthesize ``per_speaker`` sentences per voice into ``raw`` in the recording layout; returns clips made now."""
     from tqdm.auto import tqdm
 
-    from navir_avsr.speech import speak
     from navir_avsr.media.clip import atomic_write
+    from navir_avsr.speech import speak
 
     spec = CorpusSpec()
     todo = []
@@ -77,10 +78,10 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from navir_avsr.training.evaluate import versions
-    from navir_avsr.training.finetune import FinetuneConfig, finetune
     from navir_avsr.data.folder import FolderCorpus
     from navir_avsr.data.importer import import_folder
+    from navir_avsr.training.evaluate import versions
+    from navir_avsr.training.finetune import FinetuneConfig, finetune
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="av", help="shipped name or .pt (default av)")

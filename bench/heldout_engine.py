@@ -44,18 +44,19 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from navir_avsr.data.corpus import CorpusSpec, default_cache_dir  # noqa: E402
-from navir_avsr.training.evaluate import sample_items, score, versions  # noqa: E402
 from navir_avsr.lang.grammar import NAVIR, Command, GrammarError, parse  # noqa: E402
 from navir_avsr.speech.festival import FESTIVAL_VOICES, festival_binary, festival_voices_installed  # noqa: E402
+from navir_avsr.training.evaluate import sample_items, score, versions  # noqa: E402
 
 #: Speaking rates on espeak's scale (175 = each Festival voice's own tempo).
 DEFAULT_RATES: tuple[int, ...] = (150, 175, 200)
@@ -176,8 +177,8 @@ def cache_items(items: Sequence[HeldoutItem], out: Path, *, progress: bool = Fal
 
 def write_item(out: Path, item: HeldoutItem, clip) -> None:
     """Write ``clip`` (``item``'s synthesis) as ``<id>.wav``, ``<id>.npz`` and, last, ``<id>.json``."""
-    from navir_avsr.media.io import write_wav
     from navir_avsr.media.clip import atomic_write
+    from navir_avsr.media.io import write_wav
 
     p = _paths(out, item)
     atomic_write(p["wav"], lambda t: write_wav(t, clip.audio, clip.sample_rate))

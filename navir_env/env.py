@@ -46,18 +46,19 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, parse, sentences_for
+from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs, parse, sentences_for
 from navir_avsr.media.spec import LIP_SHAPE
 
-from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
 from .obs import OBJECT_NAMES, OBJECTS_SHAPE, ROBOT_SIZE, objects_array, robot_vector
+from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
 from .rendering import Renderers
 from .robot import MAX_OPENING, Arm, EEController, EELimits
 from .scene import CAMERAS, Cell, build_model, sample_layout
@@ -139,9 +140,7 @@ class NavirCellEnv(gym.Env):
             raise ValueError("render_mode='human' needs a display (DISPLAY is not set); use 'rgb_array'")
         if camera not in CAMERAS:
             raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
-        unknown = [v for v in verbs if v not in VERBS]
-        if unknown or not verbs:
-            raise ValueError(f"unknown verbs {unknown}; expected a non-empty subset of {VERBS}")
+        verbs = check_verbs(verbs)
         if not 1.0 <= control_hz <= 100.0:
             raise ValueError(f"control_hz={control_hz} outside [1, 100]")
 
@@ -202,11 +201,6 @@ class NavirCellEnv(gym.Env):
     def dt(self) -> float:
         """Seconds of simulated time per ``step()`` (``n_substeps`` physics steps), as every Gymnasium MuJoCo env has."""
         return self.n_substeps * self.model.opt.timestep
-
-    @property
-    def control_dt(self) -> float:
-        """The same as :attr:`dt` (the older name; ``bench/env.py`` still reads it)."""
-        return self.dt
 
     @property
     def command_clip(self) -> dict[str, np.ndarray] | None:

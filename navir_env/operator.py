@@ -25,8 +25,9 @@ from __future__ import annotations
 import math
 import os
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -204,7 +205,7 @@ class Operator:
 
 @dataclass(frozen=True)
 class _Recordings:
-    corpus: "FolderCorpus"
+    corpus: FolderCorpus
     by_sentence: dict
     by_command: dict
 

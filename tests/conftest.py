@@ -9,8 +9,7 @@ import pytest
 def no_work(monkeypatch):
     """Make any episode, sweep cell or render fail the test: bad input must be refused before work starts."""
     from agents import evaluate as ev
-    from agents import render
-    from agents import sweep
+    from agents import render, sweep
 
     calls = []
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from navir_avsr.data.folder import FolderCorpus, FolderCorpusWriter
 from navir_avsr.lang.grammar import NAVIR, Grammar
-from navir_avsr.media.io import resample_frames, write_video, write_wav
 from navir_avsr.media.clip import Clip
+from navir_avsr.media.io import resample_frames, write_video, write_wav
 
 from .avsr_helpers import lips, speechlike
 from .fixtures_grid import face_frames

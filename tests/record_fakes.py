@@ -67,7 +67,7 @@ class FakeSoundDevice:
         if samplerate is not None and samplerate not in self.rates:
             raise PortAudioError("Error opening InputStream: Invalid sample rate", -9997)
 
-    def InputStream(self, **kwargs) -> "FakeInputStream":
+    def InputStream(self, **kwargs) -> FakeInputStream:
         stream = FakeInputStream(self, **kwargs)
         self.streams.append(stream)
         return stream

@@ -8,15 +8,13 @@ shipped recognizer; the shipped-policy tests at the end use what ships.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from agents import bc
+from agents import bc, policy_io
 from agents import evaluate as ev
-from agents import policy_io
 from agents.cli import main as _main
 from agents.policy_io import OBS_SIZE, load_sb3
 from navir_avsr.lang.grammar import COMMANDS, parse

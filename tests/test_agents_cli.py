@@ -7,8 +7,7 @@ import json
 import pytest
 
 from agents import evaluate as ev
-from agents import factory
-from agents import sweep
+from agents import factory, sweep
 
 EVAL_KEYS = {"episodes", "command_accuracy", "success_rate", "success_given_correct_decode", "per_verb",
              "mujoco_version", "model", "versions", "modality", "snr_db", "failures"}

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_model_modalities_are_the_shipped_models():
-    """The names and files restated to keep torch out of oracle runs agree with the recognizer's own."""
+    """The factory's modalities are the recognizer's shipped models plus the oracle, in one order everywhere."""
     from navir_avsr.model.recognizer import SHIPPED, models_dir
 
     assert factory.MODEL_MODALITIES == SHIPPED
@@ -86,9 +86,11 @@ def test_a_callable_recognizer_is_used_as_is():
 
 
 def test_oracle_runs_never_import_torch_or_the_model():
+    # only the torch-free list of shipped models (navir_avsr.model.shipped) may load
     code = ("import sys; from agents import evaluate, sb3, bc, sweep; from agents.factory import make_env; "
             "from tests.agents_helpers import SpyClips; make_env({'clip_source': SpyClips()}, 'oracle').close(); "
-            "bad = sorted(m for m in sys.modules if m.startswith(('torch', 'navir_avsr.model'))); "
+            "bad = sorted(m for m in sys.modules if m.startswith(('torch', 'navir_avsr.model.')) "
+            "and m != 'navir_avsr.model.shipped'); "
             "print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr

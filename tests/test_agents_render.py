@@ -13,11 +13,11 @@ import pytest
 import navir_env  # noqa: F401  (registers NavirCell-v0)
 from agents.oracle import OracleCommand
 from agents.recording import RecordEpisode
-from navir_avsr.media.spec import FPS as LIP_FPS
-from navir_avsr.media.spec import SAMPLE_RATE
 from agents.render import render_episode
 from agents.scripted import ScriptedExpert
 from navir_avsr.lang.grammar import COMMANDS
+from navir_avsr.media.spec import FPS as LIP_FPS
+from navir_avsr.media.spec import SAMPLE_RATE
 from navir_env.rendering import make_renderer
 from navir_env.wrappers import COMMAND_SIZE
 

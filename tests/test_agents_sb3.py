@@ -17,15 +17,12 @@ import numpy as np
 import pytest
 
 from agents import evaluate as ev
-from agents import factory
-from agents import policy_io
-from agents import sb3
+from agents import factory, policy_io, sb3
 from agents.policy_io import OBS_SIZE, PolicyObservation, load_sb3
 from navir_avsr.lang.grammar import COMMANDS, parse
 from navir_env.wrappers import COMMAND_SIZE, command_one_hot
 
 from .agents_helpers import HEARD, SpyClips, always_go_home
-
 
 TINY_SAC = dict(learning_starts=40, batch_size=32, buffer_size=2000, policy_kwargs={"net_arch": [32, 32]})
 TINY_PPO = dict(n_steps=64, batch_size=64, n_epochs=2, policy_kwargs={"net_arch": [32, 32]})

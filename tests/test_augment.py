@@ -13,9 +13,15 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
-from navir_avsr.training.augment import (NoiseBank, RoomBank, augment_clip, camera_fault, random_microphone,
-                                stretch_tempo)
 from navir_avsr.model.features import FeatureConfig, extract
+from navir_avsr.training.augment import (
+    NoiseBank,
+    RoomBank,
+    augment_clip,
+    camera_fault,
+    random_microphone,
+    stretch_tempo,
+)
 from navir_avsr.training.trainer import TrainConfig, Trainer
 
 from .avsr_helpers import lips, speechlike, tiny_corpus, tiny_train_config

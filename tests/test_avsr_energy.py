@@ -1,13 +1,12 @@
 """Energy arithmetic: MAC counts against hand-computed values, E_ANN and E_SNN with the paper's constants."""
 
-import numpy as np
 import pytest
 import torch
 
-from navir_avsr.training.energy import E_AC_SNN_PJ, E_MAC_ANN_PJ, EnergyEstimate, count_macs, energy_table, estimate
 from navir_avsr.model.features import extract
 from navir_avsr.model.nn.layers import AkidaConv, AkidaDense, AkidaSeparable
 from navir_avsr.model.nn.navir import NavirAVSR
+from navir_avsr.training.energy import E_AC_SNN_PJ, E_MAC_ANN_PJ, EnergyEstimate, count_macs, energy_table, estimate
 
 from .avsr_helpers import TINY, lips, speechlike
 
@@ -52,8 +51,8 @@ def test_estimate_counts_windows_and_shared_frames():
 
 def test_qat_model_gets_a_measured_firing_rate():
     from navir_avsr.model.decode import Vocab
-    from navir_avsr.model.nn.quant import prepare_qat
     from navir_avsr.model.nn.navir import model_inputs
+    from navir_avsr.model.nn.quant import prepare_qat
 
     torch.manual_seed(0)
     m = NavirAVSR(len(Vocab()), "audio", **TINY)

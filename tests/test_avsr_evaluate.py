@@ -5,11 +5,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from navir_avsr.training.evaluate import evaluate, sample_items, score
 from navir_avsr.lang.grammar import parse
-from navir_avsr.model.recognizer import RecognitionError
-from navir_avsr.training.report import markdown_table, paper_table, plot_snr_curves, snr_curves_figure
 from navir_avsr.media.clip import Clip
+from navir_avsr.model.recognizer import RecognitionError
+from navir_avsr.training.evaluate import evaluate, sample_items, score
+from navir_avsr.training.report import markdown_table, paper_table, plot_snr_curves, snr_curves_figure
 
 
 @dataclass

@@ -7,9 +7,9 @@ import torch
 
 from agents.cli import main as navir
 from navir_avsr.data.corpora import CorpusError
-from navir_avsr.training.finetune import FinetuneConfig, finetune, split_per_speaker
 from navir_avsr.lang.grammar import NAVIR
 from navir_avsr.model.modelio import load_model_file
+from navir_avsr.training.finetune import FinetuneConfig, finetune, split_per_speaker
 
 from .avsr_helpers import tiny_model_file
 from .corpus_helpers import folder_corpus

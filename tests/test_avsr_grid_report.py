@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from agents.cli import main as navir
-from navir_avsr.lang.grammar import GRID
 from navir_avsr.data.grid import GridClipCorpus
+from navir_avsr.lang.grammar import GRID
 from navir_avsr.training.report import PAPER_GRID_QAT, make_report
 
 from .avsr_helpers import tiny_model_file

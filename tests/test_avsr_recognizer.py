@@ -146,8 +146,8 @@ def test_half_precision_files_load(tmp_path, files):
 
 def test_integer_backend_agrees_with_fake_quant(tmp_path, files):
     from navir_avsr.model.modelio import build_model, save_model_file
-    from navir_avsr.model.nn.quant import prepare_qat
     from navir_avsr.model.nn.navir import model_inputs
+    from navir_avsr.model.nn.quant import prepare_qat
 
     blob = load_model_file(files["av"])
     m = build_model(blob)

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from agents.cli import main as navir
-from navir_avsr.training import ship
 from navir_avsr.model.recognizer import Recognizer
+from navir_avsr.training import ship
 
 from .avsr_helpers import tiny_model_file
 

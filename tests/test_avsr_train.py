@@ -13,7 +13,6 @@ from navir_avsr.training.trainer import TrainConfig, Trainer, ctc_batch_loss
 
 from .avsr_helpers import TINY, tiny_corpus, tiny_train_config
 
-
 _cfg = tiny_train_config
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from navir_avsr.media.io import MediaError, read_audio, read_video, write_video
 from navir_avsr.media.clip import Clip, WordSpan, read_align, write_align
+from navir_avsr.media.io import MediaError, read_audio, read_video, write_video
 
 
 def _clip(n_frames=30, seconds=1.2, seed=0):

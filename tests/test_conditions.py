@@ -11,13 +11,19 @@ import math
 import numpy as np
 import pytest
 
-from navir_avsr.speech.camera import DEGRADATIONS, DEGRADE_META, check_degradation, degrade, degrade_clip
 from navir_avsr.media.clip import Clip, WordSpan
+from navir_avsr.speech.camera import DEGRADATIONS, DEGRADE_META, check_degradation, degrade, degrade_clip
 from navir_avsr.speech.noise import NOISE_NAMES, BabbleNoise, ColouredNoise, add_noise, noise_source
 from navir_avsr.speech.noise.speech_like import babble_talkers
-
-from navir_avsr.speech.room import (REVERB_META, RT60_RANGE, RoomError, add_reverb, check_rt60, reverberate,
-                                    room_impulse_response)
+from navir_avsr.speech.room import (
+    REVERB_META,
+    RT60_RANGE,
+    RoomError,
+    add_reverb,
+    check_rt60,
+    reverberate,
+    room_impulse_response,
+)
 from navir_avsr.speech.speakers import UNSEEN_ACCENTS, UNSEEN_VARIANTS, speaker_pool
 
 from .avsr_helpers import lips, needs_flite, speechlike

@@ -18,6 +18,7 @@ import pytest
 from navir_avsr.speech.camera import DEGRADATIONS
 from navir_avsr.speech.noise import NOISE_NAMES
 from navir_avsr.speech.room import REVERB_META, RoomError
+
 from .avsr_helpers import PLUMBING_NOISE as NOISE
 
 os.environ.setdefault("MUJOCO_GL", "egl")

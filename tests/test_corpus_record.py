@@ -11,10 +11,10 @@ import soundfile as sf
 from agents.cli import main as navir
 from navir_avsr.data import record
 from navir_avsr.data.folder import FolderCorpus
-from navir_avsr.lang.grammar import GRID, NAVIR
 from navir_avsr.data.importer import import_folder
-from navir_avsr.media.io import read_video, write_video
 from navir_avsr.data.record import Microphone, RecordingError, open_devices, prompts, record_session
+from navir_avsr.lang.grammar import GRID, NAVIR
+from navir_avsr.media.io import read_video, write_video
 
 from .fixtures_grid import face_frames
 from .record_fakes import FakeSoundDevice, FakeVideoCapture

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from navir_avsr.model.decode import BeamDecoder, Vocab, beam_decode, ctc_log_likelihood, greedy_decode, log_softmax
 from navir_avsr.lang.grammar import GRID, NAVIR, Command, parse
+from navir_avsr.model.decode import BeamDecoder, Vocab, beam_decode, ctc_log_likelihood, greedy_decode, log_softmax
 
 DEC = BeamDecoder(NAVIR, beam=8)
 V = Vocab(NAVIR)

@@ -191,7 +191,7 @@ def test_render_rgb_array():
 def test_dt_is_seconds_per_step():
     e = NavirCellEnv(clip_source=fixed_clip, control_hz=10.0)
     assert e.dt == pytest.approx(0.1) and e.dt == e.n_substeps * e.model.opt.timestep
-    assert e.control_dt == e.dt and e.metadata["render_fps"] == 10
+    assert e.metadata["render_fps"] == 10
     e.reset(seed=0)
     t0 = e.data.time
     e.step(np.zeros(5, np.float32))

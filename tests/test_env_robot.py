@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from navir_avsr.lang.grammar import OBJECTS, POSES
-from navir_env import robot
-from navir_env import scene
+from navir_env import robot, scene
 from navir_env.scene import OBJECT_SPECS
 
 CONTROL_DT = 0.05

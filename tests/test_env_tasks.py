@@ -14,9 +14,7 @@ import numpy as np
 import pytest
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
-from navir_env import robot
-from navir_env import scene
-from navir_env import tasks
+from navir_env import robot, scene, tasks
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP, yaw_quat
 
 from .test_env_robot import SUBSTEPS, grasp_and_lift

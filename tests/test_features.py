@@ -5,9 +5,17 @@ import math
 import numpy as np
 import pytest
 
-from navir_avsr.model.features import (ClipFeatures, FeatureConfig, FeatureError, extract, log_mel, mel_filterbank,
-                                 normalise_frames, window_layout)
 from navir_avsr.lang.grammar import NAVIR
+from navir_avsr.model.features import (
+    ClipFeatures,
+    FeatureConfig,
+    FeatureError,
+    extract,
+    log_mel,
+    mel_filterbank,
+    normalise_frames,
+    window_layout,
+)
 
 CFG = FeatureConfig()
 

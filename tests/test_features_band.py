@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from navir_avsr.model.features import (SPEC_NORMS, FeatureConfig, FeatureError, assemble, extract, log_mel,
-                                 normalise_frames, spec_to_uint8)
+from navir_avsr.model.features import (
+    SPEC_NORMS,
+    FeatureConfig,
+    FeatureError,
+    assemble,
+    extract,
+    log_mel,
+    normalise_frames,
+    spec_to_uint8,
+)
 
 from .avsr_helpers import TINY, lips
 

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from navir_avsr.data import grid
-from navir_avsr.lang.grammar import GrammarError
 from navir_avsr.data.grid import (
     FALLBACK_MOUTH,
     MOUTH_BOX,
@@ -25,6 +24,7 @@ from navir_avsr.data.grid import (
     speaker_id,
     unseen_speaker_split,
 )
+from navir_avsr.lang.grammar import GrammarError
 from navir_avsr.media.io import MediaError
 
 from .fixtures_grid import ALIGNS, SENTENCES, SPEAKERS, opening, write_grid_fixture

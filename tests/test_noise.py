@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from navir_avsr.media.io import MediaError
 from navir_avsr.media.clip import Clip
+from navir_avsr.media.io import MediaError
 from navir_avsr.speech.noise import (
     NOISE_CLASSES,
     PEAK,

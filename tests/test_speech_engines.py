@@ -12,8 +12,14 @@ import shutil
 import numpy as np
 import pytest
 
-from navir_avsr.speech.arpabet import (ARPABET_TO_ESPEAK, PAUSES, phonemes_from_segments, to_espeak,
-                                       words_from_counts, words_from_ends)
+from navir_avsr.speech.arpabet import (
+    ARPABET_TO_ESPEAK,
+    PAUSES,
+    phonemes_from_segments,
+    to_espeak,
+    words_from_counts,
+    words_from_ends,
+)
 from navir_avsr.speech.engines import ENGINES, HELDOUT_ENGINES, TRAINING_ENGINES, synthesize_speaker
 from navir_avsr.speech.errors import SynthesisError
 from navir_avsr.speech.speakers import Face, Speaker

@@ -5,10 +5,10 @@ import pytest
 
 from navir_avsr.lang.grammar import GRID, GrammarError
 from navir_avsr.media.spec import MAX_CLIP_SECONDS
-from navir_avsr.speech import NOISE_FLOOR_DB, speak, speaker_pool, speak_with_timeline
+from navir_avsr.speech import NOISE_FLOOR_DB, speak, speak_with_timeline, speaker_pool
 from navir_avsr.speech.lips import render_lips
 from navir_avsr.speech.tts import Phoneme
-from navir_avsr.speech.visemes import frame_times, mouth_opening, trajectory, OPEN
+from navir_avsr.speech.visemes import OPEN, frame_times, mouth_opening, trajectory
 
 SPEAKERS = speaker_pool("train", 3, seed=11) + speaker_pool("unseen", 2, seed=11)
 SENTS = ("move the blue cube into the box", "spin the battery clockwise", "pick up the white ball")

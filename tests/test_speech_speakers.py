@@ -5,8 +5,8 @@ import os
 import pytest
 
 from navir_avsr.lang.grammar import SENTENCES
-from navir_avsr.speech import speakers as spk
 from navir_avsr.media.spec import MAX_CLIP_SECONDS
+from navir_avsr.speech import speakers as spk
 from navir_avsr.speech.speakers import PAD_RANGE_S, RATE_RANGE, Speaker, speaker_pool
 from navir_avsr.speech.synth import speak
 from navir_avsr.speech.tts import synthesize

@@ -5,7 +5,7 @@ import pytest
 
 from navir_avsr.lang.grammar import GRID, VOCABULARY
 from navir_avsr.speech import tts
-from navir_avsr.speech.tts import EspeakError, synthesize, speakable
+from navir_avsr.speech.tts import EspeakError, speakable, synthesize
 
 
 def test_timings_match_audio_length():

@@ -12,8 +12,16 @@ import pytest
 from navir_avsr.speech import speaker_pool
 from navir_avsr.speech.engines import TRAINING_ENGINES
 from navir_avsr.speech.flite import FLITE_VOICES
-from navir_avsr.speech.speakers import (FLITE_SHARE, TRAIN_ACCENTS, TRAIN_VARIANTS, UNSEEN_ACCENTS, UNSEEN_VARIANTS,
-                                        VOICE_SETS, Speaker, _TEMPO)
+from navir_avsr.speech.speakers import (
+    _TEMPO,
+    FLITE_SHARE,
+    TRAIN_ACCENTS,
+    TRAIN_VARIANTS,
+    UNSEEN_ACCENTS,
+    UNSEEN_VARIANTS,
+    VOICE_SETS,
+    Speaker,
+)
 
 N = 1500
 

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from navir_env.obs import TCP_POS
 from navir_env.robot import EELimits
 
 from ..policy_io import OBS_LAYOUT
-from ..scripted import TCP_SLICE
 
 __all__ = ["augment_goto", "augment_distractors", "goto_position_labels", "DISTRACTOR_CLEARANCE"]
 
 # Sizes of the robot and objects blocks of a policy vector, and the TCP's columns in it.
 _ROBOT, _OBJECTS = (int(np.prod(shape)) for _, shape in OBS_LAYOUT[:2])
-_TCP = TCP_SLICE  # the robot block comes first in the vector
+_TCP = TCP_POS  # the robot block comes first in the vector
 
 
 def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-from navir_env.robot import EELimits
+from navir_env.robot import EELimits, integrate_target
 
 from ..scripted import ScriptedExpert, View
 
@@ -34,18 +34,13 @@ class ExpertLabeler:
         self.expert.reset()
 
     def label(self, obs: Mapping[str, Any]) -> np.ndarray:
-        ex, m = self.expert, self.expert._model
-        if not ex._fresh:  # the first act() syncs the whole model itself
-            m.pos = np.clip(View.from_obs(obs).tcp, m.lower, m.upper)
-        self._before = (m.pos.copy(), float(m.yaw))
+        ex = self.expert
+        if ex.synced:  # the first act() syncs the whole model itself
+            ex.set_target(View.from_obs(obs).tcp)
+        self._before = ex.target
         return np.asarray(ex.act(obs), np.float32)
 
     def executed(self, obs: Mapping[str, Any], action: np.ndarray) -> None:
         """Re-integrate the expert's controller-target model with the executed ``action`` (as ``EEController``)."""
-        m, lim = self.expert._model, self.limits
-        a = np.clip(np.asarray(action, float), -1.0, 1.0)
         pos, yaw = self._before
-        tcp = View.from_obs(obs).tcp
-        target = np.clip(pos + a[:3] * lim.step_pos, tcp - lim.lead, tcp + lim.lead)
-        m.pos = np.clip(target, m.lower, m.upper)
-        m.yaw = float(np.clip(yaw + a[3] * lim.step_yaw, -math.pi, math.pi))
+        self.expert.set_target(*integrate_target(pos, yaw, action, View.from_obs(obs).tcp, self.limits))

@@ -13,7 +13,7 @@ that knows every layer.
 from __future__ import annotations
 
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from navir_avsr import __version__
 

@@ -20,8 +20,9 @@ import argparse
 import math
 import re
 import sys
+from collections.abc import Collection, Sequence
 from pathlib import Path
-from typing import Any, Collection, Protocol, Sequence
+from typing import Any, Protocol
 
 from agents.errors import AgentsError
 from navir_avsr.speech.speakers import VOICE_SETS

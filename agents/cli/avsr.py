@@ -17,8 +17,20 @@ from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 from navir_avsr.model.features import SPEC_NORMS
 from navir_avsr.training.ship import CARD_CONDITIONS
 
-from .args import (SubCommands, UserError, add_condition_args, add_corpus_args, check_noise, corpus_of, count,
-                   noise_help, positive_int, snr, snr_list, snr_values)
+from .args import (
+    SubCommands,
+    UserError,
+    add_condition_args,
+    add_corpus_args,
+    check_noise,
+    corpus_of,
+    count,
+    noise_help,
+    positive_int,
+    snr,
+    snr_list,
+    snr_values,
+)
 
 __all__ = ["add_commands", "main"]
 
@@ -359,11 +371,11 @@ def _cmd_recognize(args) -> int:
 def _cmd_energy(args) -> int:
     import numpy as np
 
+    from navir_avsr.model.features import extract
+    from navir_avsr.model.nn.navir import model_inputs
+    from navir_avsr.model.recognizer import shipped_models
     from navir_avsr.training.energy import energy_table, estimate
     from navir_avsr.training.evaluate import sample_items
-    from navir_avsr.model.features import extract
-    from navir_avsr.model.recognizer import shipped_models
-    from navir_avsr.model.nn.navir import model_inputs
 
     names = args.model or shipped_models()
     if not names:
@@ -392,10 +404,10 @@ def _cmd_energy(args) -> int:
 
 def _cmd_finetune(args: argparse.Namespace) -> int:
     from navir_avsr.data.corpora import CorpusError, open_corpus
-    from navir_avsr.training.finetune import FinetuneConfig, finetune
     from navir_avsr.model.modelio import load_model_file
     from navir_avsr.model.recognizer import ModelFileError, model_path
     from navir_avsr.speech.noise import noise_source
+    from navir_avsr.training.finetune import FinetuneConfig, finetune
 
     try:
         modality = load_model_file(model_path(args.model))["config"]["model"]["modality"]

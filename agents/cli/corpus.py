@@ -15,8 +15,18 @@ from pathlib import Path
 
 from navir_avsr.media.spec import SAMPLE_RATE
 
-from .args import (NavirParser, SubCommands, UserError, add_condition_args, add_corpus_args, check_noise, corpus_of,
-                   noise_help, positive_int, snr)
+from .args import (
+    NavirParser,
+    SubCommands,
+    UserError,
+    add_condition_args,
+    add_corpus_args,
+    check_noise,
+    corpus_of,
+    noise_help,
+    positive_int,
+    snr,
+)
 
 __all__ = ["add_commands"]
 
@@ -146,8 +156,8 @@ def _add_recording_commands(csub: SubCommands) -> None:
 
 def _cmd_import(args: argparse.Namespace) -> int:
     from navir_avsr.data.corpora import CorpusError
-    from navir_avsr.lang.grammar import grammar_named
     from navir_avsr.data.importer import import_folder
+    from navir_avsr.lang.grammar import grammar_named
 
     def skipped(name: str, reason: str) -> None:
         print(f"skipped {name}: {reason}", file=sys.stderr, flush=True)
@@ -171,8 +181,8 @@ def _device(text: str | None) -> int | str | None:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from navir_avsr.lang.grammar import grammar_named
     from navir_avsr.data.record import RecordingError, open_devices, prompts, record_session
+    from navir_avsr.lang.grammar import grammar_named
 
     if not args.seconds > 0:
         raise UserError(f"--seconds must be positive, got {args.seconds}")

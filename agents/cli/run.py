@@ -18,8 +18,19 @@ import json
 import sys
 from pathlib import Path
 
-from .args import (SubCommands, UserError, add_condition_args, check_camera, check_noise, check_verbs, names,
-                   noise_help, positive_int, snr_value, snr_values)
+from .args import (
+    SubCommands,
+    UserError,
+    add_condition_args,
+    check_camera,
+    check_noise,
+    check_verbs,
+    names,
+    noise_help,
+    positive_int,
+    snr_value,
+    snr_values,
+)
 
 __all__ = ["add_commands"]
 
@@ -252,10 +263,9 @@ def _record_one(path: Path, summary: dict, modality: str, snr, args: argparse.Na
 
     The same seed, command and env settings replay the same episode (layout, phrasing, speaker, room, noise, lips).
     """
-    from navir_avsr.lang.grammar import Command
-
     from agents import evaluate as ev
     from agents.render import render_episode
+    from navir_avsr.lang.grammar import Command
 
     failures = [f for f in summary.get("failures", []) if f.get("command")]
     if failures:
@@ -296,7 +306,6 @@ def _check_gl() -> None:
 def _cmd_render(args: argparse.Namespace) -> int:
     from agents import evaluate as ev
     from agents.render import render_episode
-
     from navir_avsr.lang.grammar import GrammarError, parse
 
     _check_out_file(args.out, "--out", ".mp4")

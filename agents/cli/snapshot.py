@@ -6,6 +6,7 @@ Heavy imports (mujoco, OpenCV) happen inside the handler so that ``navir --help`
 from __future__ import annotations
 
 import argparse
+
 from navir_avsr.lang.grammar import POSES
 
 from .args import SubCommands, UserError, check_camera, positive_int

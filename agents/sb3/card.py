@@ -5,8 +5,8 @@ from __future__ import annotations
 import shlex
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from navir_avsr.training.evaluate import versions
 

@@ -7,8 +7,9 @@ and flattened by :class:`agents.policy_io.PolicyObservation` to the policy's vec
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import gymnasium as gym
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from ..factory import RecognizerSpec, check_model, make_env, recognizer_name, resolve_recognizer
 from ..seeds import EVAL_SEED0, training_seed

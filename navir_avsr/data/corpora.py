@@ -24,8 +24,9 @@ is the path of a folder corpus.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import Grammar

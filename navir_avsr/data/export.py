@@ -11,15 +11,16 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-from .corpus import Corpus
 from navir_avsr.lang.grammar import GrammarError, parse
 from navir_avsr.media.clip import Clip
 from navir_avsr.speech.room import REVERB_META, add_reverb, check_rt60
+
+from .corpus import Corpus
 
 __all__ = ["export_split", "contact_sheet"]
 

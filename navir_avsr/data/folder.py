@@ -25,16 +25,18 @@ import os
 import random
 import re
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from navir_avsr import __version__
-from .corpora import CorpusError, jsonl_objects
-from .corpus import CorpusSpec, read_clip_file, resolve_split, write_clip_file
 from navir_avsr.lang.grammar import Grammar, GrammarError, grammar_key, grammar_named
 from navir_avsr.media.clip import Clip, atomic_write
+
+from .corpora import CorpusError, jsonl_objects
+from .corpus import CorpusSpec, read_clip_file, resolve_split, write_clip_file
 
 __all__ = ["FolderCorpus", "FolderItem", "FolderCorpusWriter", "FORMAT", "FORMAT_VERSION", "HELDOUT_FRACTION",
            "clip_id_for", "safe_name"]

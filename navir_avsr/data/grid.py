@@ -83,17 +83,18 @@ import os
 import random
 import re
 import warnings
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Callable, Generic, Iterable, Iterator, TypeVar
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
 from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import GRID, GrammarError
-from navir_avsr.media.io import MediaError, read_audio, read_video
 from navir_avsr.media.clip import Clip, read_align
+from navir_avsr.media.io import MediaError, read_audio, read_video
 from navir_avsr.media.spec import LIP_SHAPE, SAMPLE_RATE
 
 __all__ = [
@@ -437,7 +438,6 @@ def crop_lips(
         ``face_box`` (median x, y, w, h, or None), ``mouth_box`` (median x, y, w, h of the crop)
         and ``face_detections`` (frames with a face / frames searched).
     """
-    import cv2
 
     frames = np.asarray(frames)
     if frames.ndim != 3 or len(frames) == 0:

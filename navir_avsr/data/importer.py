@@ -42,18 +42,20 @@ from __future__ import annotations
 import csv
 import os
 import re
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
+from navir_avsr.lang.grammar import NAVIR, Grammar, GrammarError
+from navir_avsr.media.clip import Clip, read_align
+from navir_avsr.media.io import MediaError, read_any_audio, read_video, resample_frames
+from navir_avsr.model.features import MAX_MISMATCH_S, FeatureConfig
+
 from .corpora import CorpusError, jsonl_objects
 from .corpus import CorpusSpec
-from navir_avsr.model.features import MAX_MISMATCH_S, FeatureConfig
-from navir_avsr.lang.grammar import NAVIR, Grammar, GrammarError
-from navir_avsr.media.io import MediaError, read_any_audio, read_video, resample_frames
-from navir_avsr.media.clip import Clip, read_align
 
 __all__ = ["import_folder", "find_sources", "convert", "SourceClip", "ImportReport", "ClipRejected",
            "AUDIO_EXTS", "VIDEO_EXTS", "VIDEO_KINDS", "MIN_FACE_SHARE", "normalise_transcript"]

@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -224,8 +225,9 @@ def record_session(out: str | Path, sentences: Sequence[str], *, speaker: str, m
     At each prompt: Enter records, ``s`` skips the sentence, ``q`` ends the session.
     Sentences already recorded (their ``.txt`` exists) are not prompted again.
     """
-    from .folder import clip_id_for, safe_name
     from navir_avsr.media.io import write_video, write_wav
+
+    from .folder import clip_id_for, safe_name
 
     if seconds <= 0:
         raise ValueError(f"seconds must be positive, got {seconds}")

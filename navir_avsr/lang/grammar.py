@@ -14,9 +14,9 @@ phrasings map to the same command, so *command accuracy* compares commands and
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Iterable, Iterator, Mapping, Sequence
 
 from navir_avsr.errors import NavirError
 
@@ -121,7 +121,7 @@ class Command:
         return {"verb": self.verb, "object": self.object, "location": self.location}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, str | None]) -> "Command":
+    def from_dict(cls, d: Mapping[str, str | None]) -> Command:
         return cls(d["verb"], d.get("object"), d.get("location"))
 
     def __str__(self) -> str:

@@ -7,8 +7,18 @@ reads and writes clips through it.
 
 from .atomic import AtomicFile, atomic_write
 from .clip import ALIGN_UNITS_PER_SECOND, Clip, WordSpan, read_align, write_align
+from .io import (
+    MediaError,
+    read_any_audio,
+    read_audio,
+    read_video,
+    resample,
+    resample_frames,
+    to_mono_float,
+    write_video,
+    write_wav,
+)
 from .mp4 import Mp4Writer
-from .io import MediaError, read_any_audio, read_audio, read_video, resample, resample_frames, to_mono_float, write_video, write_wav
 from .spec import FPS, LIP_SHAPE, MAX_CLIP_SECONDS, SAMPLE_RATE
 
 __all__ = [

@@ -9,8 +9,8 @@ system) and renamed onto the target with :func:`os.replace` once complete.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 __all__ = ["AtomicFile", "atomic_write"]
 
@@ -42,7 +42,7 @@ class AtomicFile:
         self.done = True
         self.tmp.unlink(missing_ok=True)
 
-    def __enter__(self) -> "AtomicFile":
+    def __enter__(self) -> AtomicFile:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:

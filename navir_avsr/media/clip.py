@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +85,7 @@ class Clip:
     def frame_size(self) -> tuple[int, int]:
         return int(self.frames.shape[1]), int(self.frames.shape[2])
 
-    def with_audio(self, audio: np.ndarray, *, noise: str | None = None, snr_db: float | None = None) -> "Clip":
+    def with_audio(self, audio: np.ndarray, *, noise: str | None = None, snr_db: float | None = None) -> Clip:
         """A copy with another waveform (same length), e.g. after mixing noise."""
         if audio.shape != self.audio.shape:
             raise ValueError(f"new audio has shape {audio.shape}, clip has {self.audio.shape}")
@@ -124,7 +125,7 @@ class Clip:
         return paths
 
     @classmethod
-    def load(cls, directory: str | os.PathLike, clip_id: str) -> "Clip":
+    def load(cls, directory: str | os.PathLike, clip_id: str) -> Clip:
         """Read a clip written by :meth:`save` (video frames come back through H.264, so lossy).
 
         Raises:

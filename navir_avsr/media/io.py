@@ -12,12 +12,14 @@ All audio leaves this module as 1-D float32 in [-1, 1] at the requested rate.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from fractions import Fraction
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
+
 from navir_avsr.errors import NavirError
+
 from .mp4 import AUDIO_FRAME, Mp4Writer
 from .spec import SAMPLE_RATE
 

@@ -199,7 +199,7 @@ class Mp4Writer:
         """True once :meth:`finish` or :meth:`abort` has run."""
         return self._done
 
-    def __enter__(self) -> "Mp4Writer":
+    def __enter__(self) -> Mp4Writer:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:

@@ -31,8 +31,8 @@ sentences are never enumerated) and scores are plain floats per window: a
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -52,6 +52,7 @@ from functools import lru_cache
 
 import numpy as np
 import scipy.fft
+
 from navir_avsr.errors import NavirError
 from navir_avsr.media.spec import FPS, SAMPLE_RATE
 

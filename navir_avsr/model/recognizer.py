@@ -31,22 +31,15 @@ import numpy as np
 
 from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import NAVIR, Command, Grammar
-from .modelio import ModelFileError
 from navir_avsr.media.spec import SAMPLE_RATE
+
+from .modelio import ModelFileError
+from .shipped import SHIPPED, models_dir, shipped_models
 
 __all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "SHIPPED", "models_dir", "model_path"]
 
-#: Names of the models shipped inside the package.
-SHIPPED: tuple[str, ...] = ("av", "audio", "video")
-
-
 class RecognitionError(NavirError, ValueError):
     """Input the recognizer cannot turn into a trustworthy answer (see the module docstring)."""
-
-
-def models_dir() -> Path:
-    """The package folder holding the shipped ``<name>.pt`` + ``<name>.json``."""
-    return Path(__file__).resolve().parents[1] / "models"
 
 
 def model_path(name_or_path: str | os.PathLike) -> Path:
@@ -68,11 +61,6 @@ def model_path(name_or_path: str | os.PathLike) -> Path:
     if p.is_dir():
         raise ModelFileError(f"{p} is a folder; give the model's .pt file")
     return p
-
-
-def shipped_models() -> list[str]:
-    """Shipped names whose weights are present."""
-    return [n for n in SHIPPED if (models_dir() / f"{n}.pt").is_file()]
 
 
 @dataclass(frozen=True)
@@ -151,7 +139,7 @@ class Recognizer:
     # -- loading -------------------------------------------------------------------
     @classmethod
     def load(cls, name_or_path: str | os.PathLike = "av", *, beam: int = 8, threads: int | None = None,
-             backend: str = "torch") -> "Recognizer":
+             backend: str = "torch") -> Recognizer:
         """A shipped model (``av``, ``audio``, ``video``) or a navir ``.pt`` file (checkpoints too).
 
         The decoder searches the grammar the file records (``config["grammar"]``: NAVIR,
@@ -168,8 +156,9 @@ class Recognizer:
         """
         import torch
 
-        from .features import FeatureConfig
         from navir_avsr.lang.grammar import GrammarError, grammar_named
+
+        from .features import FeatureConfig
         from .modelio import build_model, load_model_file
 
         if threads is not None:

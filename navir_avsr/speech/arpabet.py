@@ -12,9 +12,10 @@ phone count of the word said alone).
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from navir_avsr.media.clip import WordSpan
+
 from .errors import SynthesisError
 from .tts import Phoneme
 

@@ -12,16 +12,17 @@ cached, so a frame costs a handful of polygon fills.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
-from typing import Sequence
 
 import cv2
 import numpy as np
 
+from navir_avsr.media.spec import FPS, LIP_SHAPE
+
 from .speakers import Face
 from .tts import Phoneme
 from .visemes import OPEN, ROUND, SPREAD, TEETH, TONGUE, TUCK, frame_times, trajectory
-from navir_avsr.media.spec import FPS, LIP_SHAPE
 
 __all__ = ["render_lips", "SUPERSAMPLE", "luma"]
 

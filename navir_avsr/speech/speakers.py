@@ -169,7 +169,7 @@ class Face:
     noise: float = 2.5
 
     @classmethod
-    def random(cls, rng: np.random.Generator) -> "Face":
+    def random(cls, rng: np.random.Generator) -> Face:
         """A plausible face drawn from ``rng`` (skin tones from dark to light)."""
         u = rng.uniform
         tone = u(0.0, 1.0)  # 0 = dark skin, 1 = light
@@ -242,7 +242,7 @@ class Speaker:
         return f"{self.engine}:{self.variant}"
 
     @classmethod
-    def from_seed(cls, seed: int, split: str = "train") -> "Speaker":
+    def from_seed(cls, seed: int, split: str = "train") -> Speaker:
         """The speaker of ``seed`` in ``split`` (deterministic; splits share no accent or variant).
 
         Raises:
@@ -269,7 +269,7 @@ class Speaker:
 
 
     @classmethod
-    def wide(cls, seed: int) -> "Speaker":
+    def wide(cls, seed: int) -> Speaker:
         """The training speaker of ``seed`` in the ``wide`` voice set (deterministic)."""
         from .flite import FLITE_VOICES
 

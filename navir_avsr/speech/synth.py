@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from navir_avsr.lang.grammar import NAVIR, Grammar
-from navir_avsr.media.io import resample
 from navir_avsr.media.clip import Clip, WordSpan
+from navir_avsr.media.io import resample
+from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
+
+from .engines import synthesize_speaker
 from .lips import render_lips
 from .speakers import PAD_RANGE_S, Speaker
-from .engines import synthesize_speaker
 from .tts import Phoneme
-from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 
 __all__ = ["speak", "speak_with_timeline", "NOISE_FLOOR_DB"]
 

@@ -17,12 +17,13 @@ import ctypes
 import os
 import struct
 import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
 from navir_avsr.media.clip import WordSpan
+
 from .errors import SynthesisError
 
 __all__ = [

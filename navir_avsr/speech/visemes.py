@@ -15,14 +15,15 @@ lips, so nothing jumps.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
+from navir_avsr.media.spec import FPS
+
 from .speakers import Face
 from .tts import Phoneme, base_symbol, is_pause
-from navir_avsr.media.spec import FPS
 
 __all__ = ["PARAMS", "Viseme", "viseme_of", "trajectory", "mouth_opening", "frame_times"]
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel", "spec_augment",

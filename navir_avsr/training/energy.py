@@ -22,8 +22,8 @@ activations).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import torch
 
@@ -121,8 +121,8 @@ def estimate(model, feats, *, name: str = "model", rate_batches=None) -> EnergyE
         rate_batches: model-input dicts of real clips for the firing rate (QAT
             models only; None or a float model: no rate, no E_SNN).
     """
-    from navir_avsr.model.nn.quant import firing_rates, is_quantized
     from navir_avsr.model.nn.navir import model_inputs
+    from navir_avsr.model.nn.quant import firing_rates, is_quantized
 
     x, counts = model_inputs(model, [feats])
     n = counts[0]

@@ -20,9 +20,10 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -159,11 +160,12 @@ def finetune(cfg: FinetuneConfig, corpus: ClipCorpus, *, progress: bool = True,
     """
     import time
 
-    from .evaluate import evaluate
     from navir_avsr.lang.grammar import grammar_key
     from navir_avsr.model.modelio import load_model_file
     from navir_avsr.model.recognizer import Recognizer, model_path
-    from .trainer import Trainer, TrainConfig
+
+    from .evaluate import evaluate
+    from .trainer import TrainConfig, Trainer
 
     src = model_path(cfg.model)
     blob = load_model_file(src)

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -243,9 +243,10 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
     Raises:
         ValueError: a bad slot, or a model whose grammar is not the corpus's.
     """
-    from .evaluate import evaluate, versions
     from navir_avsr.lang.grammar import GRID, NAVIR
     from navir_avsr.model.recognizer import Recognizer
+
+    from .evaluate import evaluate, versions
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 __all__ = ["CARD_CONDITIONS", "wall_time_s", "ships_half", "ship_model", "measure", "ship"]
 
@@ -61,8 +61,9 @@ def ship_model(checkpoint: str | os.PathLike, name: str, *, dest: str | os.PathL
 
 def measure(model_path: str | os.PathLike, corpus, conditions: Sequence[float | None], count: int | None,
             seed: int = 0, noise: str = "machinery") -> list[dict]:
-    from .evaluate import evaluate
     from navir_avsr.model.recognizer import Recognizer
+
+    from .evaluate import evaluate
 
     rec = Recognizer.load(model_path)
     out = []
@@ -90,8 +91,9 @@ def ship(checkpoint: str | os.PathLike, name: str, *, logs: Sequence[str | os.Pa
         model file's size and the card's metrics.
     """
     from navir_avsr.data.corpus import Corpus, CorpusSpec
-    from .evaluate import versions
     from navir_avsr.model.modelio import load_model_file
+
+    from .evaluate import versions
 
     ck = load_model_file(checkpoint)
     tc = ck["extra"].get("train_config", {})

@@ -52,17 +52,18 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 from navir_avsr.model.nn.navir import model_inputs
 from navir_avsr.model.nn.quant import RANGE_FLOOR, range_parameters
+
+from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 
 __all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
 

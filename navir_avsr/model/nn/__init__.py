@@ -10,8 +10,7 @@
 
 from .akidanet import AkidaNet
 from .check import AkidaIncompatible, akd1000_problems, check_akd1000
-from .navir import (MODALITIES, ImageEncoder, NavirAVSR, PredictorHead, SpectrogramEncoder,
-                    TemporalVideoEncoder)
+from .navir import MODALITIES, ImageEncoder, NavirAVSR, PredictorHead, SpectrogramEncoder, TemporalVideoEncoder
 
 __all__ = [
     "AkidaNet",

@@ -125,7 +125,7 @@ class IntegerNavir:
         self.rates: dict[str, list[int]] = {}
 
     @classmethod
-    def from_model(cls, model: torch.nn.Module) -> "IntegerNavir":
+    def from_model(cls, model: torch.nn.Module) -> IntegerNavir:
         if not is_quantized(model):
             raise ValueError("export needs a quantized model (navir_avsr.model.nn.quant.prepare_qat)")
 
@@ -197,7 +197,7 @@ class IntegerNavir:
         np.savez(path, **arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "IntegerNavir":
+    def load(cls, path: str | os.PathLike) -> IntegerNavir:
         """Read a file written by :meth:`save`.
 
         Raises:

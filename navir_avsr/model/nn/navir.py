@@ -15,7 +15,8 @@ encoder sees one frame at a time.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Literal
 
 import torch
 from torch import nn
@@ -170,13 +171,13 @@ class NavirAVSR(nn.Module):
         self.head = PredictorHead(in_dim, vocab_size, head_hidden)
 
     @classmethod
-    def from_config(cls, config: dict) -> "NavirAVSR":
+    def from_config(cls, config: dict) -> NavirAVSR:
         """Rebuild from :attr:`config` (a plain dict, safe to store as JSON beside the weights)."""
         c = dict(config)
         return cls(c.pop("vocab_size"), c.pop("modality"), **c)
 
     @torch.no_grad()
-    def predict(self, clip: "ClipFeatures") -> "np.ndarray":
+    def predict(self, clip: ClipFeatures) -> np.ndarray:
         """(windows, V) float logits of one clip, in eval mode (restores the previous mode)."""
         was = self.training
         self.eval()
@@ -220,7 +221,7 @@ class NavirAVSR(nn.Module):
         return self.head(x)
 
 
-def collate(clips: Sequence["ClipFeatures"]) -> tuple[dict[str, torch.Tensor], list[int]]:
+def collate(clips: Sequence[ClipFeatures]) -> tuple[dict[str, torch.Tensor], list[int]]:
     """Model inputs for a batch of clips, and the number of windows of each.
 
     Frames of all clips are concatenated once (the image encoder runs once per
@@ -246,7 +247,7 @@ def collate(clips: Sequence["ClipFeatures"]) -> tuple[dict[str, torch.Tensor], l
     return out, counts
 
 
-def model_inputs(model: "NavirAVSR", feats: Sequence["ClipFeatures"]) -> tuple[dict[str, torch.Tensor], list[int]]:
+def model_inputs(model: NavirAVSR, feats: Sequence[ClipFeatures]) -> tuple[dict[str, torch.Tensor], list[int]]:
     """:func:`collate` the clips and keep only the streams ``model`` reads."""
     x, counts = collate(list(feats))
     if not model.uses_video:

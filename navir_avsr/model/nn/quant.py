@@ -25,8 +25,8 @@ dense layer is a spatial sum on the chip; its 1/(H*W) multiplies both.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Iterable, Iterator, Mapping
 
 import numpy as np
 import torch

@@ -14,8 +14,8 @@ from .base import NOISE_CLASSES, SPLITS, NoiseSource, split_rng
 from .files import AudioCache, FileNoise
 from .mixing import PEAK, add_noise, measure_snr_db, mix, mix_parts
 from .procedural import MachineryNoise, ProceduralNoise
-from .speech_like import BabbleNoise, ColouredNoise
 from .spec import NOISE_NAMES, noise_source
+from .speech_like import BabbleNoise, ColouredNoise
 from .urbansound import US8K_CLASSES, UrbanSound8K
 
 __all__ = [

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import numpy as np
 
 from navir_avsr.media.io import MediaError, read_audio
+
 from .base import check_request
 
 __all__ = ["FileNoise", "AudioCache", "find_wavs", "excerpt"]

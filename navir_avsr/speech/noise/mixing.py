@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from navir_avsr.media.clip import Clip
+
 from .base import NoiseSource
 
 __all__ = ["mix", "mix_parts", "measure_snr_db", "add_noise", "PEAK"]

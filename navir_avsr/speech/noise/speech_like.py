@@ -135,8 +135,8 @@ def _synthesise_pool(split: str, count: int, sample_rate: int) -> tuple[np.ndarr
     """``count`` clean utterances by babble talkers of ``split`` (seeded; :class:`BabbleNoise` checks flite)."""
     from navir_avsr.lang.grammar import GRID, NAVIR
     from navir_avsr.media.io import resample
+
     from ..engines import synthesize_speaker
-    from ..errors import SynthesisError
 
     talkers = babble_talkers(split, count)
     sentences = sorted(NAVIR.sentences) + sorted(GRID.sentences)[:: max(1, len(GRID.sentences) // 400)]
