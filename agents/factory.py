@@ -23,7 +23,7 @@ import hashlib
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import gymnasium as gym
 
@@ -58,7 +58,7 @@ MODEL_MODALITIES: tuple[str, ...] = SHIPPED
 MODALITIES: tuple[str, ...] = (ORACLE, *MODEL_MODALITIES)
 
 #: A recognizer in place of a modality's shipped model: a model name or path, a callable, or None (the shipped one).
-RecognizerSpec = Union[Recognize, str, os.PathLike, None]
+RecognizerSpec = Recognize | str | os.PathLike | None
 
 
 class ModelUnavailableError(AgentsError, RuntimeError):

@@ -34,9 +34,9 @@ def render_episode(out: str | os.PathLike, *, seed: int = 0, snr_db: float | Non
         camera: scene camera (``front``, ``overhead``, ``wrist``).
         modality: ``av``, ``audio``, ``video`` (the shipped recognizer) or ``oracle`` (the true command).
         policy: a name in :data:`agents.evaluate.POLICIES` or a zero-argument policy factory.
-        command: the spoken command, or a sentence of the grammar to speak word for word; None picks ``COMMANDS[seed % len(COMMANDS)]``, the command
-            that episode ``seed`` of ``navir eval --seed 0`` (all verbs) speaks, so a failure's
-            seed from such a run re-renders as the same episode.
+        command: the spoken command, or a sentence of the grammar to speak word for word; None picks
+            ``COMMANDS[seed % len(COMMANDS)]``, the command that episode ``seed`` of ``navir eval --seed 0``
+            (all verbs) speaks, so a failure's seed from such a run re-renders as the same episode.
         width, height, fps: video size and rate (fps None = the env's control rate).
         env_kwargs: extra ``gym.make`` keyword arguments.
 

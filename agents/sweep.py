@@ -358,5 +358,6 @@ def plot_success(cells: Sequence[Mapping], path: str | os.PathLike, settings: Ma
     """
     fig = success_figure(cells, settings)
     path = Path(path)
-    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=fig.dpi, metadata={"Software": None}))  # no version stamp
+    # no version stamp
+    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=fig.dpi, metadata={"Software": None}))
     return path

@@ -95,7 +95,10 @@ def time_shares(timing: dict[str, Any], wall_s: float, n_envs: int, subproc: boo
     process per env they overlap, so each env's mean time is compared with the wall.
     """
     per = n_envs if subproc else 1
-    share = (lambda s: round(s / per / wall_s, 4) if wall_s > 0 else None)
+
+    def share(s):
+        return round(s / per / wall_s, 4) if wall_s > 0 else None
+
     return {**{k: (round(v, 4) if isinstance(v, float) else v) for k, v in timing.items()},
             "learn_wall_s": round(wall_s, 3), "n_envs": n_envs, "processes": "one per env" if subproc else "one",
             "decode_share_of_wall": share(timing["decode_s"]), "reset_share_of_wall": share(timing["reset_s"]),

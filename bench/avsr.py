@@ -92,7 +92,8 @@ def main() -> None:
         "model_ms_3s_median": round(1e3 * m1_med, 2),
         "targets": {"windows_per_s": 150, "recognize_ms_3s": 30},
     }
-    out["meets"] = {"windows_per_s": out["windows_per_s_one_clip"] >= 150, "recognize_ms_3s": out["recognize_ms_3s"] <= 30}
+    out["meets"] = {"windows_per_s": out["windows_per_s_one_clip"] >= 150,
+                    "recognize_ms_3s": out["recognize_ms_3s"] <= 30}
     print(json.dumps(out, indent=2))
 
 

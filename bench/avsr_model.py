@@ -46,7 +46,6 @@ def count_macs(model: NavirAVSR, inputs: dict) -> int:
     total = [0]
 
     def hook(b, inp, out):
-        x = inp[0]
         if isinstance(b, AkidaConv):
             total[0] += out.numel() * b.conv.in_channels * b.kernel**2
         elif isinstance(b, AkidaSeparable):

@@ -75,7 +75,8 @@ def bench_navir(steps: int, renders: int) -> dict:
         t2 = time.perf_counter()
         ik.append(t1 - t0)
         phys.append(t2 - t1)
-    out["ik_ms_per_step"] = {"mean": round(1e3 * float(np.mean(ik)), 3), "p95": round(1e3 * float(np.percentile(ik, 95)), 3)}
+    out["ik_ms_per_step"] = {"mean": round(1e3 * float(np.mean(ik)), 3),
+                             "p95": round(1e3 * float(np.percentile(ik, 95)), 3)}
     out["physics_ms_per_step"] = round(1e3 * float(np.mean(phys)), 3)
 
     out.update(_reset_times())

@@ -95,7 +95,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--snr-db", type=float, default=-10.0, help="held-out test SNR (default -10; nan: clean)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--work", type=Path, default=None, help="clip and run folder (default $NAVIR_CACHE/bench_finetune/seed<S>)")
+    ap.add_argument("--work", type=Path, default=None,
+                    help="clip and run folder (default $NAVIR_CACHE/bench_finetune/seed<S>)")
     ap.add_argument("--md", type=Path, default=None, help="also write the table (Markdown) here")
     args = ap.parse_args(argv)
     ks = sorted({int(k) for k in args.k.split(",") if k.strip()})
@@ -125,7 +126,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                      "command_accuracy": r["after"]["command_accuracy"], "wer": r["after"]["wer"],
                      "before_command_accuracy": r["before"]["command_accuracy"], "before_wer": r["before"]["wer"],
                      "wall_s": r["wall_s"]})
-    result = {"model": args.model, "model_sha256": digest, "speakers": [festival_speaker(v, args.seed).id for v in voices],
+    result = {"model": args.model, "model_sha256": digest,
+              "speakers": [festival_speaker(v, args.seed).id for v in voices],
               "heldout_per_speaker": args.heldout, "snr_db": snr, "noise": args.noise, "steps": args.steps,
               "lr": args.lr, "noise_train": args.noise_train, "seed": args.seed, "rows": rows,
               "clips_synthesised_now": made, "prepare_s": round(prep_s, 1), "versions": versions(),

@@ -438,13 +438,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--model", action="append", default=None,
                     help="navir model: shipped name (audio, av, video) or .pt path; repeatable (default: av)")
     ap.add_argument("--no-pocketsphinx", action="store_true", help="score the navir models only")
-    ap.add_argument("--count", type=int, default=None, help="sentences to sample (default: all 183); clips = count x voices")
-    ap.add_argument("--sentence", action="append", default=None, help="speak this NAVIR sentence (repeatable; overrides --count)")
+    ap.add_argument("--count", type=int, default=None,
+                    help="sentences to sample (default: all 183); clips = count x voices")
+    ap.add_argument("--sentence", action="append", default=None,
+                    help="speak this NAVIR sentence (repeatable; overrides --count)")
     ap.add_argument("--voices", default=",".join(FESTIVAL_VOICES), help="comma-separated Festival voices")
     ap.add_argument("--rates", default=",".join(map(str, DEFAULT_RATES)), help="comma-separated wpm (espeak scale)")
     ap.add_argument("--conditions", default=DEFAULT_CONDITIONS, help="comma-separated: clean or NOISE:SNR_DB")
     ap.add_argument("--seed", type=int, default=0, help="seeds the sentence sample, faces, lips and noise")
-    ap.add_argument("--out", type=Path, default=None, help="clip cache folder (default $NAVIR_CACHE/heldout_engine/seed<seed>)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="clip cache folder (default $NAVIR_CACHE/heldout_engine/seed<seed>)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads for the navir models")
     ap.add_argument("--per-clip", action="store_true", help="also print every clip's hypotheses")
     ap.add_argument("--progress", action="store_true", help="progress bars on stderr")

@@ -120,13 +120,17 @@ def main(argv: list[str] | None = None) -> int:
                         hp.update(learning_starts=100, buffer_size=20_000)
                         model = SAC("MlpPolicy", venv, seed=0, device="cpu", **hp)
                         model.learn(hp["learning_starts"] + k)  # fill past learning_starts: gradient steps from here
-                        run = (lambda m=model: m.learn(args.steps, reset_num_timesteps=False))
+
+                        def run(m=model):
+                            return m.learn(args.steps, reset_num_timesteps=False)
                     else:
                         hp.update(n_steps=max(64, args.steps // (2 * k)))
                         rollout = hp["n_steps"] * k  # a minibatch size that divides the rollout, at most 64
                         hp["batch_size"] = max(d for d in range(1, 65) if rollout % d == 0)
                         model = PPO("MlpPolicy", venv, seed=0, device="cpu", **hp)
-                        run = (lambda m=model: m.learn(args.steps))
+
+                        def run(m=model):
+                            return m.learn(args.steps)
                     row[f"{algo}_learn"] = {**_measure(venv, k, args.steps, run),
                                             "hyperparameters": {kk: v for kk, v in hp.items() if kk != "policy_kwargs"}}
                     raw_rate = row["raw_random_actions"]["env_steps_per_s"]

@@ -70,7 +70,8 @@ ClipSource = Callable[[str, np.random.Generator], tuple]
 
 _BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                        mujoco.mjtWarning.mjWARN_BADQACC)
-_MAX_PENETRATION = 0.05  # m; deeper contacts mean the solver has lost the plot (an arm slammed into the table at full torque sinks ~3 cm)
+# m; deeper contacts mean the solver has lost the plot (an arm slammed into the table at full torque sinks ~3 cm)
+_MAX_PENETRATION = 0.05
 
 
 class NavirCellEnv(gym.Env):
@@ -199,7 +200,8 @@ class NavirCellEnv(gym.Env):
     # -- public state ------------------------------------------------------------
     @property
     def dt(self) -> float:
-        """Seconds of simulated time per ``step()`` (``n_substeps`` physics steps), as every Gymnasium MuJoCo env has."""
+        """Seconds of simulated time per ``step()`` (``n_substeps`` physics steps), as every Gymnasium MuJoCo env
+        has."""
         return self.n_substeps * self.model.opt.timestep
 
     @property

@@ -109,12 +109,14 @@ def _finite32(x: np.ndarray) -> np.ndarray:
 
 
 def robot_vector(arm: Arm, data: mujoco.MjData) -> np.ndarray:
-    """``obs["robot"]`` for the state in ``data``: (:data:`ROBOT_SIZE`,) float32, finite, in :data:`ROBOT_FIELDS` order."""
+    """``obs["robot"]`` for the state in ``data``: (:data:`ROBOT_SIZE`,) float32, finite, in :data:`ROBOT_FIELDS`
+    order."""
     parts = {"joint_pos": arm.q(data), "joint_vel": arm.qd(data), "gripper": [arm.opening(data)],
              "tcp_pos": arm.tcp_pos(data), "tcp_quat": arm.tcp_quat(data)}
     return _finite32(np.concatenate([parts[name] for name, _ in ROBOT_FIELDS]))
 
 
 def objects_array(cell: Cell, data: mujoco.MjData) -> np.ndarray:
-    """``obs["objects"]`` for the state in ``data``: :data:`OBJECTS_SHAPE` float32, finite, rows as :func:`object_row`."""
+    """``obs["objects"]`` for the state in ``data``: :data:`OBJECTS_SHAPE` float32, finite, rows as
+    :func:`object_row`."""
     return _finite32(cell.poses(data))

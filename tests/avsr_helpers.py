@@ -49,7 +49,8 @@ def lips(seconds: float = 1.5, size=(44, 88), seed: int = 0) -> np.ndarray:
 
 
 #: Babble talkers (and the wide voice set) speak with Debian's flite too; without it they are refused.
-needs_flite = pytest.mark.skipif(shutil.which("flite") is None, reason="needs Debian's flite (babble talkers, wide voices)")
+needs_flite = pytest.mark.skipif(shutil.which("flite") is None,
+                                 reason="needs Debian's flite (babble talkers, wide voices)")
 #: A noise for tests of plumbing, where which noise does not matter: babble where it can be made.
 PLUMBING_NOISE = "babble" if shutil.which("flite") else "pink"
 

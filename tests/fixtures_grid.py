@@ -83,7 +83,8 @@ def face_frames(height: int, width: int, phase: float = 0.0, seed: int = 0) -> n
     t = np.arange(N_FRAMES) / FPS
     frames = []
     for i in range(N_FRAMES):
-        f = draw_face(height, width, float(op[i]), dx=3 * np.sin(2 * np.pi * t[i] / 3.0), dy=1.5 * np.sin(2 * np.pi * t[i] / 2.0))
+        f = draw_face(height, width, float(op[i]), dx=3 * np.sin(2 * np.pi * t[i] / 3.0),
+                      dy=1.5 * np.sin(2 * np.pi * t[i] / 2.0))
         noisy = f.astype(np.float32) + rng.normal(0, 2.0, f.shape)
         frames.append(np.clip(noisy, 0, 255).astype(np.uint8))
     return np.stack(frames)
@@ -129,7 +130,8 @@ def write_grid_fixture(root: Path) -> dict[str, dict[str, Path]]:
     out: dict[str, dict[str, Path]] = {}
     for k, (speaker, (stems, (h, w), rate, vdir, adir, ldir)) in enumerate(SPEAKERS.items()):
         for j, stem in enumerate(stems):
-            paths = {"video": root / vdir / f"{stem}.mpg", "audio": root / adir / f"{stem}.wav", "align": root / ldir / f"{stem}.align"}
+            paths = {"video": root / vdir / f"{stem}.mpg", "audio": root / adir / f"{stem}.wav",
+                     "align": root / ldir / f"{stem}.align"}
             for p in paths.values():
                 p.parent.mkdir(parents=True, exist_ok=True)
             phase = 0.7 * (2 * k + j)

@@ -52,7 +52,8 @@ def test_bc_run_saves_a_dataset_a_policy_and_a_card(bc_run):
     assert card["hyperparameters"]["augment"] == 1
     assert card["success"]["episodes"] == 2 and card["success"]["condition"]["speakers"] == "unseen"
     assert set(card["versions"]) >= {"stable_baselines3", "torch", "mujoco", "navir"}
-    assert list(card["versions"]) == ["navir", "stable_baselines3", "torch", "mujoco", "gymnasium", "numpy", "python"]  # the sb3 card's fields, in order
+    # the sb3 card's fields, in order
+    assert list(card["versions"]) == ["navir", "stable_baselines3", "torch", "mujoco", "gymnasium", "numpy", "python"]
     with np.load(out / "dataset.npz") as d:
         assert d["obs"].shape == (card["timesteps"], OBS_SIZE) and d["act"].shape == (card["timesteps"], 5)
         assert set(np.unique(d["iteration"])) == {0, 1}

@@ -219,7 +219,8 @@ def test_plot_success_writes_the_same_png_for_the_same_cells(tmp_path):
     data = p.read_bytes()
     assert data.startswith(b"\x89PNG") and b"Software" not in data
     assert sweep.plot_success(cells, tmp_path / "b.png", settings).read_bytes() == data
-    assert sweep.plot_success(_cells("av", [(-5.0, 0.6)], episodes=10), tmp_path / "c.png", settings).read_bytes() != data
+    other = _cells("av", [(-5.0, 0.6)], episodes=10)
+    assert sweep.plot_success(other, tmp_path / "c.png", settings).read_bytes() != data
 
 
 def test_decoded_modality_runs_once_a_model_is_shipped(tmp_path, monkeypatch, capsys):

@@ -53,7 +53,8 @@ def test_sac_run_saves_checkpoints_logs_and_a_card(sac_run):
     for key in ("command", "wall_s_total", "success", "versions", "decode_timing_last_run", "hyperparameters"):
         assert key in first, key
     assert set(first["versions"]) >= {"stable_baselines3", "torch", "mujoco", "navir"}
-    assert list(first["versions"]) == ["navir", "stable_baselines3", "torch", "mujoco", "gymnasium", "numpy", "python"]  # the card's fields, in order
+    # the card's fields, in order
+    assert list(first["versions"]) == ["navir", "stable_baselines3", "torch", "mujoco", "gymnasium", "numpy", "python"]
     assert first["success"]["episodes"] == 2 and first["success"]["seed0"] == sb3.EVAL_SEED0
     timing = first["decode_timing_last_run"]
     assert timing["decode_calls"] == timing["resets"] >= 8  # once per episode, at reset (25-step episodes)

@@ -1,4 +1,5 @@
-"""navir_avsr.training.augment: noise mixtures, microphones, tempo, camera faults, rooms, and a tiny training run using them.
+"""navir_avsr.training.augment: noise mixtures, microphones, tempo, camera faults, rooms, and a tiny training run
+using them.
 
 The training run (module fixture) uses per-band normalisation and every new
 augmentation probability on the tiny corpus of ``avsr_helpers``; QAT from its

@@ -117,8 +117,10 @@ def test_conditions_table_flags_a_fusion_below_the_better_stream():
     from navir_avsr.training.report import CONDITIONS, conditions_table
 
     clean, babble = CONDITIONS[0][0], CONDITIONS[3][0]
-    res = {clean: {"audio": {"command_accuracy": 0.9}, "video": {"command_accuracy": 0.8}, "av": {"command_accuracy": 0.95}},
-           babble: {"audio": {"command_accuracy": 0.1}, "video": {"command_accuracy": 0.8}, "av": {"command_accuracy": 0.7}}}
+    res = {clean: {"audio": {"command_accuracy": 0.9}, "video": {"command_accuracy": 0.8},
+                   "av": {"command_accuracy": 0.95}},
+           babble: {"audio": {"command_accuracy": 0.1}, "video": {"command_accuracy": 0.8},
+                    "av": {"command_accuracy": 0.7}}}
     rows = {line.split(" | ")[0].strip("| "): line for line in conditions_table(res).splitlines()[2:]}
     assert set(rows) == {clean, babble}
     assert rows[clean].endswith("| yes |")

@@ -103,9 +103,9 @@ def test_report_table_marks_missing_models_not_trained():
     md = markdown_table({"av_noisy": {"qat": {"clean": r, "noisy": r}}})
     lines = md.splitlines()
     assert len(lines) == 2 + 5
-    av = next(l for l in lines if l.startswith("| Noisy audio + video"))
+    av = next(line for line in lines if line.startswith("| Noisy audio + video"))
     assert av.count("not trained") == 4 and av.count("1.0 | 99.0") == 2
-    assert next(l for l in lines if l.startswith("| Video")).count("not trained") == 8
+    assert next(line for line in lines if line.startswith("| Video")).count("not trained") == 8
     assert "98.6" in paper_table()
 
 

@@ -36,7 +36,7 @@ def test_loss_decreases_on_a_handful_of_clips(run):
 def test_checkpoints_and_log_are_written(run):
     root, _, trainer, _ = run
     assert (root / "run" / "last.pt").is_file() and (root / "run" / "best.pt").is_file()
-    rows = [json.loads(l) for l in (root / "run" / "log.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (root / "run" / "log.jsonl").read_text().splitlines()]
     assert any("val_wer" in r for r in rows) and any("loss" in r for r in rows)
     assert not list((root / "run").glob(".*tmp*"))  # atomic writes leave no temporaries
 
@@ -88,7 +88,7 @@ def test_init_encoders_copies_shared_encoders_only(run, tmp_path):
     enc = [k for k in got if k.startswith(("image_encoder.", "video_encoder."))]
     assert enc and all(torch.equal(got[k], src[k]) for k in enc)
     assert not torch.equal(got["head.layers.0.fc.weight"][:, :1], src["head.layers.0.fc.weight"][:, :1])
-    rows = [json.loads(l) for l in (tmp_path / "v" / "log.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (tmp_path / "v" / "log.jsonl").read_text().splitlines()]
     assert rows[0]["parts"] == ["image_encoder", "video_encoder"]
     with pytest.raises(ValueError, match="QAT"):
         TrainConfig(qat=True, init="x.pt", init_encoders=("y.pt",))

@@ -44,7 +44,8 @@ def test_overlapped_protocol_holds_out_sentences(corpus):
 def test_items_are_seeded(tmp_path):
     a = Corpus(SPEC, cache_dir=tmp_path).items("overlapped")
     b = Corpus(SPEC, cache_dir=tmp_path).items("overlapped")
-    c = Corpus(CorpusSpec(name="test", seed=4, train_speakers=3, unseen_speakers=2), cache_dir=tmp_path).items("overlapped")
+    c = Corpus(CorpusSpec(name="test", seed=4, train_speakers=3, unseen_speakers=2),
+               cache_dir=tmp_path).items("overlapped")
     assert a == b
     assert {i.sentence for i in a} != {i.sentence for i in c}
     assert len({i.clip_id for i in a}) == len(a)
@@ -120,7 +121,7 @@ def test_export_writes_clips_manifest_and_contact_sheet(corpus, tmp_path):
 
     out = tmp_path / "export"
     manifest = export_split(corpus, "test", 3, out, snr_db=-5.0, noise="drilling", seed=1, progress=False)
-    lines = [json.loads(l) for l in manifest.read_text().splitlines()]
+    lines = [json.loads(line) for line in manifest.read_text().splitlines()]
     assert len(lines) == 3
     for line in lines:
         assert {"id", "sentence", "command", "speaker", "snr_db"} <= set(line)
@@ -131,8 +132,9 @@ def test_export_writes_clips_manifest_and_contact_sheet(corpus, tmp_path):
         assert clip.sentence == line["sentence"] and clip.noise == "drilling"
     assert (out / "contact_sheet.png").stat().st_size > 1000
     # Same seed, same clips; a noisy export differs from a clean one.
-    again = export_split(corpus, "test", 3, tmp_path / "again", snr_db=-5.0, noise="drilling", seed=1, progress=False, sheet=False)
-    assert [json.loads(l)["id"] for l in again.read_text().splitlines()] == [l["id"] for l in lines]
+    again = export_split(corpus, "test", 3, tmp_path / "again", snr_db=-5.0, noise="drilling", seed=1, progress=False,
+                         sheet=False)
+    assert [json.loads(line)["id"] for line in again.read_text().splitlines()] == [row["id"] for row in lines]
     clean = export_split(corpus, "test", 3, tmp_path / "clean", seed=1, progress=False, sheet=False)
     first = lines[0]["id"]
     noisy_audio = Clip.load(out, first).audio
@@ -162,7 +164,10 @@ def test_cli_export_and_errors(tmp_path, capsys):
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert Path(out["manifest"]).is_file() and Path(out["contact_sheet"]).is_file()
-    ids = lambda d: [json.loads(l)["id"] for l in (d / "manifest.jsonl").read_text().splitlines()]
+
+    def ids(d):
+        return [json.loads(line)["id"] for line in (d / "manifest.jsonl").read_text().splitlines()]
+
     first = ids(tmp_path / "o")
     assert main(args[:-4] + ["--out", str(tmp_path / "o2"), "--seed", "9"]) == 0
     capsys.readouterr()

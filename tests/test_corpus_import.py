@@ -116,7 +116,8 @@ def test_manifest_jsonl_csv_and_export_layouts(tmp_path):
     write_utterance(src / "media", "y", None, video=None)
     (src / "manifest.jsonl").write_text(
         json.dumps({"audio": "media/x.wav", "video": "media/x.mp4", "text": "pick up the mouse", "speaker": "kim"})
-        + "\n" + json.dumps({"id": "e1", "files": {"wav": "media/y.wav"}, "sentence": "go home", "speaker": "lee"}) + "\n")
+        + "\n" + json.dumps({"id": "e1", "files": {"wav": "media/y.wav"}, "sentence": "go home", "speaker": "lee"})
+        + "\n")
     report = import_folder(src, tmp_path / "out_jsonl", progress=False)
     assert report.imported == 2 and report.speakers == ["kim", "lee"]
     c = FolderCorpus(tmp_path / "out_jsonl")

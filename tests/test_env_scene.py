@@ -101,7 +101,7 @@ def test_layout_non_overlapping_and_in_reach(seed):
             r = OBJECT_SPECS[n1].radius
             # distance from the object's centre to the container's outline exceeds its radius
             assert math.hypot(max(abs(x1 - cx) - ox, 0), max(abs(y1 - cy) - oy, 0)) > r
-    (bx, by), (nx, ny) = lay.containers["box"], lay.containers["bin"]
+    (_, by), (_, ny) = lay.containers["box"], lay.containers["bin"]
     assert by * ny < 0  # opposite sides
 
 

@@ -77,7 +77,8 @@ def test_navir_env_never_imports_the_recognizer_model():
     import sys
 
     code = ("import sys, navir_env, navir_env.env, navir_env.wrappers, navir_env.operator; "
-            "bad = sorted(m for m in sys.modules if m.startswith(('navir_avsr.model', 'navir_avsr.training', 'torch'))); "
+            "bad = sorted(m for m in sys.modules if m.startswith(('navir_avsr.model', 'navir_avsr.training', "
+            "'torch'))); "
             "print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr

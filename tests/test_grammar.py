@@ -64,7 +64,8 @@ def test_trie_next_words_are_exactly_the_continuations():
     for prefix_len in range(0, g.NAVIR.max_words):
         prefixes = {tuple(s.split()[:prefix_len]) for s in g.SENTENCES if len(s.split()) > prefix_len}
         for prefix in prefixes:
-            expected = {s.split()[prefix_len] for s in g.SENTENCES if tuple(s.split()[:prefix_len]) == prefix and len(s.split()) > prefix_len}
+            expected = {s.split()[prefix_len] for s in g.SENTENCES
+                        if tuple(s.split()[:prefix_len]) == prefix and len(s.split()) > prefix_len}
             assert set(g.NAVIR.next_words(prefix)) == expected
     assert g.NAVIR.next_words(("grab", "the", "box")) == ()
     assert set(g.NAVIR.next_words(("go",))) == {"above", "to", "home", "up"}

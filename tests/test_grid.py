@@ -210,7 +210,8 @@ def test_iter_clips_with_progress(fixture_root, capsys):
 
 # --- splits ----------------------------------------------------------------------
 def _fake_items(speakers, stems):
-    return [GridItem(s, st, Path(f"{s}/{st}.mpg"), Path(f"{s}/{st}.wav"), Path(f"{s}/{st}.align")) for s in speakers for st in stems]
+    return [GridItem(s, st, Path(f"{s}/{st}.mpg"), Path(f"{s}/{st}.wav"), Path(f"{s}/{st}.align"))
+            for s in speakers for st in stems]
 
 
 def test_unseen_speaker_split():
@@ -223,7 +224,8 @@ def test_unseen_speaker_split():
 
 
 def test_overlapped_split_shares_speakers_not_sentences(fixture_root):
-    stems = [f"{c}{k}{p}{l}{d}{a}" for c, k, p, l, d, a in zip("blps" * 50, "bgrw" * 50, "abiw" * 50, "abcdefghij" * 20, "0123456789" * 20, "anps" * 50)]
+    stems = [f"{c}{k}{p}{ltr}{d}{a}" for c, k, p, ltr, d, a in zip("blps" * 50, "bgrw" * 50, "abiw" * 50,
+                                                                    "abcdefghij" * 20, "0123456789" * 20, "anps" * 50)]
     items = _fake_items(["s3", "s4", "s5"], sorted(set(stems)))
     split = overlapped_split(items, seed=1)
     assert not {i.stem for i in split.train} & {i.stem for i in split.test}
@@ -254,7 +256,8 @@ def test_speaker_without_videos(root_copy):
     for sub in ("audio_25k", "alignments"):
         (root_copy / sub / "s3").mkdir(parents=True)
     shutil.copy(root_copy / "audio_25k" / "s1" / "bbaf2n.wav", root_copy / "audio_25k" / "s3" / "bbaf2n.wav")
-    shutil.copy(root_copy / "alignments" / "s1" / "align" / "bbaf2n.align", root_copy / "alignments" / "s3" / "bbaf2n.align")
+    shutil.copy(root_copy / "alignments" / "s1" / "align" / "bbaf2n.align",
+                root_copy / "alignments" / "s3" / "bbaf2n.align")
     with pytest.warns(GridWarning, match="s3/bbaf2n lacks its video"):
         corpus = GridCorpus(root_copy)
     assert corpus.speakers == ("s1", "s2")

@@ -28,7 +28,8 @@ def frames(t: int, h: int, w: int, rgb: bool = True, seed: int = 0) -> np.ndarra
 
 def tone(n: int, seed: int = 1) -> np.ndarray:
     t = np.arange(n) / 16000
-    return (0.3 * np.sin(2 * np.pi * 440 * t) + 0.05 * np.random.default_rng(seed).standard_normal(n)).astype(np.float32)
+    return (0.3 * np.sin(2 * np.pi * 440 * t)
+            + 0.05 * np.random.default_rng(seed).standard_normal(n)).astype(np.float32)
 
 
 def write_cases(write_video, writer_cls, out: Path) -> None:

@@ -87,10 +87,10 @@ def test_same_padding_is_tensorflow_style():
 def test_hybrid_scheme_and_weight_ranges(qmodel):
     for module, first_bits in [("image_encoder", 8), ("spec_encoder", 8), ("video_encoder", 4), ("head", 4)]:
         layers = export_blocks(getattr(qmodel, module), 1 / 255)
-        assert [l.w_bits for l in layers] == [first_bits] + [4] * (len(layers) - 1)
-        for l in layers:
-            lim = 127 if l.w_bits == 8 else 7
-            for w in l.weights:
+        assert [layer.w_bits for layer in layers] == [first_bits] + [4] * (len(layers) - 1)
+        for layer in layers:
+            lim = 127 if layer.w_bits == 8 else 7
+            for w in layer.weights:
                 assert w.dtype == np.int8 and w.min() >= -lim and w.max() <= lim
                 assert w.max() == lim or w.min() == -lim  # the scale uses the full range
     assert qmodel.image_encoder.backbone.blocks.conv_0.is_input_layer

@@ -40,7 +40,8 @@ def speech_like(n: int = 3 * SR, level: float = 0.2, seed: int = 0) -> np.ndarra
     return (level * voice * env / np.max(np.abs(voice)) + 1e-3 * rng.standard_normal(n)).astype(np.float32)
 
 
-def write_tone(path: Path, freq: float, rate: int, seconds: float = 0.5, channels: int = 1, subtype: str = "PCM_16") -> None:
+def write_tone(path: Path, freq: float, rate: int, seconds: float = 0.5, channels: int = 1,
+               subtype: str = "PCM_16") -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     t = np.arange(int(rate * seconds)) / rate
     x = 0.3 * np.sin(2 * np.pi * freq * t)
@@ -240,7 +241,8 @@ def test_reproducible_and_train_test_differ():
 
 def test_no_test_realisation_is_a_train_realisation():
     # Over many caller seeds, the test split never reproduces any train draw.
-    train = {ProceduralNoise("drilling", "train").sample(64, SR, np.random.default_rng(s)).tobytes() for s in range(200)}
+    train = {ProceduralNoise("drilling", "train").sample(64, SR, np.random.default_rng(s)).tobytes()
+             for s in range(200)}
     test = {ProceduralNoise("drilling", "test").sample(64, SR, np.random.default_rng(s)).tobytes() for s in range(200)}
     assert len(train) == 200 and len(test) == 200 and not train & test
 
@@ -365,7 +367,8 @@ def test_bad_noise_files(tmp_path):
     (tmp_path / "junk.wav").write_bytes(b"this is not a wav file at all" * 10)
     sf.write(str(tmp_path / "silent.wav"), np.zeros(SR), SR)
     sf.write(str(tmp_path / "nan.wav"), np.array([0.1, np.nan, 0.2] * 100, np.float32), SR, subtype="FLOAT")
-    for name, msg in (("header.wav", "unreadable"), ("junk.wav", "unreadable"), ("silent.wav", "silent"), ("nan.wav", "NaN")):
+    for name, msg in (("header.wav", "unreadable"), ("junk.wav", "unreadable"), ("silent.wav", "silent"),
+                      ("nan.wav", "NaN")):
         src = FileNoise(tmp_path / name)
         with pytest.raises(MediaError, match=msg) as err:
             src.sample(100, SR, np.random.default_rng(0))

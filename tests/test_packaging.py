@@ -28,7 +28,8 @@ def test_every_python_package_is_declared():
 @pytest.mark.slow
 def test_wheel_carries_assets_and_models(tmp_path):
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path)],
+        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation", "-q", "-w",
+         str(tmp_path)],
         check=True,
         capture_output=True,
     )

@@ -123,7 +123,8 @@ def test_visemes_have_their_shape():
 
 def test_transitions_are_smooth():
     # An open vowel between two bilabials: no jump larger than a fraction of the range per frame.
-    ph = [Phoneme("_", 0.0, 0.2), Phoneme("m", 0.2, 0.3), Phoneme("'a", 0.3, 0.5), Phoneme("b", 0.5, 0.58), Phoneme("_", 0.58, 0.9)]
+    ph = [Phoneme("_", 0.0, 0.2), Phoneme("m", 0.2, 0.3), Phoneme("'a", 0.3, 0.5), Phoneme("b", 0.5, 0.58),
+          Phoneme("_", 0.58, 0.9)]
     from navir_avsr.speech.speakers import Face
 
     o = trajectory(ph, np.arange(0, 0.9, 0.005), Face())[:, OPEN]

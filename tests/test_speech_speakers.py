@@ -55,7 +55,8 @@ def test_max_clip_seconds_holds_for_the_slowest_speaker():
     def rate(v):
         return int(round(slow * spk._TEMPO.get(v, 1.0)))
 
-    variants = sorted(spk.VARIANTS, key=lambda v: synthesize(ranked[-1], f"en-us+{v}", rate=rate(v), pitch=50).duration)[-3:]
+    variants = sorted(spk.VARIANTS,
+                      key=lambda v: synthesize(ranked[-1], f"en-us+{v}", rate=rate(v), pitch=50).duration)[-3:]
     # ... in every accent, with the longest padding.
     worst = max(
         (synthesize(s, f"{a}+{v}", rate=rate(v), pitch=50).duration, a, v, s)

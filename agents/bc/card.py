@@ -36,7 +36,8 @@ def card(settings: BCSettings, iterations: list[dict], wall: float, collect_s: f
         "format": "navir-sb3-policy", "format_version": 1,
         "algo": "bc", "sb3_class": "SAC",
         "method": ("behaviour cloning of agents.scripted.ScriptedExpert acting on the decoded command "
-                   f"(iteration 0: {settings.episodes} expert episodes, executed with N(0, {settings.action_noise}) action noise), "
+                   f"(iteration 0: {settings.episodes} expert episodes, "
+                   f"executed with N(0, {settings.action_noise}) action noise), "
                    f"then {settings.dagger_iters} DAgger "
                    f"iterations of {settings.dagger_episodes} learner episodes labelled by the expert; the SAC "
                    "actor's tanh(mu) fit by MSE; critics untrained"
@@ -55,11 +56,13 @@ def card(settings: BCSettings, iterations: list[dict], wall: float, collect_s: f
                                    "modality": settings.modality},
             "equivalent_eval_command": eval_cmd},
         "training_env": {k: v for k, v in settings.to_json().items()
-                         if k in ("verbs", "modality", "snr_db", "noise", "speakers", "seed", "max_steps", "action_noise")}
+                         if k in ("verbs", "modality", "snr_db", "noise", "speakers", "seed", "max_steps",
+                                  "action_noise")}
         | {"episode_seeds": f"iteration k, episode i: {episode_seed0(settings.seed, 0)} + {SEED_STRIDE} k + i"},
         "hyperparameters": {k: v for k, v in settings.to_json().items()
                             if k in ("episodes", "dagger_iters", "dagger_episodes", "beta", "steps", "net_arch",
-                                     "batch_size", "lr", "augment")} | {"qf_arch": list(QF_ARCH), "ignored_inputs": "robot[0:12] (joint angles, joint velocities)"},
+                                     "batch_size", "lr", "augment")}
+        | {"qf_arch": list(QF_ARCH), "ignored_inputs": "robot[0:12] (joint angles, joint velocities)"},
         "observation": observation_entry(),
         "versions": versions,
         "created_unix": round(time.time(), 3),

@@ -112,7 +112,8 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
             fit = fit_actor(model, x, y, steps=steps, batch_size=batch_size, lr=lr, seed=seed + it)
             f_s = time.perf_counter() - t
             fit_s += f_s
-            row = {"iteration": it, "actor": f"expert (+ action noise {action_noise})" if it == 0 else f"learner (expert share {beta})",
+            row = {"iteration": it,
+                   "actor": f"expert (+ action noise {action_noise})" if it == 0 else f"learner (expert share {beta})",
                    "episodes": n, "transitions": int(len(got["obs"])), "augmented": n_aug, "dataset": int(len(x)),
                    "rollout_success_rate": round(float(np.mean(got["success"])), 4),
                    "decoded_correct_rate": round(float(np.mean(got["decoded_correct"])), 4),

@@ -150,7 +150,8 @@ def add_commands(sub: SubCommands) -> None:
     g = asub.add_parser("recognize", help="decode a spoken command from a WAV (and an MP4 of the lips)")
     g.add_argument("wav", type=Path, nargs="?", default=None, help="audio file (as written by navir corpus export)")
     g.add_argument("--video", type=Path, default=None, help="lip video (MP4)")
-    g.add_argument("--model", default=None, help="shipped name or .pt path (default: av with both files, else audio/video)")
+    g.add_argument("--model", default=None,
+                   help="shipped name or .pt path (default: av with both files, else audio/video)")
     g.add_argument("--json", action="store_true", help="print JSON")
     g.add_argument("--threads", type=positive_int, default=None)
     g.add_argument("--backend", choices=("torch", "integer"), default="torch")
@@ -233,7 +234,8 @@ def _cmd_train(args) -> int:
         cfg = TrainConfig(modality=args.modality, noise_train=args.noise_train, qat=args.qat, init=args.init,
                           out=str(args.out), epochs=args.epochs, epoch_clips=args.epoch_clips, batch=args.batch,
                           lr=args.lr, weight_decay=args.weight_decay, warmup=args.warmup, val_count=args.val_count,
-                          max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, spec_p=args.spec_aug, seed=args.seed, save_every=args.save_every,
+                          max_clips=args.max_clips, noise=args.noise, geom_p=args.geom_p, spec_p=args.spec_aug,
+                          seed=args.seed, save_every=args.save_every,
                           threads=args.threads, corpus_seed=args.corpus_seed, train_speakers=args.train_speakers,
                           unseen_speakers=args.unseen_speakers, voices=args.voices,
                           train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
@@ -363,7 +365,8 @@ def _cmd_recognize(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        flag = "" if r.reliable else f"  [unreliable: {'fallback ' + r.fallback if r.fallback else 'greedy reads ' + repr(r.greedy)}]"
+        flag = ("" if r.reliable else
+                f"  [unreliable: {'fallback ' + r.fallback if r.fallback else 'greedy reads ' + repr(r.greedy)}]")
         print(f"{r.sentence}  ->  {r.command}{flag}")
     return 0
 

@@ -69,7 +69,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     n = corpus.build(items, workers=args.workers)
     total = len(corpus.all_items() if items is None else items)
-    print(json.dumps({"corpus": str(corpus.root), "synthesised": n, "clips": total, "seconds": round(time.perf_counter() - t0, 2)}))
+    print(json.dumps({"corpus": str(corpus.root), "synthesised": n, "clips": total,
+                      "seconds": round(time.perf_counter() - t0, 2)}))
     return 0
 
 
@@ -109,7 +110,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         corpus, args.split, args.count, args.out, protocol=args.protocol,
         snr_db=args.snr_db, noise=args.noise, seed=args.seed, reverb=args.reverb,
     )
-    print(json.dumps({"manifest": str(manifest), "clips": args.count, "contact_sheet": str(args.out / "contact_sheet.png")}))
+    print(json.dumps({"manifest": str(manifest), "clips": args.count,
+                      "contact_sheet": str(args.out / "contact_sheet.png")}))
     return 0
 
 
@@ -129,7 +131,8 @@ def _add_recording_commands(csub: SubCommands) -> None:
                                          "corpus that 'navir avsr train/eval/finetune --corpus' read")
     imp.add_argument("dir", type=Path, help="folder of utterances: <name>.wav (+ .mp4) + <name>.txt, one folder per "
                                             "speaker, or a manifest.jsonl / manifest.csv")
-    imp.add_argument("--out", type=Path, required=True, help="corpus folder to write (new, empty, or an earlier import)")
+    imp.add_argument("--out", type=Path, required=True,
+                     help="corpus folder to write (new, empty, or an earlier import)")
     imp.add_argument("--strict", action="store_true", help="stop at the first bad clip instead of skipping it")
     imp.add_argument("--video", choices=VIDEO_KINDS, default="auto",
                      help="videos show a whole face (lips are cropped), a lip crop, or auto: small frames are "
@@ -149,7 +152,8 @@ def _add_recording_commands(csub: SubCommands) -> None:
     rec.add_argument("--camera", default="0", help="camera index or device path (default 0)")
     rec.add_argument("--no-camera", action="store_true", help="record audio only")
     rec.add_argument("--device", default=None, help="microphone: sounddevice index or name (default: the system's)")
-    rec.add_argument("--sample-rate", type=positive_int, default=SAMPLE_RATE, help=f"microphone rate in Hz (default {SAMPLE_RATE})")
+    rec.add_argument("--sample-rate", type=positive_int, default=SAMPLE_RATE,
+                     help=f"microphone rate in Hz (default {SAMPLE_RATE})")
     _grammar_arg(rec)
     rec.set_defaults(func=_cmd_record)
 

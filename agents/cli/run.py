@@ -56,7 +56,8 @@ def add_commands(sub: SubCommands) -> None:
     e.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(e, video_degrade=True)
     e.add_argument("--speakers", default="unseen", choices=_SPEAKERS, help="speaker pool (default unseen)")
-    e.add_argument("--verbs", default=None, help="comma list of verbs to cover (default all: move,pick,place,goto,rotate)")
+    e.add_argument("--verbs", default=None,
+                   help="comma list of verbs to cover (default all: move,pick,place,goto,rotate)")
     e.add_argument("--episodes", type=positive_int, default=50, help="episodes (per cell with --sweep; default 50)")
     e.add_argument("--workers", type=positive_int, default=1, help="worker processes (default 1)")
     e.add_argument("--seed", type=int, default=0, help="episode i uses seed + i (default 0)")

@@ -69,7 +69,8 @@ def jsonl_objects(path: Path) -> Iterator[tuple[int, dict]]:
 
 @runtime_checkable
 class ClipCorpus(Protocol):
-    """The interface :class:`navir_avsr.training.trainer.Trainer` and :func:`navir_avsr.training.evaluate.evaluate` use."""
+    """The interface :class:`navir_avsr.training.trainer.Trainer` and
+    :func:`navir_avsr.training.evaluate.evaluate` use."""
 
     grammar: Grammar
 

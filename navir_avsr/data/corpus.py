@@ -158,7 +158,8 @@ class Corpus:
         grammar: the language spoken (NAVIR by default).
     """
 
-    def __init__(self, spec: CorpusSpec | None = None, cache_dir: str | os.PathLike | None = None, grammar: Grammar = NAVIR):
+    def __init__(self, spec: CorpusSpec | None = None, cache_dir: str | os.PathLike | None = None,
+                 grammar: Grammar = NAVIR):
         self.spec = spec or CorpusSpec()
         self.grammar = grammar
         self.root = Path(cache_dir or default_cache_dir()) / "corpus" / f"{self.spec.name}-{self.spec.fingerprint}"
@@ -241,7 +242,8 @@ class Corpus:
     def missing(self, items: Iterable[CorpusItem]) -> list[CorpusItem]:
         return [it for it in items if not self.is_cached(it)]
 
-    def build(self, items: Sequence[CorpusItem] | None = None, *, workers: int | None = None, progress: bool = True) -> int:
+    def build(self, items: Sequence[CorpusItem] | None = None, *, workers: int | None = None,
+              progress: bool = True) -> int:
         """Synthesise and cache every missing clip of ``items`` (all by default).
 
         Runs in ``workers`` processes (default: all cores) and resumes an

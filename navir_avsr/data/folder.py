@@ -186,7 +186,8 @@ class FolderCorpus:
         return len(self._items)
 
     def __repr__(self) -> str:
-        return f"FolderCorpus({str(self.root)!r}: {len(self)} clips, {self.grammar.name}, speakers {', '.join(self.speakers)})"
+        return (f"FolderCorpus({str(self.root)!r}: {len(self)} clips, {self.grammar.name}, "
+                f"speakers {', '.join(self.speakers)})")
 
 
 class FolderCorpusWriter:

@@ -271,7 +271,8 @@ class GridCorpus:
             if missing:
                 self.incomplete.append(IncompleteItem(speaker, stem, missing, tuple(files.values())))
                 continue
-            self._items.setdefault(speaker, []).append(GridItem(speaker, stem, files["video"], files["audio"], files["align"]))
+            self._items.setdefault(speaker, []).append(
+                GridItem(speaker, stem, files["video"], files["audio"], files["align"]))
 
         if strict and self.incomplete:
             first = self.incomplete[0]
@@ -285,7 +286,8 @@ class GridCorpus:
                 f"e.g. {self.unassigned[0]}; extract each speaker's archive into a folder named s<N>"
             )
         if not self._items:
-            hint = f" ({len(self.incomplete)} incomplete utterance(s), e.g. {self._describe(self.incomplete[0])})" if self.incomplete else ""
+            hint = (f" ({len(self.incomplete)} incomplete utterance(s), e.g. {self._describe(self.incomplete[0])})"
+                    if self.incomplete else "")
             raise GridLayoutError(
                 f"{self.root}: no complete GRID utterance (<stem>.mpg + <stem>.wav + <stem>.align under a "
                 f"speaker folder s<N>) found{hint}; see navir_avsr.data.grid for the expected layout"
@@ -328,7 +330,8 @@ class GridCorpus:
         if speakers is None:
             wanted = list(self.speakers)
         else:
-            wanted = list(dict.fromkeys(speaker_id(s) for s in ([speakers] if isinstance(speakers, (str, int)) else speakers)))
+            given = [speakers] if isinstance(speakers, (str, int)) else speakers
+            wanted = list(dict.fromkeys(speaker_id(s) for s in given))
         out: list[GridItem] = []
         for s in wanted:
             if s not in self._items:
@@ -394,7 +397,8 @@ def detect_faces(gray: np.ndarray) -> np.ndarray:
     scale = 1
     while gray.shape[1] // scale > 360:
         scale *= 2
-    small = gray if scale == 1 else cv2.resize(gray, (gray.shape[1] // scale, gray.shape[0] // scale), interpolation=cv2.INTER_AREA)
+    small = gray if scale == 1 else cv2.resize(gray, (gray.shape[1] // scale, gray.shape[0] // scale),
+                                               interpolation=cv2.INTER_AREA)
     side = max(24, min(small.shape) // 5)  # a GRID face fills far more than a fifth of the frame
     boxes = det.detectMultiScale(small, scaleFactor=1.1, minNeighbors=5, minSize=(side, side))
     if len(boxes) == 0:

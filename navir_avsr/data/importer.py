@@ -170,7 +170,8 @@ def _from_rows(root: Path, rows: Iterator[tuple[str, dict]], default_speaker: st
     for where, row in rows:
         audio, video = _field(row, "audio"), _field(row, "video")
         if audio is None and video is None:
-            raise CorpusError(f"{root / where}: no audio or video file named (columns {', '.join(_MANIFEST_KEYS['audio'])})")
+            raise CorpusError(f"{root / where}: no audio or video file named "
+                              f"(columns {', '.join(_MANIFEST_KEYS['audio'])})")
         a = root / str(audio) if audio is not None else None
         v = root / str(video) if video is not None else None
         name = str(_field(row, "name") or Path(str(audio or video)).with_suffix(""))

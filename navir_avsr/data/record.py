@@ -82,7 +82,8 @@ class Microphone:
         RecordingError: no input device, or PortAudio refuses the settings.
     """
 
-    def __init__(self, sample_rate: int = SAMPLE_RATE, device: int | str | None = None, *, sounddevice: Any = None) -> None:
+    def __init__(self, sample_rate: int = SAMPLE_RATE, device: int | str | None = None, *,
+                 sounddevice: Any = None) -> None:
         sd = sounddevice or import_sounddevice()
         self.sample_rate = int(sample_rate)
         self._lock = threading.Lock()
@@ -255,7 +256,7 @@ def record_session(out: str | Path, sentences: Sequence[str], *, speaker: str, m
             atomic_write(paths["mp4"], lambda p: write_video(p, np.ascontiguousarray(frames[..., ::-1]), fps))
         atomic_write(paths["txt"], lambda p: Path(p).write_text(sentence + "\n"))  # last: the clip is complete
         peak = float(np.max(np.abs(audio))) if audio.size else 0.0
-        say(f"  saved {stem} (peak {peak:.2f}{', video %.1f fps' % fps if fps else ''})")
+        say(f"  saved {stem} (peak {peak:.2f}{f', video {fps:.1f} fps' if fps else ''})")
         recorded.append(stem)
     return {"out": str(folder), "recorded": len(recorded), "skipped": len(skipped), "already_recorded": done_before,
             "prompts": len(sentences), "overflows": microphone.overflows}

@@ -188,7 +188,8 @@ def write_video(
             writer.write_audio(to_mono_float(audio), delay=AUDIO_FRAME)
 
 
-def read_video(path: str | os.PathLike, *, gray: bool = True, size: Sequence[int] | None = None) -> tuple[np.ndarray, float]:
+def read_video(path: str | os.PathLike, *, gray: bool = True,
+               size: Sequence[int] | None = None) -> tuple[np.ndarray, float]:
     """Decode every frame of a video file.
 
     Args:

@@ -404,6 +404,7 @@ def with_spec(features: ClipFeatures, spec: np.ndarray) -> ClipFeatures:
     cfg = features.config
     if spec.shape != features.spec.shape:
         raise FeatureError(f"spectrogram shape {spec.shape} differs from the clip's {features.spec.shape}")
-    n_frames = features.frames.shape[0] if features.frames is not None else math.ceil(spec.shape[1] / cfg.bins_per_frame)
+    n_frames = (features.frames.shape[0] if features.frames is not None
+                else math.ceil(spec.shape[1] / cfg.bins_per_frame))
     _, bin_start, _ = window_layout(n_frames, cfg)
     return replace(features, spec=spec, spec_windows=_audio_windows(spec, bin_start, cfg.audio_window))

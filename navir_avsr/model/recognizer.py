@@ -206,7 +206,8 @@ class Recognizer:
         return is_quantized(self.model)
 
     # -- recognition ---------------------------------------------------------------
-    def features_of(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE, frames: np.ndarray | None = None):
+    def features_of(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE,
+                    frames: np.ndarray | None = None):
         """The model's :class:`ClipFeatures` for the streams it reads (input checked)."""
         from .features import FeatureError, extract
 

@@ -60,7 +60,8 @@ def festival_voices_installed() -> tuple[str, ...]:
         return ()
     script = "(print (voice.list))"
     try:
-        out = subprocess.run([binary, "--pipe"], input=script, capture_output=True, text=True, timeout=_TIMEOUT_S).stdout
+        out = subprocess.run([binary, "--pipe"], input=script, capture_output=True, text=True,
+                             timeout=_TIMEOUT_S).stdout
     except (OSError, subprocess.TimeoutExpired):
         return ()
     have = set(out.replace("(", " ").replace(")", " ").split())

@@ -277,7 +277,8 @@ class Speaker:
             raise ValueError(f"speaker seed must be >= 0, got {seed}")
         rng = np.random.default_rng([int(seed), 0, 0x3EDE])
         if rng.random() < FLITE_SHARE:
-            engine, accent, variant, ranges = "flite", "en-us", FLITE_VOICES[int(rng.integers(len(FLITE_VOICES)))], _WIDE_FLITE
+            engine, accent, variant, ranges = ("flite", "en-us", FLITE_VOICES[int(rng.integers(len(FLITE_VOICES)))],
+                                               _WIDE_FLITE)
             tempo = 1.0
         else:
             engine, ranges = "espeak", _WIDE_ESPEAK

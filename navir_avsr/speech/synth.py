@@ -92,7 +92,8 @@ def speak_with_timeline(
         speaker=speaker.id,
         noise=None,
         snr_db=None,
-        meta={"voice": speaker.voice, "engine": speaker.engine, "rate": speaker.rate, "pitch": speaker.pitch, "seed": int(seed)},
+        meta={"voice": speaker.voice, "engine": speaker.engine, "rate": speaker.rate, "pitch": speaker.pitch,
+              "seed": int(seed)},
     )
     return clip, phonemes
 

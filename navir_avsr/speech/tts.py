@@ -142,12 +142,14 @@ def library_paths() -> tuple[str, str]:
     try:
         import espeakng_loader
     except ImportError as exc:
-        raise EspeakError("espeak-ng is unavailable: the package 'espeakng-loader' is not installed (pip install espeakng-loader)") from exc
+        raise EspeakError("espeak-ng is unavailable: the package 'espeakng-loader' is not installed "
+                          "(pip install espeakng-loader)") from exc
     lib, data = str(espeakng_loader.get_library_path()), str(espeakng_loader.get_data_path())
     if not os.path.isfile(lib):
         raise EspeakError(f"espeak-ng library not found at {lib!r} (reinstall espeakng-loader)")
     if not os.path.isfile(os.path.join(data, "phontab")) or not os.path.isdir(os.path.join(data, "voices")):
-        raise EspeakError(f"espeak-ng data folder {data!r} is missing or incomplete (no phontab/voices; reinstall espeakng-loader)")
+        raise EspeakError(f"espeak-ng data folder {data!r} is missing or incomplete "
+                          "(no phontab/voices; reinstall espeakng-loader)")
     return lib, data
 
 
@@ -174,7 +176,8 @@ _GENERATOR_STATE: tuple[tuple[str | None, str], ...] = tuple(
 )
 
 
-def _elf_symbols(path: str, objects: set[tuple[str | None, str]], functions: set[str]) -> dict[tuple[str | None, str], list[tuple[int, int]]]:
+def _elf_symbols(path: str, objects: set[tuple[str | None, str]],
+                 functions: set[str]) -> dict[tuple[str | None, str], list[tuple[int, int]]]:
     """Addresses and sizes of data objects and functions in an ELF64 little-endian .symtab.
 
     ``objects`` holds (source file, name) pairs; the file is None where any will
@@ -465,7 +468,8 @@ def _timeline(
     return tuple(phonemes), tuple(spans)
 
 
-def _split_merged(raw: list, word_start: dict[int, int], words: Sequence[str], count_phones: Callable[[str], int]) -> None:
+def _split_merged(raw: list, word_start: dict[int, int], words: Sequence[str],
+                  count_phones: Callable[[str], int]) -> None:
     """Share out the phones of word groups that espeak speaks as one (e.g. "in the").
 
     espeak's dictionary joins some function-word pairs into one word with one

@@ -32,8 +32,8 @@ import numpy as np
 
 from navir_avsr.media.spec import SAMPLE_RATE
 
-__all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel", "spec_augment",
-           "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60"]
+__all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel",
+           "spec_augment", "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60"]
 
 TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
 #: Tempo factors of :func:`stretch_tempo` (> 1: faster).

@@ -165,11 +165,13 @@ def energy_table(rows: Sequence[EnergyEstimate | Mapping]) -> str:
              "| E_SNN (uJ) | E_ANN / E_SNN |", "|" + "---|" * 9]
     for r in rows:
         d = r.to_dict() if isinstance(r, EnergyEstimate) else dict(r)
-        lines.append(f"| {d['name']} | {d['params'] / 1e6:.3f} | {_fmt(d.get('macs_per_window') and d['macs_per_window'] / 1e6, '.2f')} "
+        lines.append(f"| {d['name']} | {d['params'] / 1e6:.3f} "
+                     f"| {_fmt(d.get('macs_per_window') and d['macs_per_window'] / 1e6, '.2f')} "
                      f"| {_fmt(d.get('windows'), 'd')} | {d['gflops_per_sentence']:.3f} | {d['e_ann_mj']:.3f} "
                      f"| {_fmt(d['firing_rate'] and 100 * d['firing_rate'], '.2f')} | {_fmt(d['e_snn_uj'], '.2f')} "
                      f"| {_fmt(d['ratio'], '.2f')} |")
     p = PAPER
-    lines.append(f"| {p['model']} | {p['params'] / 1e6:.2f} | n/a | n/a | {p['gflops_per_sentence']:.2f} | {p['e_ann_mj']:.2f} "
+    lines.append(f"| {p['model']} | {p['params'] / 1e6:.2f} | n/a | n/a | {p['gflops_per_sentence']:.2f} "
+                 f"| {p['e_ann_mj']:.2f} "
                  f"| {100 * p['firing_rate']:.2f} | {p['e_snn_uj']:.2f} | {p['ratio']:.2f} |")
     return "\n".join(lines)

@@ -119,7 +119,8 @@ def split_per_speaker(corpus: ClipCorpus, items: Sequence[Any], k: int, heldout:
     train, test, short = [], [], []
     for speaker in speakers_in(corpus, items):
         own = [it for it in items if corpus.speaker_of(it) == speaker]
-        order = np.random.default_rng([seed, int(hashlib.sha1(speaker.encode()).hexdigest()[:8], 16)]).permutation(len(own))
+        rng = np.random.default_rng([seed, int(hashlib.sha1(speaker.encode()).hexdigest()[:8], 16)])
+        order = rng.permutation(len(own))
         h = len(own) - k if heldout is None else heldout
         if h < 1 or k + h > len(own):
             short.append(f"{speaker} ({len(own)})")

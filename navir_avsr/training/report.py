@@ -157,7 +157,8 @@ def paper_grid_table() -> str:
 
 def paper_table() -> str:
     """The paper's QAT NAVIR figures in the same layout (QAT columns only)."""
-    lines = ["| Model (paper, QAT) | clean WER % | clean Cmd % | -10 dB WER % | -10 dB Cmd % |", "|---|---|---|---|---|"]
+    lines = ["| Model (paper, QAT) | clean WER % | clean Cmd % | -10 dB WER % | -10 dB Cmd % |",
+             "|---|---|---|---|---|"]
     for key, label in ROWS:
         cells = []
         for cond in ("clean", "noisy"):
@@ -323,11 +324,13 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
                     r = evaluate(rec, corpus, split="unseen", snr_db=snr, noise=cnoise, count=count, seed=seed,
                                  reverb=rt60, video_degrade=fault, progress=progress)
                 fusion.setdefault(label, {})[short] = r
-            log(f"condition {label}: " + ", ".join(f"{k} {v['command_accuracy']:.3f}" for k, v in fusion[label].items()))
+            log(f"condition {label}: "
+                + ", ".join(f"{k} {v['command_accuracy']:.3f}" for k, v in fusion[label].items()))
     n = sorted({r["n"] for r in cache.values()})
     split_name = "LipNet's unseen-speaker split (test speakers s1, s2, s20, s22)" if grid else "Unseen-speaker split"
     note = (f"{split_name}, n = {', '.join(map(str, n))} clips per cell (seeded sample), machinery noise "
-            f"({noise}, test seed family) at -10 dB for the noisy column. 'not trained': no model was given for that slot.")
+            f"({noise}, test seed family) at -10 dB for the noisy column. "
+            "'not trained': no model was given for that slot.")
     if grid:
         md = ["# GRID recognizer results (measured)", "", grid_table(results, note), "",
               "## The paper's figures (QAT, GRID, unseen speakers)", "", paper_grid_table(), "",

@@ -515,8 +515,9 @@ class Trainer:
                 bar.set_postfix(loss=f"{lv:.3f}")
                 if self.step % cfg.log_every == 0:
                     dt = time.perf_counter() - t_last
-                    self._log(step=self.step, epoch=epoch, loss=float(np.mean(losses)), lr=self.opt.param_groups[0]["lr"],
-                              clips_per_s=round(n_last / max(dt, 1e-9), 3), elapsed_s=round(time.perf_counter() - t0, 1))
+                    self._log(step=self.step, epoch=epoch, loss=float(np.mean(losses)),
+                              lr=self.opt.param_groups[0]["lr"], clips_per_s=round(n_last / max(dt, 1e-9), 3),
+                              elapsed_s=round(time.perf_counter() - t0, 1))
                     t_last, n_last, losses = time.perf_counter(), 0, []
                 epoch_end = self.step % self.per_epoch == 0
                 if epoch_end:

@@ -20,6 +20,7 @@ from .urbansound import US8K_CLASSES, UrbanSound8K
 
 __all__ = [
     "NOISE_CLASSES", "NOISE_NAMES", "SPLITS", "US8K_CLASSES", "PEAK",
-    "NoiseSource", "ProceduralNoise", "MachineryNoise", "BabbleNoise", "ColouredNoise", "FileNoise", "UrbanSound8K", "AudioCache",
+    "NoiseSource", "ProceduralNoise", "MachineryNoise", "BabbleNoise", "ColouredNoise", "FileNoise", "UrbanSound8K",
+    "AudioCache",
     "noise_source", "mix", "mix_parts", "measure_snr_db", "add_noise", "split_rng",
 ]

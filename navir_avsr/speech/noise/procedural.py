@@ -136,7 +136,8 @@ def _air_conditioner(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
     mains = rng.choice([50.0, 60.0])
     hum_amps = np.array([rng.uniform(0.2, 0.6), rng.uniform(0.5, 1.0), rng.uniform(0.1, 0.4)])
     hum = _harmonics(2 * np.pi * mains * t, hum_amps, rng)
-    tones = fan / np.sqrt(np.mean(fan**2)) * rng.uniform(0.45, 0.7) + hum / np.sqrt(np.mean(hum**2)) * rng.uniform(0.3, 0.5)
+    tones = (fan / np.sqrt(np.mean(fan**2)) * rng.uniform(0.45, 0.7)
+             + hum / np.sqrt(np.mean(hum**2)) * rng.uniform(0.3, 0.5))
     return broad + tones
 
 
@@ -152,7 +153,8 @@ def _drilling(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
     # so smooth over ~60 ms there, then interpolate up (cheaper than at audio rate).
     ctrl_rate = 1000
     m = int(np.ceil(n / sr * ctrl_rate)) + 1
-    ctrl = np.stack([np.repeat(sag, seg_len * ctrl_rate // sr + 1)[:m], np.repeat(loaded.astype(float), seg_len * ctrl_rate // sr + 1)[:m]])
+    ctrl = np.stack([np.repeat(sag, seg_len * ctrl_rate // sr + 1)[:m],
+                     np.repeat(loaded.astype(float), seg_len * ctrl_rate // sr + 1)[:m]])
     ctrl = signal.sosfiltfilt(signal.butter(1, 1.0 / (0.06 * ctrl_rate / 2), output="sos"), ctrl, axis=1)
     t_ctrl = np.arange(n) * (ctrl_rate / sr)
     speed = np.interp(t_ctrl, np.arange(m), ctrl[0])

@@ -63,7 +63,8 @@ class UrbanSound8K:
         self.classes = tuple(classes)
         unknown = [c for c in self.classes if c not in US8K_CLASSES]
         if unknown or not self.classes:
-            raise ValueError(f"unknown UrbanSound8K classes {unknown or '(none given)'}: expected some of {', '.join(US8K_CLASSES)}")
+            raise ValueError(f"unknown UrbanSound8K classes {unknown or '(none given)'}: "
+                             f"expected some of {', '.join(US8K_CLASSES)}")
         csv_path = self.root / METADATA
         if not csv_path.is_file():
             raise ValueError(f"{self.root}: not an UrbanSound8K folder (no {METADATA})")
