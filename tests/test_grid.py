@@ -9,21 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navir_avsr.data import grid
+from navir_avsr.data import lipcrop
 from navir_avsr.data.grid import (
-    FALLBACK_MOUTH,
-    MOUTH_BOX,
     GridCorpus,
     GridItem,
     GridLayoutError,
     GridWarning,
-    crop_lips,
     iter_clips,
     load_clip,
     overlapped_split,
     speaker_id,
     unseen_speaker_split,
 )
+from navir_avsr.data.lipcrop import FALLBACK_MOUTH, MOUTH_BOX, LipCropWarning, crop_lips
 from navir_avsr.lang.grammar import GrammarError
 from navir_avsr.media.io import MediaError
 
@@ -184,7 +182,7 @@ def test_haar_path_with_a_mocked_detector():
 
 
 def test_fallback_crop_when_no_face(fixture_root, monkeypatch):
-    monkeypatch.setattr(grid, "detect_faces", lambda frame: np.zeros((0, 4)))
+    monkeypatch.setattr(lipcrop, "detect_faces", lambda frame: np.zeros((0, 4)))
     item = GridCorpus(fixture_root).items("s1")[0]
     clip = load_clip(item, size=(32, 64))
     assert clip.meta["lip_crop"] == "fallback" and clip.meta["face_box"] is None
@@ -330,9 +328,9 @@ def test_iter_clips_can_skip_bad_utterances(root_copy):
 def test_missing_cascade_falls_back_with_a_warning(monkeypatch):
     import cv2
 
-    monkeypatch.setattr(grid, "_detector_cache", {})
+    monkeypatch.setattr(lipcrop, "_detector_cache", {})
     monkeypatch.setattr(cv2.data, "haarcascades", "/nonexistent/")
     frames = np.full((10, 288, 360), 100, np.uint8)
-    with pytest.warns(GridWarning, match="cascade .* missing"):
+    with pytest.warns(LipCropWarning, match="cascade .* missing"):
         out, meta = crop_lips(frames)
     assert meta["lip_crop"] == "fallback" and out.shape == (10, 44, 88)

@@ -26,7 +26,7 @@ The transcript is lower-cased, punctuation dropped, and checked against the gram
 (16 kHz); video is brought to its frame rate (25 fps, nearest frame) after checking
 that audio and video last the same (within :data:`navir_avsr.model.features.MAX_MISMATCH_S`),
 and lips to its lip frame size (44 x 88), so the environment can play the clips.  A face video's lips
-are cropped with the GRID reader's detector (:func:`navir_avsr.data.grid.crop_lips`); a video
+are cropped with the GRID reader's detector (:func:`navir_avsr.data.lipcrop.crop_lips`); a video
 no larger than twice the lip frame (``video="auto"``), or any video with ``video="lips"``,
 is taken as a lip crop already and only resized.
 
@@ -230,7 +230,7 @@ def convert(source: SourceClip, grammar: Grammar = NAVIR, *, video: str = "auto"
         video: ``auto``, ``face`` or ``lips`` (:data:`VIDEO_KINDS`).
         spec: the sample rate, frame rate and lip frame size clips are brought to (the synthetic
             corpus's, which the environment's observation expects).
-        detector: face detector for :func:`navir_avsr.data.grid.crop_lips` (default the Haar cascade).
+        detector: face detector for :func:`navir_avsr.data.lipcrop.crop_lips` (default the Haar cascade).
 
     Returns:
         the clip (no lip frames when there is no video) and whether it has video.
@@ -238,7 +238,7 @@ def convert(source: SourceClip, grammar: Grammar = NAVIR, *, video: str = "auto"
     Raises:
         ClipRejected: with the reason (see the module docstring).
     """
-    from .grid import crop_lips
+    from .lipcrop import crop_lips
 
     if video not in VIDEO_KINDS:
         raise ValueError(f"video must be one of {VIDEO_KINDS}, got {video!r}")
