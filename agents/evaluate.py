@@ -27,10 +27,12 @@ covered once ``n_episodes >= len(commands)``, in the env's own proportions
 
 Episodes run in spawn-safe worker processes (``workers > 1``) or in-process
 (``workers == 1``). Each finished episode is appended to ``out_jsonl`` as one
-JSON line at once, so a crash loses nothing already computed. An episode that
-raises is recorded as a failed episode (``error`` holds the reason) and the run
-goes on; when a worker process dies, the episodes it took down are re-run one
-at a time, so only the episode that kills its worker is recorded as failed.
+JSON line at once, so a crash loses nothing already computed, and ``resume=True``
+runs only the episodes the file lacks; the workers die with this process
+(:mod:`navir_avsr.data.workers`). An episode that raises is recorded as a
+failed episode (``error`` holds the reason) and the run goes on; when a worker
+process dies, the episodes it took down are re-run one at a time, so only the
+episode that kills its worker is recorded as failed.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ import os
 import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from pathlib import Path
@@ -51,7 +53,9 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from navir_avsr.data.workers import worker_pool
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
+from navir_avsr.media.atomic import atomic_write
 from navir_env.wrappers import Recognize
 
 from .factory import (
@@ -80,6 +84,7 @@ __all__ = [
     "episode_commands",
     "run_episode",
     "evaluate",
+    "run_settings",
     "summarize",
 ]
 
@@ -240,7 +245,8 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
              noise: str = "machinery", speakers: str = "unseen", verbs: Sequence[str] | None = None,
              workers: int = 1, seed: int = 0, progress: bool = True, out_jsonl: str | os.PathLike | None = None,
              policy: PolicySpec = "scripted", env_kwargs: Mapping[str, Any] | None = None,
-             reverb: float | None = None, video_degrade: str | None = None) -> dict:
+             reverb: float | None = None, video_degrade: str | None = None, resume: bool = False,
+             log: Callable[[str], None] | None = None) -> dict:
     """Run ``n_episodes`` seeded episodes and summarise them (see the module docstring).
 
     Args:
@@ -252,15 +258,24 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
         workers: worker processes (1 = in this process).
         seed: episode ``i`` uses ``seed + i``.
         progress: show a tqdm progress bar.
-        out_jsonl: append each episode record as a JSON line as it completes (the file is truncated first).
+        out_jsonl: append each episode record as a JSON line as it completes (the file is truncated first,
+            unless ``resume``). Each line also carries ``run``: the settings that decide the episodes'
+            results (:func:`run_settings`), which ``resume`` checks.
         policy: a name in :data:`POLICIES`, ``sb3:NAME_OR_PATH`` or a picklable zero-argument policy factory.
-        env_kwargs: extra ``gym.make`` keyword arguments (must be picklable for ``workers > 1``).
+        env_kwargs: extra ``gym.make`` keyword arguments (must be picklable for ``workers > 1``; not part of
+            ``run``, so ``resume`` cannot check them).
+        resume: keep the episodes already in ``out_jsonl`` (its complete JSON lines; a line cut by a crash
+            is dropped) and run only the others. Episode ``i`` depends only on ``seed + i`` and the settings,
+            so the summary equals that of an uninterrupted run (timings aside). A missing file starts afresh.
+        log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
 
     Returns:
         The summary of :func:`summarize` plus the run's settings.
 
     Raises:
-        ValueError: bad names, counts, verbs, noise, speakers, RT60 or camera fault, before any episode runs.
+        ValueError: bad names, counts, verbs, noise, speakers, RT60 or camera fault, before any episode runs;
+            with ``resume``, an ``out_jsonl`` written with other settings (:func:`run_settings`), or
+            ``resume`` without ``out_jsonl``.
         ModelUnavailableError: the modality's model cannot be loaded, before any episode runs.
     """
     n = _check_count("n_episodes", n_episodes)
@@ -279,29 +294,41 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     if workers > 1:
         _drop_env(kwargs, modality)
 
-    jobs = [(kwargs, seed + i, policy, commands[i % len(commands)], modality, i) for i in range(n)]
+    settings = run_settings(n, seed=seed, modality=modality, model=model, policy=policy, snr_db=snr_db, noise=noise,
+                            speakers=speakers, verbs=commands, reverb=reverb, video_degrade=video_degrade)
+    records: list[dict] = []
+    if resume:
+        if out_jsonl is None:
+            raise ValueError("resume needs out_jsonl, the file of the run to resume")
+        records = _resume_from(Path(out_jsonl), settings, commands)
+        if log is not None and records:
+            log(f"eval: {len(records)} of {n} episodes kept from {out_jsonl}; running the other {n - len(records)}")
+    finished = {r["index"] for r in records}
+    jobs = [(kwargs, seed + i, policy, commands[i % len(commands)], modality, i) for i in range(n)
+            if i not in finished]
     sink = None
     if out_jsonl is not None:
         path = Path(out_jsonl)
         path.parent.mkdir(parents=True, exist_ok=True)
-        sink = path.open("w", encoding="utf-8")
+        sink = path.open("a" if resume else "w", encoding="utf-8")
 
     from tqdm import tqdm
 
-    records: list[dict] = []
-    bar = tqdm(total=n, desc=f"eval {modality}", unit="ep", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=n, initial=len(records), desc=f"eval {modality}", unit="ep", disable=not progress,
+               dynamic_ncols=True)
     t0 = time.perf_counter()
 
     def done(rec: dict) -> None:
         records.append(rec)
         if sink is not None:
-            sink.write(json.dumps(rec, default=str) + "\n")
+            # One write per line, flushed: a kill leaves at most the last line cut, which resume drops.
+            sink.write(json.dumps({**rec, "run": settings}, default=str) + "\n")
             sink.flush()
         bar.update(1)
         bar.set_postfix(success=f"{sum(r['success'] for r in records) / len(records):.3f}", refresh=False)
 
     try:
-        if workers == 1:
+        if workers == 1 or not jobs:
             for job in jobs:
                 done(_run_job(job))
         else:
@@ -313,7 +340,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
 
     summary = summarize(records)
     summary.update(
-        policy=policy if isinstance(policy, str) else getattr(policy, "__qualname__", repr(policy)),
+        policy=_policy_name(policy),
         modality=modality, model=model, snr_db=snr_db, noise=noise, speakers=speakers, reverb=reverb,
         video_degrade=video_degrade,
         verbs=sorted({c.verb for c in commands}, key=VERBS.index), seed=seed, workers=workers,
@@ -324,6 +351,70 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     if modality == "oracle":
         summary["command_accuracy_note"] = ORACLE_NOTE
     return summary
+
+
+def _policy_name(policy: PolicySpec) -> str:
+    return policy if isinstance(policy, str) else getattr(policy, "__qualname__", repr(policy))
+
+
+def run_settings(n_episodes: int, *, seed: int, modality: str, model: str, policy: PolicySpec,
+                 snr_db: float | tuple[float, float] | None, noise: str, speakers: str,
+                 verbs: Sequence[Command], reverb: float | None, video_degrade: str | None) -> dict:
+    """The ``run`` field of every line :func:`evaluate` writes: what decides its episodes' results.
+
+    ``{"episodes", "seed", "modality", "model", "policy", "snr_db", "noise", "speakers", "verbs",
+    "reverb", "video_degrade"}`` as JSON reads them back (``verbs`` the sorted verbs of the
+    round-robin ``verbs`` commands, ``policy`` a name). ``workers`` is not in it: it changes no
+    result, so a run may be resumed with another worker count.
+    """
+    d = {"episodes": int(n_episodes), "seed": int(seed), "modality": modality, "model": model,
+         "policy": _policy_name(policy), "snr_db": snr_db, "noise": noise, "speakers": speakers,
+         "verbs": sorted({c.verb for c in verbs}, key=VERBS.index), "reverb": reverb, "video_degrade": video_degrade}
+    return json.loads(json.dumps(d, default=str))  # tuples as lists, as a resumed file holds them
+
+
+def _resume_from(path: Path, settings: dict, commands: Sequence[Command]) -> list[dict]:
+    """The records of ``path`` that a resumed run keeps; ``path`` is rewritten (atomically) to hold just those.
+
+    Kept: each line that parses as a record of episode ``0 <= index < episodes`` with this run's
+    seed, command and settings, once per index. Dropped: a line cut by a kill (only the last line can
+    be: lines are written whole, one at a time) and anything else that does not parse.
+
+    Raises:
+        ValueError: a record written with other settings (or by a version that did not record them).
+    """
+    if not path.is_file():
+        return []
+    kept: dict[int, tuple[dict, bytes]] = {}
+    data = path.read_bytes()
+    for raw in data.splitlines(keepends=True):
+        try:
+            rec = json.loads(raw)
+        except ValueError:
+            continue  # the torn last line of a killed run
+        if not isinstance(rec, dict):
+            continue
+        theirs = rec.get("run")
+        if not isinstance(theirs, dict):
+            raise ValueError(f"cannot resume from {path}: its episodes do not record their run's settings "
+                             f"(written by another program or an older navir); write to another file")
+        for key, ours in settings.items():
+            if theirs.get(key) != ours:
+                raise ValueError(f"cannot resume from {path}: it holds episodes of a run with {key} "
+                                 f"{theirs.get(key)!r}, not {ours!r}; write to another file, or start afresh "
+                                 f"without resume")
+        i = rec.get("index")
+        if not isinstance(i, int) or not 0 <= i < settings["episodes"] or i in kept:
+            continue
+        command = commands[i % len(commands)]
+        if rec.get("seed") != settings["seed"] + i or rec.get("command") != command.to_dict():
+            raise ValueError(f"cannot resume from {path}: its episode {i} is not episode {i} of this run "
+                             f"(seed {rec.get('seed')!r}, command {rec.get('command')!r})")
+        kept[i] = (rec, raw if raw.endswith(b"\n") else raw + b"\n")
+    blob = b"".join(raw for _, raw in kept.values())
+    if blob != data:  # drop the torn line (and any duplicate) before appending after the kept ones
+        atomic_write(path, lambda p: Path(p).write_bytes(blob))
+    return [rec for rec, _ in kept.values()]
 
 
 #: What each spawned worker reads at start-up: one BLAS/OpenMP thread. An episode is one thread's work
@@ -364,7 +455,8 @@ def _run_pool_inner(jobs: list[tuple], workers: int, done: Callable[[dict], None
     """
     ctx = multiprocessing.get_context("spawn")  # fork would copy MuJoCo / GL state into the workers
     lost: list[tuple] = []
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+    # worker_pool: the workers die with this process, and an exception (SIGTERM's Terminated) stops them at once.
+    with worker_pool(min(workers, len(jobs)), mp_context=ctx) as pool:
         futures = {pool.submit(_run_job, job): job for job in jobs}
         for fut in as_completed(futures):
             try:
@@ -375,7 +467,7 @@ def _run_pool_inner(jobs: list[tuple], workers: int, done: Callable[[dict], None
                 done(_failed(futures[fut], exc))
     queue = sorted(lost, key=lambda job: job[-1])
     while queue:
-        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        with worker_pool(1, mp_context=ctx) as pool:
             while queue:
                 job = queue.pop(0)
                 try:
@@ -418,8 +510,9 @@ def summarize(records: Iterable[dict]) -> dict:
     """Aggregate episode records (from :func:`run_episode`) into the run summary.
 
     Definitions: ``success_rate`` = successes / all episodes (a crashed episode
-    is a failure); ``command_accuracy`` = decoded command == spoken command over
-    episodes that got as far as decoding; ``success_given_correct_decode`` =
+    is a failure); ``errors`` = crashed episodes (the episode raised, or killed its
+    worker), ``crash_rate`` = errors / all episodes; ``command_accuracy`` = decoded
+    command == spoken command over episodes that got as far as decoding; ``success_given_correct_decode`` =
     successes among correctly decoded episodes (None when there are none).
     Per-verb figures group by the spoken verb.
     """
@@ -427,6 +520,7 @@ def summarize(records: Iterable[dict]) -> dict:
     walls = [r["wall_s"] for r in records if r.get("wall_s") is not None and not r.get("error")]
     out: dict[str, Any] = _rates(records)
     out["errors"] = sum(bool(r.get("error")) for r in records)
+    out["crash_rate"] = _rate(out["errors"], len(records))
     out["per_verb"] = {v: _rates([r for r in records if r.get("verb") == v])
                        for v in VERBS if any(r.get("verb") == v for r in records)}
     out["failures"] = [{k: r.get(k) for k in ("index", "seed", "command", "sentence", "decoded_command",

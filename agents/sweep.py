@@ -81,8 +81,10 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
 
     Returns:
-        ``{"out_dir", "results", "table", "plot", "versions", "cells": [...], "unavailable": {...}, "rows": [...]}``:
-        ``cells`` the headline figures per cell, ``rows`` the full lines of this sweep's cells.
+        ``{"out_dir", "results", "table", "plot", "versions", "episodes", "errors", "crash_rate", "cells": [...],
+        "unavailable": {...}, "rows": [...]}``: ``episodes`` and ``errors`` (crashed episodes) summed over the
+        finished cells, ``crash_rate`` their ratio (None when no cell ran), ``cells`` the headline figures per
+        cell, ``rows`` the full lines of this sweep's cells.
 
     Raises:
         ValueError: bad modalities, SNRs, counts, verbs, noise, RT60, camera fault or policy, before any
@@ -200,11 +202,16 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     finally:
         if cells:
             publish()
+    # Crashed episodes over every finished cell (reused ones too): what --max-crash-rate judges.
+    ran = [c for c in cells if c.get("status") == "ok"]
+    episodes_run, crashed = sum(int(c["episodes"]) for c in ran), sum(int(c.get("errors") or 0) for c in ran)
     return {"out_dir": str(out), "results": str(results_path), "table": str(table_path), "plot": str(plot_path),
             "versions": versions, "unavailable": unavailable,
+            "episodes": episodes_run, "errors": crashed,
+            "crash_rate": round(crashed / episodes_run, 6) if episodes_run else None,
             "cells": [{k: c.get(k) for k in ("modality", "snr_db", "status", "episodes", "success_rate",
-                                              "command_accuracy", "success_given_correct_decode", "reason",
-                                              "error")} for c in cells],
+                                              "command_accuracy", "success_given_correct_decode", "errors",
+                                              "crash_rate", "reason", "error")} for c in cells],
             "rows": cells}
 
 

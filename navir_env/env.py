@@ -74,6 +74,15 @@ _BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWAR
 _MAX_PENETRATION = 0.05
 
 
+def _pixels(keyword: str, value: Any) -> int:
+    """``value`` as a render size in pixels, or a ValueError naming ``keyword``."""
+    if isinstance(value, (float, np.floating)) and float(value).is_integer():
+        value = int(value)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{keyword} must be a positive int (pixels), got {value!r}")
+    return int(value)
+
+
 class NavirCellEnv(gym.Env):
     """Spoken-command manipulation with the xArm 6 (see the module docstring).
 
@@ -82,7 +91,8 @@ class NavirCellEnv(gym.Env):
             episode, or None for clean speech.
         noise: a name of :data:`navir_avsr.speech.noise.NOISE_NAMES` (the machinery
             classes, ``machinery`` for their mix, ``babble``, ``white``, ``pink``), or a
-            path to a WAV file, a folder of WAVs or an UrbanSound8K folder.
+            path to a WAV file, a folder of WAVs or an UrbanSound8K folder; checked (ValueError) even when
+            ``snr_db`` is None and no noise is mixed.
         speakers: ``unseen`` (held-out accents and voices), ``seen`` (training speakers), or the path of
             a folder corpus of real recordings (``navir corpus import``; see :class:`~navir_env.operator.Operator`).
         cache_dir: root of the clip cache (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
@@ -96,7 +106,7 @@ class NavirCellEnv(gym.Env):
         terminate_on_success: end the episode once the task succeeds.
         render_mode: ``"rgb_array"``, ``"human"`` (needs a display) or None.
         camera: camera for ``render()``, one of :data:`~navir_env.scene.CAMERAS`.
-        width, height: render size.
+        width, height: render size in pixels (positive ints; a float with no fraction is read as one).
         max_audio_samples, max_video_frames: padded lengths of ``obs["command"]``.
         lip_shape: (height, width) of the lip frames the clip source produces.
         ee_limits: action scale and TCP workspace of ``ee`` control.
@@ -141,6 +151,7 @@ class NavirCellEnv(gym.Env):
             raise ValueError("render_mode='human' needs a display (DISPLAY is not set); use 'rgb_array'")
         if camera not in CAMERAS:
             raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+        width, height = _pixels("width", width), _pixels("height", height)
         verbs = check_verbs(verbs)
         if not 1.0 <= control_hz <= 100.0:
             raise ValueError(f"control_hz={control_hz} outside [1, 100]")
@@ -158,7 +169,7 @@ class NavirCellEnv(gym.Env):
         self.terminate_on_success = terminate_on_success
         self.render_mode = render_mode
         self.camera = camera
-        self.width, self.height = int(width), int(height)
+        self.width, self.height = width, height
         self.max_audio_samples = int(max_audio_samples)
         self.max_video_frames = int(max_video_frames)
         self.lip_shape = (int(lip_shape[0]), int(lip_shape[1]))
@@ -368,15 +379,13 @@ class NavirCellEnv(gym.Env):
             :attr:`render_backend` names its GL backend.
 
         Raises:
-            ValueError: an unknown camera or a size below 1.
+            ValueError: an unknown camera or a size that is not a positive int, naming ``width`` or ``height``.
             RuntimeError: no offscreen OpenGL backend works.
         """
         if camera not in CAMERAS:
             raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
-        w = self.width if width is None else int(width)
-        h = self.height if height is None else int(height)
-        if min(w, h) < 1:
-            raise ValueError(f"render size must be positive, got {w}x{h}")
+        w = self.width if width is None else _pixels("width", width)
+        h = self.height if height is None else _pixels("height", height)
         return self._renderers.render(self.data, camera, w, h)
 
     def close(self) -> None:

@@ -80,8 +80,9 @@ class Operator:
         memory_clips: clean clips kept in memory per process.
 
     Raises:
-        ValueError: an unknown speaker split, noise spec, camera fault, a malformed SNR or a bad
-            RT60 (:class:`~navir_avsr.speech.room.RoomError`), before any synthesis.
+        ValueError: an unknown speaker split, noise spec (checked even when ``snr_db`` is None), camera
+            fault, a malformed SNR or a bad RT60 (:class:`~navir_avsr.speech.room.RoomError`), before any
+            synthesis.
     """
 
     def __init__(
@@ -119,8 +120,10 @@ class Operator:
             raise ValueError(f"the operator's observation sizes assume {SAMPLE_RATE} Hz audio and {FPS:g} fps video")
         self.noise_split = noise_split or ("train" if speakers == "seen" else "test")
         self.noise_name = noise
-        # Resolve the noise now, so a bad path fails at construction, not mid-episode.
-        self.noise = None if self.snr_range is None else noise_source(noise, split=self.noise_split)
+        # Resolve the noise now, so a bad path fails at construction, not mid-episode; for clean speech
+        # too, so a bad name fails with the same message whether or not an SNR is given.
+        source = noise_source(noise, split=self.noise_split)
+        self.noise = None if self.snr_range is None else source
         self._pool = "unseen" if speakers == "unseen" else "train"
         self._memory: OrderedDict[str, Clip] = OrderedDict()
         self._memory_clips = memory_clips

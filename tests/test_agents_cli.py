@@ -8,6 +8,7 @@ import pytest
 
 from agents import evaluate as ev
 from agents import factory, sweep
+from agents.scripted import ScriptedExpert
 
 EVAL_KEYS = {"episodes", "command_accuracy", "success_rate", "success_given_correct_decode", "per_verb",
              "mujoco_version", "model", "versions", "modality", "snr_db", "failures"}
@@ -267,3 +268,81 @@ def test_render_bad_input_exits_2_before_any_work(monkeypatch, av_missing, tmp_p
         err = capsys.readouterr().err
         assert needle in err, (argv, err)
     assert started == [] and not any(tmp_path.glob("*.mp4"))
+
+
+class CrashOnPick(ScriptedExpert):
+    """The scripted expert, raising on every 'pick' episode (verbs alternate, so half of a pick,goto run)."""
+
+    def act(self, obs):
+        if self._decode(obs).verb == "pick":
+            raise RuntimeError("boom: injected fault")
+        return super().act(obs)
+
+
+def test_crashed_episodes_fail_the_run_past_max_crash_rate(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(ev.POLICIES, "crash-on-pick", CrashOnPick)
+    base = ["eval", "--modality", "oracle", "--policy", "crash-on-pick", "--verbs", "pick,goto", "--episodes", "4",
+            "--no-progress"]
+    assert navir(*base, "--json") == 1
+    out = capsys.readouterr()
+    s = json.loads(out.out)  # the summary is printed all the same
+    assert s["episodes"] == 4 and s["errors"] == 2 and s["crash_rate"] == 0.5
+    assert "2 of 4 episodes crashed (50.0 %)" in out.err and "--max-crash-rate 0" in out.err
+    assert navir(*base, "--max-crash-rate", "0.5") == 0  # at the threshold: passes
+    assert "crashed 2 (50.0 %)" in capsys.readouterr().out
+    assert navir(*base, "--max-crash-rate", "1.5") == 2
+    assert "--max-crash-rate" in capsys.readouterr().err
+    # --sweep judges the episodes of all cells together: 2 cells x 2 episodes, 1 crash each
+    sweep_argv = ["eval", "--sweep", "--modalities", "oracle", "--snr-db", "-10,0", "--policy", "crash-on-pick",
+                  "--verbs", "pick,goto", "--episodes", "2", "--out-dir", str(tmp_path / "r"), "--json",
+                  "--no-progress"]
+    assert navir(*sweep_argv) == 1
+    out = capsys.readouterr()
+    res = json.loads(out.out)
+    assert (res["episodes"], res["errors"], res["crash_rate"]) == (4, 2, 0.5)
+    assert [c["errors"] for c in res["cells"]] == [1, 1]
+    assert "2 of 4 episodes (all cells) crashed" in out.err
+    assert navir(*sweep_argv, "--resume", "--max-crash-rate", "0.5") == 0
+
+
+TIMING = {"wall_s", "env_build_s", "finished_unix"}
+SUMMARY_TIMING = {"total_wall_s", "mean_episode_wall_s", "p95_episode_wall_s", "max_episode_wall_s", "jsonl"}
+
+
+def _episodes(path):
+    return sorted(({k: v for k, v in json.loads(line).items() if k not in TIMING}
+                   for line in path.read_text().splitlines()), key=lambda r: r["index"])
+
+
+def test_eval_resume_completes_a_cut_run_to_the_uninterrupted_result(tmp_path, capsys):
+    base = ["eval", "--modality", "oracle", "--verbs", "pick,goto", "--episodes", "6", "--seed", "11", "--json",
+            "--no-progress"]
+    full = tmp_path / "full.jsonl"
+    assert navir(*base, "--out", str(full)) == 0
+    uninterrupted = json.loads(capsys.readouterr().out)
+    lines = full.read_bytes().splitlines(keepends=True)
+    cut = tmp_path / "cut.jsonl"  # killed after 2 episodes, in the middle of writing the third
+    cut.write_bytes(b"".join(lines[:2]) + lines[2][: len(lines[2]) // 2])
+
+    assert navir(*base, "--out", str(cut), "--resume") == 0
+    out = capsys.readouterr()
+    resumed = json.loads(out.out)
+    assert "2 of 6 episodes kept" in out.err
+    assert cut.read_bytes().splitlines(keepends=True)[:2] == lines[:2]  # kept as they were, torn line gone
+    assert _episodes(cut) == _episodes(full)
+    assert {k: v for k, v in resumed.items() if k not in SUMMARY_TIMING} == \
+        {k: v for k, v in uninterrupted.items() if k not in SUMMARY_TIMING}
+
+    assert navir(*base, "--out", str(full), "--resume") == 0  # nothing left to run
+    capsys.readouterr()
+    assert full.read_bytes() == b"".join(lines)
+
+    # another run's file is refused before any episode, and left as it was
+    for argv, needle in ((["--seed", "12"], "seed 11"), (["--snr-db", "0"], "snr_db -10"),
+                         (["--episodes", "8"], "episodes 6"), (["--verbs", "goto"], "verbs ['pick', 'goto']")):
+        assert navir(*base, *argv, "--out", str(full), "--resume") == 2, argv
+        err = capsys.readouterr().err
+        assert "cannot resume" in err and needle in err, (argv, err)
+    assert full.read_bytes() == b"".join(lines)
+    assert navir(*base, "--resume") == 2
+    assert "--resume needs --out" in capsys.readouterr().err

@@ -63,6 +63,19 @@ def test_recognize_exported_files(env, capsys):
         navir("avsr", "recognize", str(bad), "--model", str(audio))
 
 
+def test_recognize_refuses_a_recording_longer_than_a_command(env, tmp_path):
+    import numpy as np
+
+    from navir_avsr.media.io import write_wav
+
+    audio = env[3]
+    long = tmp_path / "ten_minutes.wav"
+    rng = np.random.default_rng(0)
+    write_wav(long, (0.1 * rng.standard_normal(16000 * 600)).astype(np.float32), 16000)
+    with pytest.raises(UserError, match=r"cannot recognise: audio lasts 600\.0 s"):
+        navir("avsr", "recognize", str(long), "--model", str(audio))
+
+
 def test_train_qat_without_init_and_bad_noise_are_user_errors(env):
     root = env[0]
     with pytest.raises(UserError, match="--init"):

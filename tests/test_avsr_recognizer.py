@@ -68,6 +68,30 @@ def test_bad_frames_and_rates_are_refused(av):
         av.recognize(speechlike(1.5), 16000, lips(3.0))
 
 
+def test_input_longer_than_a_command_is_refused(files, av, monkeypatch):
+    from navir_avsr.media.spec import MAX_CLIP_SECONDS
+    from navir_avsr.model import features, recognizer
+
+    limit = recognizer.MAX_RECOGNIZE_SECONDS
+    assert MAX_CLIP_SECONDS < limit <= 10 * MAX_CLIP_SECONDS
+    audio = Recognizer.load(files["audio"])
+    calls = []
+    monkeypatch.setattr(features, "extract", lambda *a, **k: calls.append(a) or [][0])  # must not be reached
+    ten_minutes = np.tile(speechlike(), 400)
+    with pytest.raises(RecognitionError, match=r"audio lasts 600\.0 s.*MAX_RECOGNIZE_SECONDS") as err:
+        audio.recognize(ten_minutes, 16000)
+    assert f"{limit:g} s" in str(err.value)
+    with pytest.raises(RecognitionError, match="audio lasts"):  # the same limit at another rate
+        audio.recognize(ten_minutes[: int(8000 * (limit + 1))], 8000)
+    with pytest.raises(RecognitionError, match=r"lip frames last .*MAX_RECOGNIZE_SECONDS"):
+        Recognizer.load(files["video"]).recognize(frames=np.tile(lips(), (30, 1, 1)))
+    assert calls == []
+    monkeypatch.undo()
+    # At the limit itself a clip is still decoded.
+    at_limit = np.tile(speechlike(), int(limit / 1.5) + 1)[: int(16000 * limit)]
+    assert audio.recognize(at_limit, 16000).sentence in SENTENCES
+
+
 def test_missing_streams(files, av):
     with pytest.raises(RecognitionError, match="needs lip frames"):
         av.recognize(speechlike(), 16000, None)

@@ -88,6 +88,29 @@ def test_truncated_wav_gives_clear_error_or_prefix(tmp_path):
         read_audio(tmp_path / "cut.wav")
 
 
+@pytest.mark.parametrize("subtype, keep", [("PCM_16", 0.5), ("PCM_16", -1), ("FLOAT", 0.5), ("PCM_24", 0.9)])
+def test_a_wav_cut_inside_its_data_is_refused_naming_the_file(tmp_path, subtype, keep):
+    from navir_avsr.media.io import read_any_audio
+
+    sf.write(tmp_path / "full.wav", 0.1 * np.sin(np.arange(16000) / 3.0), 16000, subtype=subtype)
+    data = (tmp_path / "full.wav").read_bytes()
+    cut = data[: int(len(data) * keep)] if keep > 0 else data[:keep]  # half, one byte short, ...
+    (tmp_path / "cut.wav").write_bytes(cut)
+    for read in (read_audio, read_any_audio):  # nor does the FFmpeg fallback decode it
+        with pytest.raises(MediaError, match="truncated") as err:
+            read(tmp_path / "cut.wav")
+        assert "cut.wav" in str(err.value)
+    assert read_audio(tmp_path / "full.wav").size == 16000
+    # A streamed WAV whose header never got its data size (0 or 0xFFFFFFFF) is not a cut one.
+    for size in (b"\x00\x00\x00\x00", b"\xff\xff\xff\xff"):
+        at = data.index(b"data") + 4
+        (tmp_path / "streamed.wav").write_bytes(data[:at] + size + data[at + 4:])
+        try:
+            read_audio(tmp_path / "streamed.wav")
+        except MediaError as exc:
+            assert "truncated" not in str(exc)
+
+
 def test_video_errors(tmp_path):
     with pytest.raises(MediaError, match="no such video"):
         read_video(tmp_path / "none.mp4")

@@ -176,3 +176,75 @@ def test_cli_export_and_errors(tmp_path, capsys):
     assert "missing-folder" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["corpus", "export", "--count", "0", "--out", str(tmp_path / "z")])
+
+
+def _dead_pid() -> int:
+    """The PID of a child that has exited and been reaped (so no process of this host has it, for now)."""
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_build_removes_only_temporaries_whose_writer_is_gone(corpus):
+    from navir_avsr.media.atomic import AtomicFile
+
+    clip_dir = corpus.clip_dir
+    clip_dir.mkdir(parents=True)
+    mine = AtomicFile(clip_dir / "a.npz")  # this process is writing it
+    mine.tmp.write_bytes(b"in flight")
+    dead = clip_dir / f".b.npz.{_dead_pid()}.7f00ab.tmp"  # a killed writer's leftover
+    dead.write_bytes(b"stale")
+    fresh = clip_dir / ".c.npz.tmp"  # no PID in the name, younger than the age limit: kept
+    fresh.write_bytes(b"?")
+    old = clip_dir / ".d.npz.tmp"  # no PID, past the age limit: removed
+    old.write_bytes(b"?")
+    os.utime(old, (time.time() - 2 * 3600,) * 2)
+    assert corpus.build([], workers=1, progress=False) == 0  # nothing to build; the clean-up still runs
+    assert mine.tmp.exists() and fresh.exists()
+    assert not dead.exists() and not old.exists()
+    assert mine.commit().read_bytes() == b"in flight"  # the live writer's atomic write completes
+
+
+def test_build_beside_another_process_writing_never_breaks_its_write(corpus):
+    """A second process holds a temporary in the clip folder while a build starts; its rename must succeed."""
+    clip_dir = corpus.clip_dir
+    clip_dir.mkdir(parents=True)
+    code = (
+        "import sys\n"
+        "from navir_avsr.media.atomic import AtomicFile\n"
+        f"f = AtomicFile({str(clip_dir / 'x.npz')!r})\n"
+        "f.tmp.write_bytes(b'from the child')\n"
+        "print(f.tmp, flush=True)\n"
+        "sys.stdin.readline()\n"
+        "f.commit()\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        tmp = Path(proc.stdout.readline().strip())
+        assert tmp.exists() and str(proc.pid) in tmp.name
+        corpus.build([], workers=1, progress=False)
+        corpus.build(corpus.items("test")[:1], workers=1, progress=False)
+        assert tmp.exists(), "a build removed a live process's temporary"
+        _, err = proc.communicate("go\n", timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, err
+    assert (clip_dir / "x.npz").read_bytes() == b"from the child"
+
+
+def test_folder_corpus_writer_leaves_a_live_writers_temporary(tmp_path):
+    from navir_avsr.data.folder import FolderCorpusWriter
+    from navir_avsr.lang.grammar import NAVIR
+    from navir_avsr.media.atomic import AtomicFile
+
+    clips = tmp_path / "mine" / "clips"
+    clips.mkdir(parents=True)
+    (clips / "old.npz").write_bytes(b"an earlier import's clip")
+    live = AtomicFile(clips / "a.npz")
+    live.tmp.write_bytes(b"in flight")
+    dead = clips / f".b.npz.{_dead_pid()}.7f00ab.tmp"
+    dead.write_bytes(b"stale")
+    FolderCorpusWriter(tmp_path / "mine", NAVIR)
+    assert live.tmp.exists() and not dead.exists() and not (clips / "old.npz").exists()

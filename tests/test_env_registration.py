@@ -57,10 +57,28 @@ def test_same_seed_same_episode_different_seed_different_clip():
     ({"snr_db": "loud"}, "loud"),
     ({"snr_db": (5.0, -5.0)}, "SNR"),
     ({"snr_db": float("nan")}, "SNR"),
+    ({"noise": "factory"}, "unknown noise 'factory'"),  # checked even when no noise is mixed (snr_db=None)
+    ({"width": -5}, "width must be a positive int"),
+    ({"height": 0}, "height must be a positive int"),
+    ({"width": 4.5}, "width must be a positive int"),
+    ({"height": "tall"}, "height must be a positive int"),
 ])
 def test_bad_keywords_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gym.make("NavirCell-v0", **kwargs)
+
+
+def test_a_bad_noise_gets_one_message_whatever_the_snr():
+    messages = []
+    for snr_db in (None, -5.0):
+        with pytest.raises(ValueError) as err:
+            gym.make("NavirCell-v0", noise="factory", snr_db=snr_db)
+        messages.append(str(err.value))
+    assert messages[0] == messages[1]
+    env = gym.make("NavirCell-v0", width=64.0, height=48, render_mode="rgb_array")  # a whole float is a size
+    assert env.unwrapped.width == 64 and isinstance(env.unwrapped.width, int)
+    with pytest.raises(ValueError, match="width must be a positive int"):
+        env.unwrapped.render_camera("front", width=-1)
 
 
 def test_snr_range_is_drawn_per_episode():

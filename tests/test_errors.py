@@ -29,6 +29,8 @@ def _exception_classes() -> list[type[BaseException]]:
     """Every exception class defined (not merely imported) in a module of the three packages.
 
     Warning categories (e.g. ``GridWarning``) are not errors: nothing raises them, so they are left out.
+    Nor are exits (``SystemExit`` subclasses, e.g. ``navir_avsr.data.workers.Terminated``): they end the
+    program, and an ``except NavirError`` (or ``except Exception``) must never catch them.
     """
     found: dict[str, type[BaseException]] = {}
     for package in PACKAGE_BASES:
@@ -37,7 +39,7 @@ def _exception_classes() -> list[type[BaseException]]:
                             for info in pkgutil.walk_packages(root.__path__, package + ".")]
         for module in modules:
             for _, obj in inspect.getmembers(module, inspect.isclass):
-                if (issubclass(obj, BaseException) and not issubclass(obj, Warning)
+                if (issubclass(obj, BaseException) and not issubclass(obj, (Warning, SystemExit))
                         and obj.__module__ == module.__name__):
                     found[f"{obj.__module__}.{obj.__qualname__}"] = obj
     return [found[k] for k in sorted(found)]

@@ -1,8 +1,10 @@
 """The one MP4 writer (navir_avsr.media.mp4) and write_video on it: same input, same bytes; atomic; its errors.
 
-tests/data/mp4/ holds files written by the two writers this one replaced (agents.mp4.Mp4Writer
-and the old body of write_video) from the inputs below, with the PyAV version that wrote them
-(reference.json): with that PyAV the new writer must reproduce them byte for byte.
+tests/data/mp4/ holds files this writer wrote from the inputs below, with the PyAV version that
+wrote them (reference.json): with that PyAV it must reproduce them byte for byte.
+tests/data/mp4/previous_writer/ holds what the writer wrote before its encoding was made
+deterministic (libswscale's conversion, x264's mbtree, threads from the CPU count): the files
+of today must decode at least as close to the input frames.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from navir_avsr.media.io import MediaError, read_any_audio, read_video, write_vi
 from navir_avsr.media.mp4 import AUDIO_FRAME, Mp4Writer
 
 REFERENCE = Path(__file__).parent / "data" / "mp4"
+PREVIOUS = REFERENCE / "previous_writer"
 
 
 def frames(t: int, h: int, w: int, rgb: bool = True, seed: int = 0) -> np.ndarray:
@@ -35,9 +38,7 @@ def tone(n: int, seed: int = 1) -> np.ndarray:
 def write_cases(write_video, writer_cls, out: Path) -> None:
     """Every reference case, written with the given write_video and streaming writer class.
 
-    Frames are 128 px wide (odd ones padded to it): then no plane of the yuv420p picture has
-    padding bytes, which FFmpeg leaves uninitialised and x264 may read (narrower frames can then
-    encode differently from one call to the next, with the old writers as with this one).
+    The inputs of ``previous_writer/`` too (so the two can be compared pixel by pixel).
     """
     write_video(out / "clip_gray_odd.mp4", frames(6, 21, 127, rgb=False), 25)
     write_video(out / "clip_rgb_audio.mp4", frames(5, 16, 128, seed=2), 25, audio=tone(3000), sample_rate=16000)
@@ -51,7 +52,16 @@ def write_cases(write_video, writer_cls, out: Path) -> None:
     w.finish()
 
 
-def test_same_input_gives_the_same_bytes_as_the_writers_it_replaced(tmp_path):
+# What each reference case holds: (file, the frames written, decode as gray, crop to (H, W)).
+CASES = {
+    "clip_gray_odd.mp4": (lambda: frames(6, 21, 127, rgb=False), True, (21, 127)),
+    "clip_rgb_audio.mp4": (lambda: frames(5, 16, 128, seed=2), False, None),
+    "episode.mp4": (lambda: frames(8, 32, 128, seed=4), False, None),
+    "episode_silent.mp4": (lambda: frames(4, 16, 128, seed=5), False, None),
+}
+
+
+def test_same_input_gives_the_reference_bytes(tmp_path):
     import av
 
     a, b = tmp_path / "a", tmp_path / "b"
@@ -59,17 +69,101 @@ def test_same_input_gives_the_same_bytes_as_the_writers_it_replaced(tmp_path):
         d.mkdir()
         write_cases(write_video, Mp4Writer, d)
     names = sorted(p.name for p in a.iterdir())
-    assert names == ["clip_gray_odd.mp4", "clip_rgb_audio.mp4", "episode.mp4", "episode_silent.mp4"]
+    assert names == sorted(CASES)
     for name in names:  # deterministic: twice the same input, twice the same file
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     ref = json.loads((REFERENCE / "reference.json").read_text())
     if av.__version__ != ref["av"]:
         pytest.skip(f"references written with PyAV {ref['av']}, this is {av.__version__} (another FFmpeg)")
-    for name in names:
-        # The episode writer lets x264 pick its thread count from the CPUs, which changes its bytes.
-        if name.startswith("episode") and os.cpu_count() != ref["cpu_count"]:
-            continue
+    for name in names:  # whatever the CPU count: the thread count is fixed
         assert (a / name).read_bytes() == (REFERENCE / name).read_bytes(), name
+
+
+def test_decoded_pixels_are_within_the_previous_writers_error(tmp_path):
+    """Deterministic encoding changed the bytes, not the pictures: each case decodes at least as close
+    to its input frames as the previous writer's file did (mean and peak error), and the sound is the same."""
+    write_cases(write_video, Mp4Writer, tmp_path)
+    for name, (make, gray, size) in CASES.items():
+        src = make().astype(int)
+        now = read_video(tmp_path / name, gray=gray, size=size)[0].astype(int)
+        before = read_video(PREVIOUS / name, gray=gray, size=size)[0].astype(int)
+        assert now.shape == before.shape == src.shape, name
+        err_now, err_before = np.abs(now - src), np.abs(before - src)
+        assert err_now.mean() <= err_before.mean(), (name, err_now.mean(), err_before.mean())
+        assert err_now.max() <= err_before.max() + 8, (name, err_now.max(), err_before.max())
+        assert np.abs(now - before).mean() <= 2 * err_before.mean()  # the same picture
+        if name in ("clip_rgb_audio.mp4", "episode.mp4"):
+            np.testing.assert_array_equal(read_any_audio(tmp_path / name), read_any_audio(PREVIOUS / name))
+
+
+def _dirty_heap(seed: int) -> None:
+    """Allocate and free buffers full of random bytes, so memory a library leaves uninitialised holds
+    something else at each call (an encoder that read such memory would then encode differently)."""
+    rng = np.random.default_rng(seed)
+    junk = [rng.integers(0, 256, int(n), dtype=np.uint8) for n in rng.integers(64, 1 << 16, 300)]
+    del junk
+
+
+# (height, width, gray) of the frames: widths whose yuv420p lines FFmpeg pads (24, 30, 33 -> 34),
+# the lip clip (44 x 88 gray), and an episode frame (360 x 480 RGB).
+DETERMINISM_SIZES = [(24, 24, True), (30, 30, True), (33, 33, True), (44, 88, True), (360, 480, False)]
+
+
+def test_the_same_frames_give_the_same_bytes_every_time(tmp_path):
+    for h, w, gray in DETERMINISM_SIZES:
+        clip = frames(10, h, w, rgb=not gray)
+        seen = set()
+        for k in range(6):
+            _dirty_heap(k)
+            p = tmp_path / f"{h}x{w}.mp4"
+            if gray:
+                write_video(p, clip, 25)
+            else:  # the episode writer, with a sound track
+                with Mp4Writer(p, w, h, 25, audio_rate=16000) as writer:
+                    writer.write_audio(tone(8000, seed=h))
+                    for f in clip:
+                        writer.write_frame(f)
+            seen.add(p.read_bytes())
+        assert len(seen) == 1, f"{h}x{w}: {len(seen)} different files from 6 encodings of the same frames"
+    for threads in (2, 3):  # any fixed thread count is as repeatable
+        outs = set()
+        for k in range(3):
+            _dirty_heap(k)
+            with Mp4Writer(tmp_path / "t.mp4", 480, 360, 25, threads=threads) as writer:
+                for f in frames(6, 360, 480, seed=threads):
+                    writer.write_frame(f)
+            outs.add((tmp_path / "t.mp4").read_bytes())
+        assert len(outs) == 1, threads
+
+
+_ENCODE = """
+import os, sys
+import numpy as np
+from navir_avsr.media.io import write_video
+from navir_avsr.media.mp4 import Mp4Writer
+if sys.argv[2] == "one":
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+out = sys.argv[1]
+rng = np.random.default_rng(7)
+base = rng.integers(0, 255, (360, 480, 3), dtype=np.uint8)
+with Mp4Writer(os.path.join(out, "episode.mp4"), 480, 360, 25) as w:
+    for k in range(8):
+        w.write_frame(np.roll(base, 3 * k, axis=1))
+write_video(os.path.join(out, "lips.mp4"), rng.integers(0, 255, (10, 44, 88), dtype=np.uint8), 25)
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs at least two CPUs to compare one against all")
+def test_the_bytes_do_not_depend_on_the_cpu_count(tmp_path):
+    import subprocess
+    import sys
+
+    for cpus in ("one", "all"):
+        (tmp_path / cpus).mkdir()
+        subprocess.run([sys.executable, "-c", _ENCODE, str(tmp_path / cpus), cpus], check=True, timeout=300)
+    for name in ("episode.mp4", "lips.mp4"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "all" / name).read_bytes(), name
 
 
 def test_write_video_round_trip_and_sound_track(tmp_path):
@@ -114,6 +208,9 @@ def test_episode_writer_is_atomic_and_checks_its_input(tmp_path):
     for bad in ((31, 32, 25), (32, 0, 25), (32, 32, 0)):
         with pytest.raises(ValueError):
             Mp4Writer(tmp_path / "bad.mp4", *bad)
+    for threads in (0, None, 1.5):
+        with pytest.raises(ValueError, match="threads"):
+            Mp4Writer(tmp_path / "bad.mp4", 32, 32, 25, threads=threads)
     assert sorted(x.name for x in tmp_path.iterdir()) == ["sub"]  # no video, no temporary file left behind
 
 

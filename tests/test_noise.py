@@ -345,7 +345,7 @@ def test_file_noise_decodes_each_file_once(wav_folder, monkeypatch):
 
     calls = []
     real = files.read_audio
-    monkeypatch.setattr(files, "read_audio", lambda p, sample_rate: calls.append(p) or real(p, sample_rate))
+    monkeypatch.setattr(files, "read_audio", lambda p, sample_rate, **kw: calls.append(p) or real(p, sample_rate, **kw))
     src = FileNoise(wav_folder / "a.wav", name="mine")
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -369,10 +369,16 @@ def test_bad_noise_files(tmp_path):
     sf.write(str(tmp_path / "nan.wav"), np.array([0.1, np.nan, 0.2] * 100, np.float32), SR, subtype="FLOAT")
     for name, msg in (("header.wav", "unreadable"), ("junk.wav", "unreadable"), ("silent.wav", "silent"),
                       ("nan.wav", "NaN")):
-        src = FileNoise(tmp_path / name)
-        with pytest.raises(MediaError, match=msg) as err:
-            src.sample(100, SR, np.random.default_rng(0))
+        with pytest.raises(ValueError, match=msg) as err:  # NoiseError, when the source is built
+            FileNoise(tmp_path / name)
         assert name in str(err.value)
+    # A file spoiled after the source was built fails on its first draw.
+    src = FileNoise(tmp_path / "ok.wav")
+    sf.write(str(tmp_path / "ok.wav"), np.zeros(SR), SR)
+    with pytest.raises(MediaError, match="silent") as err:
+        src.sample(100, SR, np.random.default_rng(0))
+    assert "ok.wav" in str(err.value)
+    write_tone(tmp_path / "ok.wav", 300, SR)
     # Truncated inside the sample data: the samples present are used (documented).
     (tmp_path / "short.wav").write_bytes(data[: len(data) // 2])
     assert FileNoise(tmp_path / "short.wav").sample(SR, SR, np.random.default_rng(0)).shape == (SR,)
@@ -445,3 +451,48 @@ def test_noise_source_rejects_bad_specs(tmp_path):
         noise_source(str(tmp_path / "empty"))
     with pytest.raises(ValueError, match="split"):
         noise_source("drilling", "dev")
+
+
+# -- unusable noise files fail when the source is built ------------------------
+def _unusable_files(tmp_path: Path) -> dict[str, str]:
+    """Noise files no mix can use, by name, with a word the error must say."""
+    sf.write(str(tmp_path / "zeros.wav"), np.zeros(SR), SR)
+    sf.write(str(tmp_path / "nan.wav"), np.array([0.1, np.nan, 0.2] * 1000, np.float32), SR, subtype="FLOAT")
+    sf.write(str(tmp_path / "inf.wav"), np.array([0.1, np.inf, 0.2] * 1000, np.float32), SR, subtype="FLOAT")
+    sf.write(str(tmp_path / "blip.wav"), 0.3 * np.random.default_rng(0).standard_normal(40), SR)  # 2.5 ms
+    return {"zeros.wav": "silent", "nan.wav": "NaN", "inf.wav": "NaN", "blip.wav": "too short"}
+
+
+def test_an_unusable_noise_file_fails_when_the_source_is_built(tmp_path):
+    import navir_avsr.speech.noise as noise
+    from navir_avsr.errors import NavirError
+
+    assert issubclass(noise.NoiseError, NavirError) and issubclass(noise.NoiseError, ValueError)
+    for name, why in _unusable_files(tmp_path).items():
+        for build in (lambda p: noise_source(str(p)), FileNoise):
+            with pytest.raises(noise.NoiseError, match=why) as err:
+                build(tmp_path / name)
+            assert str(tmp_path / name) in str(err.value)
+    good = tmp_path / "mixed"
+    write_tone(good / "a.wav", 300, SR)
+    (good / "z.wav").write_bytes((tmp_path / "zeros.wav").read_bytes())
+    with pytest.raises(noise.NoiseError, match="z.wav.*silent"):  # one bad file of a folder is found too
+        noise_source(str(good))
+
+
+def test_cli_refuses_an_unusable_noise_file_before_any_work(tmp_path, capsys, no_work):
+    from agents.cli import main
+
+    files = _unusable_files(tmp_path)
+    for name, why in files.items():
+        assert main(["eval", "--modality", "oracle", "--episodes", "2", "--no-progress", "--snr-db", "-5",
+                     "--noise", str(tmp_path / name)]) == 2
+        err = capsys.readouterr().err
+        assert name in err and why in err, err
+    out = tmp_path / "export"
+    assert main(["corpus", "export", "--train-speakers", "3", "--unseen-speakers", "2", "--corpus-seed", "3",
+                 "--cache", str(tmp_path / "cache"), "--count", "2", "--out", str(out), "--snr-db", "0",
+                 "--noise", str(tmp_path / "zeros.wav")]) == 2
+    err = capsys.readouterr().err
+    assert "zeros.wav" in err and "silent" in err and "Traceback" not in err
+    assert not out.exists() and no_work == []

@@ -37,14 +37,26 @@ def build_parser() -> NavirParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``navir ARGV`` (default ``sys.argv[1:]``); its exit code: 0, 2 for bad input (argparse exits itself)."""
+    """Run ``navir ARGV`` (default ``sys.argv[1:]``); its exit code: 0, 2 for bad input (argparse exits itself),
+    1 for a run past its ``--max-crash-rate``, 143 after SIGTERM.
+
+    SIGTERM unwinds the command (:func:`navir_avsr.data.workers.exit_on_sigterm`): worker pools are
+    stopped, output files keep every complete record, and one line says so on stderr.
+    """
+    from navir_avsr.data.workers import Terminated, exit_on_sigterm
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with exit_on_sigterm():
+            return int(args.func(args) or 0)
     except UserError as exc:
         print(f"navir: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated as exc:
+        print("navir: terminated by SIGTERM; what was written so far is complete (--resume, or a corpus build run "
+              "again, continues from it)", file=sys.stderr)
+        return int(exc.code)
 
 
 if __name__ == "__main__":

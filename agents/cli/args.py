@@ -29,7 +29,7 @@ from navir_avsr.speech.speakers import VOICE_SETS
 
 __all__ = [
     "UserError", "NavirParser", "SubCommands", "bind_number_values", "is_negative_number", "CLEAN",
-    "int_at_least", "positive_int", "count", "snr", "snr_value", "snr_values", "snr_list", "names",
+    "int_at_least", "positive_int", "count", "fraction", "snr", "snr_value", "snr_values", "snr_list", "names",
     "noise_help", "rt60_arg", "add_condition_args", "add_corpus_args", "corpus_of",
     "check_noise", "check_verbs", "check_camera",
 ]
@@ -161,6 +161,21 @@ def positive_int(text: str) -> int:
 def count(text: str) -> int:
     """argparse type: a whole number >= 0 (:func:`int_at_least`)."""
     return int_at_least(text, 0)
+
+
+def fraction(text: str) -> float:
+    """argparse type: a number from 0 to 1 (a rate; ``0.05``, not ``5 %``).
+
+    Raises:
+        argparse.ArgumentTypeError: not a number, or outside [0, 1] (NaN included).
+    """
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text!r}") from exc
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text}")
+    return value
 
 
 def snr(text: str) -> float:

@@ -25,6 +25,7 @@ from .args import (
     check_camera,
     check_noise,
     check_verbs,
+    fraction,
     names,
     noise_help,
     positive_int,
@@ -65,13 +66,19 @@ def add_commands(sub: SubCommands) -> None:
     e.add_argument("--video", nargs="?", const="", default=None, metavar="FILE.mp4",
                    help="also record one episode of the run (the first failure, else the first episode) to an MP4 "
                         "with sound (default name: episode.mp4, in --out-dir with --sweep)")
+    e.add_argument("--resume", action="store_true",
+                   help="with --out: keep the episodes already in FILE (complete lines) and run the rest; with "
+                        "--sweep: reuse finished cells of OUT_DIR/results.jsonl. Refused when the file was written "
+                        "with other settings")
+    e.add_argument("--max-crash-rate", type=fraction, default=0.0, metavar="RATE",
+                   help="exit 1 when more than this share of the episodes crashed (raised or killed their worker; "
+                        "with --sweep: over all cells); the summary is printed first (default 0: any crash)")
     e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
     s = e.add_argument_group("sweep")
     s.add_argument("--sweep", action="store_true", help="sweep SNRs (--snr-db list) x modalities (--modalities)")
     s.add_argument("--modalities", default=None, help="comma list for --sweep (default audio,video,av)")
     s.add_argument("--out-dir", type=Path, default=None, help="results folder for --sweep (default results/)")
-    s.add_argument("--resume", action="store_true", help="with --sweep: reuse finished cells of OUT_DIR/results.jsonl")
     e.set_defaults(func=_cmd_eval)
 
     r = sub.add_parser(
@@ -147,9 +154,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     verbs = check_verbs(args.verbs)
     if args.sweep:
         return _cmd_sweep(args, ev, verbs)
-    for flag, value in (("--modalities", args.modalities), ("--out-dir", args.out_dir), ("--resume", args.resume)):
+    for flag, value in (("--modalities", args.modalities), ("--out-dir", args.out_dir)):
         if value:
             raise UserError(f"{flag} belongs to --sweep; for one run use --modality and --out")
+    if args.resume and args.out is None:
+        raise UserError("--resume needs --out FILE, the episodes file of the run to resume")
     _check_modality(ev, args.modality)
     snr_text = "-10" if args.snr_db is None else args.snr_db
     if "," in snr_text:
@@ -163,7 +172,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         summary = ev.evaluate(args.episodes, modality=args.modality, snr_db=snr, noise=args.noise,
                               speakers=args.speakers, verbs=verbs, workers=args.workers, seed=args.seed,
                               progress=not args.no_progress, out_jsonl=args.out, policy=args.policy,
-                              **_condition_kwargs(args))
+                              resume=args.resume, log=_log, **_condition_kwargs(args))
     except ev.ModelUnavailableError as exc:  # the file is there but does not load
         raise UserError(str(exc)) from None
     except ValueError as exc:  # evaluate validates everything before its first episode
@@ -177,7 +186,21 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print(json.dumps(summary, default=str))
     else:
         print(_human(summary))
-    return 0
+    return _crash_status(summary["errors"], summary["episodes"], args.max_crash_rate)
+
+
+def _log(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _crash_status(crashed: int, episodes: int, max_rate: float, where: str = "") -> int:
+    """The exit status of a run with ``crashed`` of ``episodes`` crashed: 1 (and why, on stderr) past ``max_rate``."""
+    rate = crashed / episodes if episodes else 0.0
+    if rate <= max_rate:
+        return 0
+    print(f"navir: {crashed} of {episodes} episodes{where} crashed ({_pct(rate)}), more than --max-crash-rate "
+          f"{max_rate:g}; their errors are in the summary's failures", file=sys.stderr)
+    return 1
 
 
 def _pct(x) -> str:
@@ -192,7 +215,8 @@ def _human(s: dict) -> str:
         + (f", {s['video_degrade']} lips" if s.get("video_degrade") is not None else "")
         + f", {s['speakers']} speakers",
         f"success rate {_pct(s['success_rate'])}   command accuracy {_pct(s['command_accuracy'])}   "
-        f"success | correct decode {_pct(s['success_given_correct_decode'])}   errors {s['errors']}",
+        f"success | correct decode {_pct(s['success_given_correct_decode'])}   "
+        f"crashed {s['errors']} ({_pct(s['crash_rate'])})",
     ]
     for verb, r in s["per_verb"].items():
         lines.append(f"  {verb:7s} {r['episodes']:4d} episodes  success {_pct(r['success_rate']):>8s}  "
@@ -226,17 +250,14 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
         raise UserError(f"--out-dir: {out_dir} is a file")
     video = _video_path(args, out_dir / "episode.mp4")
 
-    def log(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
-
     try:
         result = run_sweep(out_dir, snrs, modalities, args.episodes, noise=args.noise, speakers=args.speakers,
                            verbs=verbs, workers=args.workers, seed=args.seed, policy=args.policy,
-                           progress=not args.no_progress, resume=args.resume, log=log, **_condition_kwargs(args))
+                           progress=not args.no_progress, resume=args.resume, log=_log, **_condition_kwargs(args))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for m, why in result["unavailable"].items():
-        log(f"sweep: {m}: {why} (reported as 'not available')")
+        _log(f"sweep: {m}: {why} (reported as 'not available')")
     if video is not None:
         result["video"] = _sweep_video(video, result, args)
     del result["rows"]  # the full rows are in results.jsonl
@@ -245,7 +266,7 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
     else:
         print(Path(result["table"]).read_text(encoding="utf-8"))
         print(f"wrote {result['results']}, {result['table']}, {result['plot']}")
-    return 0
+    return _crash_status(result["errors"], result["episodes"], args.max_crash_rate, " (all cells)")
 
 
 # -- one video of a run (--video) ------------------------------------------------------

@@ -22,6 +22,9 @@ Cache layout (``$NAVIR_CACHE`` or ``~/.cache/navir``)::
 
 Every clip file is written under a temporary name and renamed into place, so
 an interrupted build leaves only complete clips and resumes where it stopped.
+A build removes the temporaries of writers that are gone (killed), never those
+of processes still writing into the same cache
+(:func:`navir_avsr.media.atomic.remove_stale_temporaries`).
 """
 
 from __future__ import annotations
@@ -31,7 +34,6 @@ import json
 import os
 import random
 from collections.abc import Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from functools import cached_property
 from pathlib import Path
@@ -40,8 +42,11 @@ import numpy as np
 
 from navir_avsr import __version__
 from navir_avsr.lang.grammar import NAVIR, Grammar
+from navir_avsr.media.atomic import remove_stale_temporaries
 from navir_avsr.media.clip import Clip, WordSpan, atomic_write
 from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
+
+from .workers import worker_pool
 
 __all__ = ["CorpusSpec", "Corpus", "CorpusItem", "PROTOCOLS", "SPLITS", "default_cache_dir", "resolve_split",
            "write_clip_file", "read_clip_file"]
@@ -265,8 +270,9 @@ class Corpus:
                     self._synthesise_and_store(it)
                     bar.update()
             else:
-                # Small chunks keep the bar moving; each worker pays the espeak start-up once.
-                with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(self,)) as pool:
+                # Small chunks keep the bar moving; each worker pays the espeak start-up once. worker_pool:
+                # the workers die with this process, and an exception (SIGTERM's Terminated) stops them.
+                with worker_pool(workers, initializer=_worker_init, initargs=(self,)) as pool:
                     for _ in pool.map(_worker_build, todo, chunksize=4):
                         bar.update()
         finally:
@@ -311,10 +317,10 @@ class Corpus:
         return clip
 
     def _remove_stale_temporaries(self) -> None:
-        # A killed writer leaves its temporary behind; readers never look at them.
-        if self.clip_dir.is_dir():
-            for tmp in self.clip_dir.glob(".*.tmp*"):
-                tmp.unlink(missing_ok=True)
+        # A killed writer leaves its temporary behind (readers never look at them). Other processes
+        # sharing the cache (builds, exports, evaluations) may be writing theirs right now: only
+        # those whose writer is provably gone go.
+        remove_stale_temporaries(self.clip_dir)
 
     def _write_spec(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)

@@ -33,6 +33,7 @@ from typing import Any
 
 from navir_avsr import __version__
 from navir_avsr.lang.grammar import Grammar, GrammarError, grammar_key, grammar_named
+from navir_avsr.media.atomic import remove_stale_temporaries
 from navir_avsr.media.clip import Clip, atomic_write
 
 from .corpora import CorpusError, jsonl_objects
@@ -214,9 +215,11 @@ class FolderCorpusWriter:
         self.clip_dir = self.root / "clips"
         self.clip_dir.mkdir(parents=True, exist_ok=True)
         (self.root / "corpus.json").unlink(missing_ok=True)  # from here on, nothing here is served
-        for old in self.clip_dir.iterdir():  # an earlier import's clips and a killed writer's temporaries
-            if old.is_file() and (old.suffix == ".npz" or old.name.endswith(".tmp")):
+        for old in self.clip_dir.iterdir():  # an earlier import's clips
+            if old.is_file() and old.suffix == ".npz":
                 old.unlink()
+        # A killed writer's temporaries; a live process's are left to it (its rename would fail).
+        remove_stale_temporaries(self.clip_dir, "*.tmp")
         self.rows: list[dict[str, Any]] = []
         self._ids: set[str] = set()
 

@@ -367,7 +367,8 @@ def load_clip(
         raise GrammarError(f"{item.align}: {exc}") from exc
     last_end = max((w.end for w in words), default=0.0)
 
-    audio = read_audio(item.audio, sample_rate=sample_rate)
+    # A WAV cut inside its data is judged by the alignment below (refused only when it cuts a word).
+    audio = read_audio(item.audio, sample_rate=sample_rate, allow_truncated=True)
     if audio.size / sample_rate + _LENGTH_SLACK_S < last_end:
         raise MediaError(
             f"{item.audio}: audio lasts {audio.size / sample_rate:.2f} s but {item.align.name} "

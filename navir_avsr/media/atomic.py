@@ -4,15 +4,31 @@ A file is written under a hidden temporary name in the target's own folder
 (``.<name>.<pid>.<token>.tmp``: no real suffix, so globs for finished files
 such as ``*.npz`` never match it, and the final rename stays on one file
 system) and renamed onto the target with :func:`os.replace` once complete.
+
+A killed writer leaves its temporary behind. :func:`remove_stale_temporaries`
+deletes such leftovers only when their writer is provably gone
+(:func:`is_stale_temporary`), so a clean-up never breaks another process's
+write in progress.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import time
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["AtomicFile", "atomic_write"]
+__all__ = ["AtomicFile", "atomic_write", "STALE_TEMPORARY_AGE_S", "temporary_owner", "is_stale_temporary",
+           "remove_stale_temporaries"]
+
+#: Age (seconds since the last write) past which a temporary whose name carries no PID counts as stale.
+#: Generous: no writer of this project keeps one temporary open for that long.
+STALE_TEMPORARY_AGE_S: float = 3600.0
+
+# ``.<name>.<pid>.<token>.tmp`` (AtomicFile), tried first: a token may be all digits, and read as
+# the legacy form it would pass for the PID. Then ``.<name>.<pid>.tmp`` of earlier versions.
+_OWNED_TMP = (re.compile(r"^\..+\.(?P<pid>\d+)\.[0-9a-f]+\.tmp$"), re.compile(r"^\..+\.(?P<pid>\d+)\.tmp$"))
 
 
 class AtomicFile:
@@ -65,3 +81,69 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> No
     """
     with AtomicFile(path) as f:
         write(f.tmp)
+
+
+def temporary_owner(path: str | os.PathLike) -> int | None:
+    """The PID a temporary's name carries (``.<name>.<pid>.<token>.tmp``), or None for any other name."""
+    name = Path(path).name
+    for pattern in _OWNED_TMP:
+        m = pattern.match(name)
+        if m:
+            return int(m["pid"])
+    return None
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return True  # not a PID this module writes: never taken for a dead one
+    if pid == os.getpid():
+        return True
+    if os.name != "posix":
+        return True  # no signal-0 probe here (os.kill would end the process): such temporaries are kept
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, owned by another user
+        return True
+    return True
+
+
+def is_stale_temporary(path: str | os.PathLike, *, max_age: float = STALE_TEMPORARY_AGE_S,
+                       now: float | None = None) -> bool:
+    """True when ``path`` is a temporary whose writer is provably gone, so deleting it breaks no write.
+
+    A name carrying a PID (:func:`temporary_owner`) is stale when no process of
+    this host has that PID (a live PID, even one reused by another program, keeps
+    it; off POSIX, where no process can be probed, it is always kept); any other
+    name is stale once unmodified for ``max_age`` seconds. A missing file is not
+    stale. PIDs are this host's: a folder shared by writers on several hosts may
+    lose another host's temporary whose PID happens to be free here.
+    """
+    p = Path(path)
+    pid = temporary_owner(p)
+    if pid is not None:
+        return p.exists() and not _pid_alive(pid)
+    try:
+        mtime = p.stat().st_mtime
+    except FileNotFoundError:
+        return False
+    return (time.time() if now is None else now) - mtime > max_age
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = ".*.tmp*", *,
+                             max_age: float = STALE_TEMPORARY_AGE_S) -> list[Path]:
+    """Delete the files of ``folder`` matching ``pattern`` that :func:`is_stale_temporary` calls stale.
+
+    Returns the paths removed; a missing folder, or a file another process removed
+    first, is no error.
+    """
+    root = Path(folder)
+    if not root.is_dir():
+        return []
+    removed = []
+    for tmp in root.glob(pattern):
+        if tmp.is_file() and is_stale_temporary(tmp, max_age=max_age):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed

@@ -1,17 +1,22 @@
 """Reading and writing audio (WAV) and video (MP4, MPG) files.
 
 Libraries, and why: ``soundfile`` (libsndfile) reads every WAV flavour (PCM of
-any width, float, WAVE_FORMAT_EXTENSIBLE) and reports truncation; ``soxr`` is a
+any width, float, WAVE_FORMAT_EXTENSIBLE); ``soxr`` is a
 fast, high-quality resampler; PyAV wraps FFmpeg, which decodes GRID's MPEG-1
 and encodes H.264 MP4 with an optional sound track, without a system ffmpeg
 (encoding: :class:`navir_avsr.media.mp4.Mp4Writer`, the one MP4 writer).
 
 All audio leaves this module as 1-D float32 in [-1, 1] at the requested rate.
+
+A WAV cut inside its sample data opens without complaint in libsndfile, which
+reads the samples that are there; :func:`read_audio` compares the data size its
+header declares with what the file holds and refuses a cut file.
 """
 
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Sequence
 from fractions import Fraction
 from pathlib import Path
@@ -23,8 +28,8 @@ from navir_avsr.errors import NavirError
 from .mp4 import AUDIO_FRAME, Mp4Writer
 from .spec import SAMPLE_RATE
 
-__all__ = ["MediaError", "read_audio", "read_any_audio", "write_wav", "read_video", "write_video", "to_mono_float",
-           "resample", "resample_frames"]
+__all__ = ["MediaError", "read_audio", "read_any_audio", "wav_shortfall", "write_wav", "read_video", "write_video",
+           "to_mono_float", "resample", "resample_frames"]
 
 
 class MediaError(NavirError, ValueError):
@@ -58,11 +63,51 @@ def resample(audio: np.ndarray, from_rate: int, to_rate: int) -> np.ndarray:
     return soxr.resample(audio, from_rate, to_rate, quality="HQ").astype(np.float32)
 
 
-def read_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
+def wav_shortfall(path: str | os.PathLike) -> tuple[int, int] | None:
+    """``(declared, present)`` bytes of a WAV's data chunk when the file ends before the chunk does, else None.
+
+    None too for a file that is not a RIFF/RIFX/RF64 WAV, whose header records no
+    data size (0 or 0xFFFFFFFF: written as a stream), or that cannot be opened; only
+    the chunk headers are read.
+    """
+    try:
+        f = open(path, "rb")
+    except OSError:
+        return None
+    with f:
+        head = f.read(12)
+        if len(head) < 12 or head[8:12] != b"WAVE" or head[:4] not in (b"RIFF", b"RIFX", b"RF64", b"BW64"):
+            return None
+        order = ">" if head[:4] == b"RIFX" else "<"
+        end = os.fstat(f.fileno()).st_size
+        pos, ds64_data = 12, None
+        while pos + 8 <= end:
+            f.seek(pos)
+            cid, n = struct.unpack(order + "4sI", f.read(8))
+            if cid == b"ds64" and n >= 16 and pos + 24 <= end:  # RF64: the 64-bit sizes (RIFF, then data)
+                ds64_data = struct.unpack("<QQ", f.read(16))[1]
+            if cid == b"data":
+                if n == 0xFFFFFFFF and ds64_data is not None:
+                    n = ds64_data
+                if n in (0, 0xFFFFFFFF):
+                    return None
+                present = end - (pos + 8)
+                return (n, present) if present < n else None
+            pos += 8 + n + (n & 1)  # chunks are padded to an even size
+    return None
+
+
+def read_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE, *,
+               allow_truncated: bool = False) -> np.ndarray:
     """Read a sound file as mono float32 at ``sample_rate`` (down-mixed, resampled).
 
+    Args:
+        allow_truncated: decode a WAV cut inside its sample data as far as it goes,
+            instead of refusing it (:func:`wav_shortfall`).
+
     Raises:
-        MediaError: the file is missing, unreadable or truncated, empty, or holds NaN.
+        MediaError: the file is missing, unreadable or truncated (in its header, or a
+            WAV inside its data), empty, or holds NaN.
     """
     import soundfile as sf
 
@@ -73,10 +118,20 @@ def read_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> np.nd
         data, rate = sf.read(str(path), dtype="float32", always_2d=False)
     except Exception as exc:  # libsndfile raises its own error types
         raise MediaError(f"{path}: unreadable audio ({exc})") from exc
+    if not allow_truncated:
+        _refuse_truncated(path, len(data) / rate)
     audio = to_mono_float(data, source=str(path))
     if audio.size == 0:
         raise MediaError(f"{path}: audio file holds no samples")
     return resample(audio, int(rate), sample_rate)
+
+
+def _refuse_truncated(path: Path, seconds: float) -> None:
+    cut = wav_shortfall(path)
+    if cut is not None:
+        declared, present = cut
+        raise MediaError(f"{path}: audio lasts {seconds:.2f} s and stops short of its header's length "
+                         f"(truncated WAV: the header declares {declared} bytes of samples, the file holds {present})")
 
 
 def read_any_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
@@ -84,13 +139,14 @@ def read_any_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> n
     M4A, the sound track of an MP4 or AVI) is decoded with PyAV.
 
     Raises:
-        MediaError: the file is missing, neither library can read it, or it holds no usable samples.
+        MediaError: the file is missing, neither library can read it, it is a WAV cut inside its
+            data (refused as by :func:`read_audio`, not handed to FFmpeg), or it holds no usable samples.
     """
     try:
         return read_audio(path, sample_rate)
     except MediaError as first:
-        if not Path(path).is_file():
-            raise
+        if not Path(path).is_file() or wav_shortfall(path) is not None:
+            raise  # FFmpeg would decode a cut WAV as far as it goes, too
         sf_error = first
     import av
 
@@ -152,7 +208,8 @@ def write_video(
 ) -> None:
     """Encode frames as H.264 MP4, with an optional AAC sound track (atomically, by :class:`Mp4Writer`).
 
-    Encoding is single-threaded, so the bytes do not depend on the machine's CPU count.
+    Encoding is single-threaded and deterministic (:mod:`navir_avsr.media.mp4`): the same frames
+    give the same video bytes, call after call and whatever the machine's CPU count.
 
     Args:
         frames: uint8, (T, H, W) grayscale or (T, H, W, 3) RGB. Odd sizes are padded
@@ -183,7 +240,7 @@ def write_video(
             writer.write_frame(img)
         if audio is not None:
             # The picture first, then the sound, one AAC frame late: the packet order and timing of
-            # the files this function has always written (same input, same bytes).
+            # the files this function has always written.
             writer.end_video()
             writer.write_audio(to_mono_float(audio), delay=AUDIO_FRAME)
 

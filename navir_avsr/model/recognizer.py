@@ -10,8 +10,10 @@ Loading is safe: the ``.pt`` is read with ``torch.load(weights_only=True)``
 
 Bad input never yields a wrong answer presented as a right one: wrong sample
 rates are resampled and wrongly sized frames resized (documented conversions);
-empty, silent, NaN or infinite input, a missing stream the model needs, and
-audio and video of different lengths raise :class:`RecognitionError`.  The
+empty, silent, NaN or infinite input, a missing stream the model needs,
+audio and video of different lengths, and input longer than
+:data:`MAX_RECOGNIZE_SECONDS` (a recording, not a command) raise
+:class:`RecognitionError`.  The
 decoder always returns a grammatical sentence, so a :class:`Recognition`
 also says how it was reached: ``fallback`` is not None when no beam
 hypothesis completed a sentence (the sentence was guessed by completing or
@@ -31,12 +33,18 @@ import numpy as np
 
 from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import NAVIR, Command, Grammar
-from navir_avsr.media.spec import SAMPLE_RATE
+from navir_avsr.media.spec import FPS, MAX_CLIP_SECONDS, SAMPLE_RATE
 
 from .modelio import ModelFileError
 from .shipped import SHIPPED, models_dir, shipped_models
 
-__all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "SHIPPED", "models_dir", "model_path"]
+__all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "SHIPPED", "models_dir", "model_path",
+           "MAX_RECOGNIZE_SECONDS"]
+
+#: Longest input :meth:`Recognizer.recognize` decodes, in seconds (each stream; four times the longest
+#: command clip, :data:`~navir_avsr.media.spec.MAX_CLIP_SECONDS`). Anything longer is a recording
+#: holding many commands, or none: it is refused, not read as one sentence.
+MAX_RECOGNIZE_SECONDS: float = 4 * MAX_CLIP_SECONDS
 
 class RecognitionError(NavirError, ValueError):
     """Input the recognizer cannot turn into a trustworthy answer (see the module docstring)."""
@@ -98,6 +106,14 @@ class Recognition:
                 "score": self.score, "score_per_window": self.score_per_window, "fallback": self.fallback,
                 "greedy": self.greedy, "reliable": self.reliable, "n_windows": self.n_windows,
                 "modality": self.modality}
+
+
+def _check_length(what_lasts: str, stream, rate: float) -> None:
+    # Before feature extraction, whose cost grows with the input: a long recording fails at once.
+    n = np.shape(stream)[0] if stream is not None and np.ndim(stream) >= 1 else 0
+    if n / rate > MAX_RECOGNIZE_SECONDS:
+        raise RecognitionError(f"{what_lasts} {n / rate:.1f} s, longer than the {MAX_RECOGNIZE_SECONDS:g} s one "
+                               f"command may (MAX_RECOGNIZE_SECONDS); cut the recording into commands first")
 
 
 @dataclass
@@ -218,6 +234,8 @@ class Recognizer:
         if sample_rate is None or not (isinstance(sample_rate, (int, np.integer)) or float(sample_rate).is_integer()) \
                 or int(sample_rate) <= 0:
             raise RecognitionError(f"sample_rate must be a positive whole number of Hz, got {sample_rate!r}")
+        _check_length("audio lasts", audio if self.needs_audio else None, int(sample_rate))
+        _check_length("lip frames last", frames if self.needs_video else None, FPS)
         try:
             return extract(audio if self.needs_audio else None, int(sample_rate),
                            frames if self.needs_video else None, self.features)
@@ -250,7 +268,8 @@ class Recognizer:
 
         Raises:
             RecognitionError: a stream the model needs is missing; empty, silent,
-                NaN/inf or mis-shaped input; audio and frames of different durations.
+                NaN/inf or mis-shaped input; audio and frames of different durations;
+                a stream longer than :data:`MAX_RECOGNIZE_SECONDS`.
         """
         from .decode import greedy_decode
 

@@ -1,7 +1,7 @@
 """Noise for the spoken commands: machinery generators, file and UrbanSound8K loaders, mixing.
 
 Modules, one job each:
-    base        NOISE_CLASSES, the NoiseSource protocol, split-salted seeding
+    base        NOISE_CLASSES, the NoiseSource protocol, NoiseError, split-salted seeding
     procedural  ProceduralNoise / MachineryNoise: synthetic machinery classes
     speech_like BabbleNoise (synthetic talkers), ColouredNoise (white, pink)
     files       FileNoise: any WAV file or folder, decoded once and cached
@@ -10,7 +10,7 @@ Modules, one job each:
     mixing      mix / mix_parts / measure_snr_db / add_noise: SNR over the whole clip
 """
 
-from .base import NOISE_CLASSES, SPLITS, NoiseSource, split_rng
+from .base import NOISE_CLASSES, SPLITS, NoiseError, NoiseSource, split_rng
 from .files import AudioCache, FileNoise
 from .mixing import PEAK, add_noise, measure_snr_db, mix, mix_parts
 from .procedural import MachineryNoise, ProceduralNoise
@@ -21,6 +21,6 @@ from .urbansound import US8K_CLASSES, UrbanSound8K
 __all__ = [
     "NOISE_CLASSES", "NOISE_NAMES", "SPLITS", "US8K_CLASSES", "PEAK",
     "NoiseSource", "ProceduralNoise", "MachineryNoise", "BabbleNoise", "ColouredNoise", "FileNoise", "UrbanSound8K",
-    "AudioCache",
+    "AudioCache", "NoiseError",
     "noise_source", "mix", "mix_parts", "measure_snr_db", "add_noise", "split_rng",
 ]

@@ -15,7 +15,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["NOISE_CLASSES", "SPLITS", "NoiseSource", "split_rng", "check_split", "normalise"]
+from navir_avsr.errors import NavirError
+
+__all__ = ["NOISE_CLASSES", "SPLITS", "NoiseError", "NoiseSource", "split_rng", "check_split", "normalise"]
 
 #: The UrbanSound8K machinery classes the paper mixes in.
 NOISE_CLASSES: tuple[str, ...] = ("air_conditioner", "drilling", "engine_idling", "jackhammer")
@@ -29,6 +31,10 @@ _SPLIT_SALT = {"train": 0x6E6F6973652D7472, "test": 0x6E6F6973652D7465}
 
 #: RMS every procedural realisation is normalised to (mixing rescales it anyway).
 _LEVEL_RMS = 0.1
+
+
+class NoiseError(NavirError, ValueError):
+    """A noise source that cannot give usable noise (e.g. a silent, non-finite or too short noise file)."""
 
 
 @runtime_checkable

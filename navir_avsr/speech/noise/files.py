@@ -7,11 +7,15 @@ and a random excerpt of it, looping the file when it is shorter than the
 request.
 
 Bad files: a missing path or a folder without WAVs raises ``ValueError`` at
-construction; a file truncated in its header, unreadable, empty or holding
-NaN raises :class:`~navir_avsr.media.MediaError` (a ``ValueError``) naming it
-when it is first decoded; an all-silent file raises likewise. A file
-truncated inside its sample data is used as far as it goes (libsndfile reads
-the samples that are there).
+construction. Every file is also checked then (:func:`check_noise_file`): one
+that is unreadable (e.g. truncated in its header), shorter than
+:data:`MIN_NOISE_SECONDS`, holding NaN or infinite samples, or silent raises
+:class:`~navir_avsr.speech.noise.base.NoiseError` (a ``ValueError``) naming it,
+so a command fails before any work rather than on its first draw. A file that
+changes on disk afterwards can still fail when first decoded, with
+:class:`~navir_avsr.media.MediaError` (a ``ValueError``). A file truncated
+inside its sample data is used as far as it goes (libsndfile reads the samples
+that are there).
 """
 
 from __future__ import annotations
@@ -25,12 +29,19 @@ import numpy as np
 
 from navir_avsr.media.io import MediaError, read_audio
 
-from .base import check_request
+from .base import NoiseError, check_request
 
-__all__ = ["FileNoise", "AudioCache", "find_wavs", "excerpt"]
+__all__ = ["FileNoise", "AudioCache", "find_wavs", "excerpt", "check_noise_file", "MIN_NOISE_SECONDS"]
 
 # Below this mean power (RMS 1e-7, about -140 dBFS) a file or excerpt counts as silent.
 _SILENT_POWER = 1e-14
+
+#: A noise file shorter than this is refused: looped over a clip, a few milliseconds are a buzz, not noise.
+MIN_NOISE_SECONDS: float = 0.02
+
+# Files check_noise_file found usable, by (path, size, mtime): each is read once a process, however
+# often a source is built (the command's up-front check, then the env and each worker).
+_USABLE: set[tuple[str, int, int]] = set()
 
 
 def find_wavs(path: str | os.PathLike) -> list[Path]:
@@ -41,6 +52,46 @@ def find_wavs(path: str | os.PathLike) -> list[Path]:
     if p.is_dir():
         return sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() == ".wav")
     raise ValueError(f"{p}: no such noise file or folder")
+
+
+def check_noise_file(path: str | os.PathLike) -> None:
+    """Return if ``path`` holds usable noise, else raise :class:`NoiseError` naming it and why.
+
+    Usable: readable by libsndfile, at least :data:`MIN_NOISE_SECONDS` long,
+    every sample finite, and not silent (mean power of the mono down-mix at or
+    above the threshold every draw applies, about -140 dBFS). The whole file is
+    read, in blocks (nothing is kept), once per process for an unchanged file.
+    """
+    import soundfile as sf
+
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError as exc:
+        raise NoiseError(f"{p}: no such noise file ({exc.strerror})") from None
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if key in _USABLE:
+        return
+    n, energy = 0, 0.0
+    try:
+        with sf.SoundFile(str(p)) as f:
+            rate = f.samplerate
+            for block in f.blocks(blocksize=1 << 16, dtype="float64", always_2d=True):
+                if not np.all(np.isfinite(block)):
+                    raise NoiseError(f"{p}: noise file holds NaN or infinite samples")
+                mono = block.mean(axis=1)
+                energy += float(np.dot(mono, mono))
+                n += mono.size
+    except NoiseError:
+        raise
+    except Exception as exc:  # libsndfile raises its own error types
+        raise NoiseError(f"{p}: unreadable noise file ({exc})") from exc
+    if n < MIN_NOISE_SECONDS * rate:
+        raise NoiseError(f"{p}: noise file is too short ({n} samples, {n / rate:.3g} s; "
+                         f"at least {MIN_NOISE_SECONDS:g} s needed)")
+    if energy / n < _SILENT_POWER:
+        raise NoiseError(f"{p}: noise file is silent (mean power below about -140 dBFS)")
+    _USABLE.add(key)
 
 
 class AudioCache:
@@ -63,7 +114,8 @@ class AudioCache:
         if audio is not None:
             self._items.move_to_end(key)
             return audio
-        audio = read_audio(path, sample_rate=sample_rate)
+        # A noise file cut inside its data still holds noise: use what is there (module docstring).
+        audio = read_audio(path, sample_rate=sample_rate, allow_truncated=True)
         if audio.size == 0:
             # read_audio rejects empty files; resampling a one-sample file can still give none.
             raise MediaError(f"{path}: too short to use as noise")
@@ -105,6 +157,7 @@ class FileNoise:
 
     Raises:
         ValueError: a path that does not exist, or no WAV file found.
+        NoiseError: a file that holds no usable noise (:func:`check_noise_file`).
     """
 
     def __init__(self, paths: str | os.PathLike | Sequence[str | os.PathLike], name: str | None = None,
@@ -115,6 +168,8 @@ class FileNoise:
             files.extend(find_wavs(p))
         if not files:
             raise ValueError(f"no WAV files found in {', '.join(map(str, items)) or '(no paths given)'}")
+        for f in files:
+            check_noise_file(f)
         self.files = files
         first = Path(next(iter(items)))
         self.name = name or first.expanduser().resolve().stem or "file"

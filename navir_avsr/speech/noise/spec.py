@@ -37,7 +37,12 @@ def noise_source(spec: str | os.PathLike, split: str = "train") -> NoiseSource:
     Raises:
         ValueError: an unknown name, a missing path, a folder without WAVs, or
             a WAV whose header cannot be read; the message names the spec and
-            the choices. Raised before any audio is decoded.
+            the choices.
+        NoiseError: a WAV file (given, or in a folder of WAVs) that holds no
+            usable noise: silent, NaN or infinite samples, too short
+            (:func:`~navir_avsr.speech.noise.files.check_noise_file`, which reads
+            each such file once per process). UrbanSound8K slices are decoded
+            only when drawn.
     """
     check_split(split)
     if isinstance(spec, os.PathLike):
