@@ -53,7 +53,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from navir_avsr.data.workers import worker_pool
+from navir_avsr.data.workers import trim_heap, worker_pool
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
 from navir_avsr.media.atomic import atomic_write
 from navir_env.wrappers import Recognize
@@ -226,7 +226,21 @@ def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: Policy
         _drop_env(env_factory_kwargs, modality)  # its state may be half-stepped
     record["wall_s"] = round(time.perf_counter() - t0, 4)
     record["finished_unix"] = round(time.time(), 3)  # lets a reader measure a run's steady throughput
+    _count_episode()
     return record
+
+
+#: Episodes between two :func:`~navir_avsr.data.workers.trim_heap` calls in one process.
+TRIM_EVERY = 50
+_episodes_run = 0
+
+
+def _count_episode() -> None:
+    # Freed clip and noise buffers stay inside glibc's heap; trimming keeps RSS flat over long runs.
+    global _episodes_run
+    _episodes_run += 1
+    if _episodes_run % TRIM_EVERY == 0:
+        trim_heap()
 
 
 def _run_job(job: tuple) -> dict:

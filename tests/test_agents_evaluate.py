@@ -92,6 +92,28 @@ def test_crash_recorded_in_process():
     assert rec["error"].startswith("RuntimeError: boom")
 
 
+def test_episodes_trim_the_heap_every_trim_every(monkeypatch):
+    calls = []
+    monkeypatch.setattr(ev, "TRIM_EVERY", 2)
+    monkeypatch.setattr(ev, "_episodes_run", 0)
+    monkeypatch.setattr(ev, "trim_heap", lambda: calls.append(1) or True)
+    for seed in range(5):  # crashing episodes count too: a long run of faults must not creep either
+        ev.run_episode({}, seed=seed, policy=CrashOnPick, command=COMMANDS[12])
+    assert len(calls) == 2
+
+
+def test_trim_heap_reports_whether_it_ran():
+    import platform
+
+    from navir_avsr.data.workers import trim_heap
+
+    ran = trim_heap()
+    assert isinstance(ran, bool)
+    if platform.libc_ver()[0] == "glibc":
+        assert ran
+    assert trim_heap() == ran  # the library is looked up once
+
+
 @pytest.mark.parametrize("kwargs,match", [
     (dict(n_episodes=0), "n_episodes"),
     (dict(n_episodes=-3), "n_episodes"),

@@ -39,7 +39,7 @@ from contextlib import contextmanager
 from typing import Any
 
 __all__ = ["ORPHANED_EXIT", "SIGTERM_EXIT", "WATCH_INTERVAL_S", "Terminated", "die_with_parent", "exit_on_sigterm",
-           "stop_pool", "worker_pool"]
+           "stop_pool", "worker_pool", "trim_heap"]
 
 #: Exit status of a worker that found its parent gone.
 ORPHANED_EXIT = 1
@@ -200,3 +200,32 @@ def worker_pool(max_workers: int, *, mp_context=None, initializer: Callable[...,
         stop_pool(pool)
         raise
     pool.shutdown(wait=True)
+
+
+_LIBC: Any = None
+
+
+def trim_heap() -> bool:
+    """Give the C heap's free pages back to the OS (glibc's ``malloc_trim(0)``); False where there is no glibc.
+
+    A long evaluation loads and evicts clips of varying size and makes fresh noise arrays every
+    episode; glibc keeps the freed holes inside its heap, so RSS crept by about 5-11 KB per
+    episode although the memory in use stayed flat (measured with ``bench/soak.py``: flat with a
+    trim every 50 episodes). Cheap (well under a millisecond on a few hundred MB).
+    """
+    global _LIBC
+    if _LIBC is None:
+        import ctypes
+        import ctypes.util
+
+        try:
+            lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            lib.malloc_trim.argtypes = [ctypes.c_size_t]
+            lib.malloc_trim.restype = ctypes.c_int
+            _LIBC = lib
+        except (OSError, AttributeError):
+            _LIBC = False
+    if not _LIBC:
+        return False
+    _LIBC.malloc_trim(0)
+    return True
