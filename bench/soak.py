@@ -1,7 +1,7 @@
 """Soak bench: memory and errors of many closed-loop episodes in one process, in-process and with workers.
 
     python bench/soak.py --episodes 10000 [--workers 1,2] [--every 500] [--warmup 1500] [--snr-db -10]
-                         [--noise machinery] [--seed 0] [--malloc-trim 0]
+                         [--noise machinery] [--seed 0]
 
 Runs oracle-command episodes of the scripted expert (no recognizer loads, so what is measured is the env,
 the operator's clip cache, noise and physics) through :func:`agents.evaluate.run_episode`, the episode
@@ -15,8 +15,8 @@ and errors, so the bench itself does not grow.
 Prints JSON: per run, the episodes, the errors (count and the first few), per-episode wall time
 (mean, p50, p95, max), each process's RSS samples, and its RSS growth from the first sample at or after
 ``--warmup`` episodes to the last (per cent, and KB per episode): the soak target is 0 errors and RSS
-flat within 5 % after warm-up. ``--malloc-trim N`` calls glibc's ``malloc_trim(0)`` every N episodes
-(0: never), to tell memory the allocator keeps from memory that is still referenced.
+flat within 5 % after warm-up. The episodes trim the C heap themselves (every
+:data:`agents.evaluate.TRIM_EVERY` episodes, as in ``navir eval``); the output records that interval.
 """
 
 from __future__ import annotations
@@ -46,7 +46,6 @@ def _libc():
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
         libc.mallinfo2.restype = _MallInfo2
-        libc.malloc_trim.argtypes = [ctypes.c_size_t]
         return libc
     except (OSError, AttributeError):
         return None
@@ -72,7 +71,7 @@ def _sample(libc, episodes: int) -> dict:
     return s
 
 
-def soak_share(env_kwargs: dict, indices: list[int], seed: int, every: int, malloc_trim: int) -> dict:
+def soak_share(env_kwargs: dict, indices: list[int], seed: int, every: int) -> dict:
     """Run the episodes ``indices`` in this process; their wall times, errors and this process's RSS samples."""
     from agents.evaluate import episode_commands, run_episode
 
@@ -88,8 +87,6 @@ def soak_share(env_kwargs: dict, indices: list[int], seed: int, every: int, mall
         walls.append(rec["wall_s"])
         if rec["error"] is not None:
             errors.append({"index": i, "seed": seed + i, "error": rec["error"]})
-        if malloc_trim and libc is not None and n % malloc_trim == 0:
-            libc.malloc_trim(0)
         if n % every == 0 or n == len(indices):
             samples.append(_sample(libc, n))
     return {"pid": os.getpid(), "episodes": len(indices), "wall_s": round(time.perf_counter() - t0, 2),
@@ -111,12 +108,11 @@ def _quantile(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def run(episodes: int, workers: int, *, env_kwargs: dict, seed: int, every: int, warmup: int,
-        malloc_trim: int) -> dict:
+def run(episodes: int, workers: int, *, env_kwargs: dict, seed: int, every: int, warmup: int) -> dict:
     """One soak run: in this process (``workers == 1``) or split over ``workers`` spawned processes."""
     t = time.perf_counter()
     if workers == 1:
-        shares = [soak_share(env_kwargs, list(range(episodes)), seed, every, malloc_trim)]
+        shares = [soak_share(env_kwargs, list(range(episodes)), seed, every)]
     else:
         from navir_avsr.data.workers import worker_pool
 
@@ -124,8 +120,8 @@ def run(episodes: int, workers: int, *, env_kwargs: dict, seed: int, every: int,
         # navir eval does, and its samples are its own.
         bounds = [round(k * episodes / workers) for k in range(workers + 1)]
         with worker_pool(workers) as pool:
-            futures = [pool.submit(soak_share, env_kwargs, list(range(bounds[k], bounds[k + 1])), seed, every,
-                                   malloc_trim) for k in range(workers)]
+            futures = [pool.submit(soak_share, env_kwargs, list(range(bounds[k], bounds[k + 1])), seed, every)
+                       for k in range(workers)]
             shares = [f.result() for f in futures]
     walls = [w for s in shares for w in s["episode_wall_s"]]
     errors = [e for s in shares for e in s["errors"]]
@@ -149,7 +145,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--snr-db", type=float, default=-10.0)
     p.add_argument("--noise", default="machinery")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--malloc-trim", type=int, default=0, help="call glibc malloc_trim(0) every N episodes (0: never)")
     args = p.parse_args(argv)
     worker_counts = [int(w) for w in args.workers.split(",")]
     if args.episodes < 1 or args.every < 1 or any(w < 1 for w in worker_counts):
@@ -157,15 +152,17 @@ def main(argv: list[str] | None = None) -> int:
 
     import mujoco
 
+    from agents.evaluate import TRIM_EVERY
+
     env_kwargs = {"snr_db": args.snr_db, "noise": args.noise, "speakers": "unseen"}
     out: dict = {"bench": "soak: oracle command, scripted expert, distinct seeds",
                  "episodes": args.episodes, "every": args.every, "warmup": args.warmup, "seed": args.seed,
-                 "snr_db": args.snr_db, "noise": args.noise, "malloc_trim": args.malloc_trim,
+                 "snr_db": args.snr_db, "noise": args.noise, "trim_every": TRIM_EVERY,
                  "mujoco_version": mujoco.__version__, "python": platform.python_version(),
                  "cpus": os.cpu_count(), "runs": []}
     for w in worker_counts:
         out["runs"].append(run(args.episodes, w, env_kwargs=env_kwargs, seed=args.seed, every=args.every,
-                               warmup=args.warmup, malloc_trim=args.malloc_trim))
+                               warmup=args.warmup))
     print(json.dumps(out, indent=1))
     return 0
 

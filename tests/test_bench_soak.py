@@ -33,7 +33,7 @@ def test_growth_counts_from_the_first_sample_after_warmup(soak):
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="RSS is read from /proc")
 def test_short_in_process_soak_records_rss_and_no_errors(soak):
     out = soak.run(4, 1, env_kwargs={"snr_db": -10.0, "noise": "machinery", "speakers": "unseen"}, seed=0,
-                   every=2, warmup=2, malloc_trim=2)
+                   every=2, warmup=2)
     assert out["episodes"] == 4 and out["errors"] == 0
     (proc,) = out["processes"]
     assert [s["episodes"] for s in proc["rss"]] == [2, 4]
