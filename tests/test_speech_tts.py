@@ -134,3 +134,17 @@ def test_event_struct_layout():
     assert tts._Event.user_data.offset == 24
     assert tts._Event.id.offset == 32
     assert __import__("ctypes").sizeof(tts._Event) == 40
+
+
+def test_a_corpus_clip_does_not_depend_on_the_clip_spoken_before_it(tmp_path):
+    # Found when a corpus built by Ray actors differed from a local build in 2 of 366 clips: the actors
+    # took the clips in another order, and synthesize.c's wave_flag carried over from the previous clip.
+    from navir_avsr.data.corpus import Corpus, CorpusSpec
+
+    corpus = Corpus(CorpusSpec(train_speakers=1, unseen_speakers=1), cache_dir=tmp_path)
+    items = {it.clip_id: it for it in corpus.all_items()}
+    target = items["train-0-reach_the_green_cube"]
+    alone = corpus.synthesise(target).audio
+    for before in ("train-0-pick_up_the_blue_cube", "train-0-grab_the_green_cube", "train-0-go_home"):
+        corpus.synthesise(items[before])
+        assert np.array_equal(corpus.synthesise(target).audio, alone), before

@@ -162,13 +162,15 @@ def library_paths() -> tuple[str, str]:
 # in the library's ELF symbol table, keep their values from just after
 # initialisation and write those back before every synthesis: the output then
 # depends only on (text, voice, parameters).  Voice-dependent settings are not
-# among them; espeak_SetVoiceByName sets those afterwards.
+# among them; espeak_SetVoiceByName sets those afterwards.  synthesize.c's
+# wave_flag (a function-static flag of the frame generator) was missed at first:
+# 24 of 549 corpus clips then changed with the order they were spoken in.
 _GENERATOR_STATE: tuple[tuple[str | None, str], ...] = tuple(
     ("wavegen.c", n) for n in (
         "Flutter_ix", "wavephase", "phaseinc", "cycle_samples", "samplecount", "samplecount_start", "cycle_count",
         "agc", "h_switch_sign", "amplitude2", "maxh", "maxh2", "hswitch", "echo_complete",
     )
-) + tuple((None, n) for n in ("echo_buf", "echo_head", "echo_tail", "espeak_rand_state")) + tuple(
+) + (("synthesize.c", "wave_flag"),) + tuple((None, n) for n in ("echo_buf", "echo_head", "echo_tail", "espeak_rand_state")) + tuple(
     # the Klatt generator (the +klatt* variants) keeps its own filter and noise memory
     ("klatt.c", n) for n in (
         "time_count", "nlast", "noise", "vwave", "vlast", "glotlast", "skew", "sample_count", "prev_fr",
