@@ -25,27 +25,24 @@ speaker and noise from the seed. So every command (every sentence family) is
 covered once ``n_episodes >= len(commands)``, in the env's own proportions
 (uniform over commands).
 
-Episodes run in spawn-safe worker processes (``workers > 1``) or in-process
-(``workers == 1``). Each finished episode is appended to ``out_jsonl`` as one
-JSON line at once, so a crash loses nothing already computed, and ``resume=True``
-runs only the episodes the file lacks; the workers die with this process
+Episodes run on a backend (:mod:`navir_avsr.data.backends`): spawn-safe worker processes of this
+machine (``workers > 1``), this process (``workers == 1``), or the actors of a Ray cluster
+(``backend=RayBackend(...)``); the records are the same on every backend. Each finished
+episode is appended to ``out_jsonl`` as one JSON line at once, so a crash loses nothing
+already computed, and ``resume=True`` runs only the episodes the file lacks; local workers die with this process
 (:mod:`navir_avsr.data.workers`). An episode that raises is recorded as a
 failed episode (``error`` holds the reason) and the run goes on; when a worker
-process dies, the episodes it took down are re-run one at a time, so only the
-episode that kills its worker is recorded as failed.
+process dies, the episodes it took down are re-run, so only the episode that
+kills its worker is recorded as failed.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import as_completed
-from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +50,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from navir_avsr.data.workers import trim_heap, worker_pool
+from navir_avsr.data.backends import WORKER_ENV, Backend, JobFailure, LocalBackend
+from navir_avsr.data.workers import trim_heap
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
 from navir_avsr.media.atomic import atomic_write
 from navir_env.wrappers import Recognize
@@ -74,6 +72,7 @@ from .scripted import ScriptedExpert
 __all__ = [
     "MODALITIES",
     "POLICIES",
+    "WORKER_ENV",
     "SB3_PREFIX",
     "ModelUnavailableError",
     "check_model",
@@ -260,7 +259,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
              workers: int = 1, seed: int = 0, progress: bool = True, out_jsonl: str | os.PathLike | None = None,
              policy: PolicySpec = "scripted", env_kwargs: Mapping[str, Any] | None = None,
              reverb: float | None = None, video_degrade: str | None = None, resume: bool = False,
-             log: Callable[[str], None] | None = None) -> dict:
+             log: Callable[[str], None] | None = None, backend: Backend | None = None) -> dict:
     """Run ``n_episodes`` seeded episodes and summarise them (see the module docstring).
 
     Args:
@@ -269,7 +268,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
         snr_db, noise, speakers, reverb, video_degrade: the operator's noise, speaker pool, room
             RT60 and camera fault (see ``NavirCellEnv``).
         verbs: restrict the round-robin commands to these verbs (default: all).
-        workers: worker processes (1 = in this process).
+        workers: worker processes of this machine (1 = in this process); ignored when ``backend`` is given.
         seed: episode ``i`` uses ``seed + i``.
         progress: show a tqdm progress bar.
         out_jsonl: append each episode record as a JSON line as it completes (the file is truncated first,
@@ -282,9 +281,12 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
             is dropped) and run only the others. Episode ``i`` depends only on ``seed + i`` and the settings,
             so the summary equals that of an uninterrupted run (timings aside). A missing file starts afresh.
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
+        backend: where the episodes run (:mod:`navir_avsr.data.backends`), e.g. a ``RayBackend``; the
+            caller keeps it open (and closes it), so one backend's workers can serve several runs.
+            None: a :class:`~navir_avsr.data.backends.LocalBackend` of ``workers`` processes.
 
     Returns:
-        The summary of :func:`summarize` plus the run's settings.
+        The summary of :func:`summarize` plus the run's settings (``workers`` and ``backend``: where it ran).
 
     Raises:
         ValueError: bad names, counts, verbs, noise, speakers, RT60 or camera fault, before any episode runs;
@@ -294,6 +296,8 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     """
     n = _check_count("n_episodes", n_episodes)
     workers = _check_count("workers", workers)
+    if backend is None:
+        backend = LocalBackend(workers)
     check_modality(modality)
     _resolve_policy(policy)
     commands = episode_commands(verbs)
@@ -305,7 +309,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     # Building the env here checks the noise path, speakers, SNR, RT60 and fault before any work;
     # with one worker this env is the one the episodes use.
     _cached_env(kwargs, modality, recognizer)
-    if workers > 1:
+    if not backend.runs_here:
         _drop_env(kwargs, modality)
 
     settings = run_settings(n, seed=seed, modality=modality, model=model, policy=policy, snr_db=snr_db, noise=noise,
@@ -342,11 +346,8 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
         bar.set_postfix(success=f"{sum(r['success'] for r in records) / len(records):.3f}", refresh=False)
 
     try:
-        if workers == 1 or not jobs:
-            for job in jobs:
-                done(_run_job(job))
-        else:
-            _run_pool(jobs, workers, done)
+        for pos, rec in backend.imap_unordered(_run_job, jobs):
+            done(_failed(jobs[pos], rec) if isinstance(rec, JobFailure) else rec)
     finally:
         bar.close()
         if sink is not None:
@@ -357,7 +358,8 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
         policy=_policy_name(policy),
         modality=modality, model=model, snr_db=snr_db, noise=noise, speakers=speakers, reverb=reverb,
         video_degrade=video_degrade,
-        verbs=sorted({c.verb for c in commands}, key=VERBS.index), seed=seed, workers=workers,
+        verbs=sorted({c.verb for c in commands}, key=VERBS.index), seed=seed, workers=backend.workers,
+        backend=backend.name,
         coverage=f"round-robin over {len(commands)} commands (verbs interleaved), phrasing drawn by the env",
         total_wall_s=round(time.perf_counter() - t0, 3), mujoco_version=mujoco.__version__,
         jsonl=str(out_jsonl) if out_jsonl is not None else None,
@@ -431,71 +433,9 @@ def _resume_from(path: Path, settings: dict, commands: Sequence[Command]) -> lis
     return [rec for rec, _ in kept.values()]
 
 
-#: What each spawned worker reads at start-up: one BLAS/OpenMP thread. An episode is one thread's work
-#: (MuJoCo, mink's IK, a single-threaded recognizer); OpenBLAS would otherwise start a thread per core
-#: in every worker, and two workers on 2 cores ran no faster than one (200 episodes: 20.7 s vs 18.6 s;
-#: with one thread each 11.1 s vs 16.8 s, 1.5x).
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
-@contextmanager
-def _worker_env():
-    """Set :data:`WORKER_ENV` while workers are spawned (they copy the environment); restore it after."""
-    old = {k: os.environ.get(k) for k in WORKER_ENV}
-    os.environ.update(WORKER_ENV)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def _run_pool(jobs: list[tuple], workers: int, done: Callable[[dict], None]) -> None:
-    """:func:`_run_pool_inner` with the workers single-threaded (:data:`WORKER_ENV`)."""
-    with _worker_env():
-        _run_pool_inner(jobs, workers, done)
-
-
-def _run_pool_inner(jobs: list[tuple], workers: int, done: Callable[[dict], None]) -> None:
-    """Run jobs on a spawn pool; jobs lost to a dying worker are re-run one at a time on fresh pools.
-
-    A worker that dies (a segfault in native code, ``os._exit``) breaks the whole
-    pool and every job in flight with it; re-running those jobs one by one
-    pins the death on the job that causes it, which is recorded as failed, and
-    the others still run.
-    """
-    ctx = multiprocessing.get_context("spawn")  # fork would copy MuJoCo / GL state into the workers
-    lost: list[tuple] = []
-    # worker_pool: the workers die with this process, and an exception (SIGTERM's Terminated) stops them at once.
-    with worker_pool(min(workers, len(jobs)), mp_context=ctx) as pool:
-        futures = {pool.submit(_run_job, job): job for job in jobs}
-        for fut in as_completed(futures):
-            try:
-                done(fut.result())
-            except BrokenProcessPool:
-                lost.append(futures[fut])
-            except Exception as exc:  # noqa: BLE001 - e.g. a result that failed to unpickle
-                done(_failed(futures[fut], exc))
-    queue = sorted(lost, key=lambda job: job[-1])
-    while queue:
-        with worker_pool(1, mp_context=ctx) as pool:
-            while queue:
-                job = queue.pop(0)
-                try:
-                    done(pool.submit(_run_job, job).result())
-                except BrokenProcessPool as exc:
-                    done(_failed(job, exc, "worker process died"))
-                    break  # this pool is gone; the rest go to a fresh one
-                except Exception as exc:  # noqa: BLE001
-                    done(_failed(job, exc))
-
-
-def _failed(job: tuple, exc: BaseException, why: str = "") -> dict:
+def _failed(job: tuple, failure: JobFailure) -> dict:
     _, seed, _, command, _, index = job
-    reason = f"{why + ': ' if why else ''}{type(exc).__name__}: {exc}"
+    reason = failure.error
     return {"index": index, "seed": seed, "command": _command_dict(command), "verb": command.verb,
             "success": False, "decoded_correct": None, "error": reason, "reason": f"crashed: {reason}",
             "wall_s": None}

@@ -193,13 +193,3 @@ def test_decoded_modality_plugs_in_through_recognizer_factory(monkeypatch, tmp_p
     assert s["success_rate"] == pytest.approx(s["successes"] / len(goto))
     assert s["success_given_wrong_decode"] == pytest.approx((s["successes"] - 1) / (len(goto) - 1))
     assert "command_accuracy_note" not in s and s["model"].startswith("audio")
-
-
-def test_workers_are_spawned_single_threaded_and_the_environment_is_restored(monkeypatch):
-    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
-    monkeypatch.setenv("OMP_NUM_THREADS", "7")
-    seen = {}
-    monkeypatch.setattr(ev, "_run_pool_inner", lambda jobs, workers, done: seen.update(os.environ))
-    ev._run_pool([], 2, lambda r: None)
-    assert all(seen[k] == "1" for k in ev.WORKER_ENV)
-    assert "OPENBLAS_NUM_THREADS" not in os.environ and os.environ["OMP_NUM_THREADS"] == "7"

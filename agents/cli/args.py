@@ -20,7 +20,8 @@ import argparse
 import math
 import re
 import sys
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -30,7 +31,7 @@ from navir_avsr.speech.speakers import VOICE_SETS
 __all__ = [
     "UserError", "NavirParser", "SubCommands", "bind_number_values", "is_negative_number", "CLEAN",
     "int_at_least", "positive_int", "count", "fraction", "snr", "snr_value", "snr_values", "snr_list", "names",
-    "noise_help", "rt60_arg", "add_condition_args", "add_corpus_args", "corpus_of",
+    "noise_help", "rt60_arg", "add_condition_args", "add_corpus_args", "corpus_of", "add_backend_args", "backend_of",
     "check_noise", "check_verbs", "check_camera",
 ]
 
@@ -366,3 +367,45 @@ def corpus_of(args: argparse.Namespace, *, needs_video: bool = False):
     spec = CorpusSpec(seed=args.corpus_seed, train_speakers=args.train_speakers, unseen_speakers=args.unseen_speakers,
                       voices=args.voices, train_sentences=args.train_sentences)
     return Corpus(spec, cache_dir=args.cache)
+
+
+def add_backend_args(p: argparse.ArgumentParser) -> None:
+    """Add ``--backend local|ray`` and ``--address HOST:PORT`` (group "backend"), read by :func:`backend_of`."""
+    from navir_avsr.data.backends import BACKENDS
+
+    g = p.add_argument_group("backend")
+    g.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="where the work runs: local (worker processes of this machine) or ray (the actors of a Ray "
+                        "cluster, one per --workers; needs pip install 'navir[ray]') (default local)")
+    g.add_argument("--address", default=None, metavar="HOST:PORT",
+                   help="with --backend ray: the running cluster to join ('auto': the one 'ray start' made on this "
+                        "machine); default: a private cluster on this machine, stopped at the end")
+
+
+@contextmanager
+def backend_of(args: argparse.Namespace, *, local_workers: int | None) -> Iterator[Any]:
+    """The backend that :func:`add_backend_args`' options and ``--workers`` name, closed on leaving the block.
+
+    ``local_workers`` is the local backend's worker count when ``--workers`` is not given (None: every
+    core); the Ray backend then takes every CPU of its cluster.
+
+    Raises:
+        UserError: ``--address`` without ``--backend ray``, Ray not installed, or a cluster that cannot be joined.
+    """
+    import os
+
+    from navir_avsr.data.backends import BackendError, make_backend
+
+    workers = args.workers
+    if args.backend == "local" and workers is None:
+        workers = local_workers or os.cpu_count() or 1
+    try:
+        backend = make_backend(args.backend, workers=workers, address=args.address)
+        if args.backend == "ray":
+            backend.start()
+    except (BackendError, ValueError) as exc:
+        raise UserError(f"--backend {args.backend}: {exc}") from None
+    try:
+        yield backend
+    finally:
+        backend.close()

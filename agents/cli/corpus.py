@@ -19,8 +19,10 @@ from .args import (
     NavirParser,
     SubCommands,
     UserError,
+    add_backend_args,
     add_condition_args,
     add_corpus_args,
+    backend_of,
     check_noise,
     corpus_of,
     noise_help,
@@ -40,7 +42,10 @@ def add_commands(sub: SubCommands) -> None:
     add_corpus_args(build)
     build.add_argument("--split", default=None, help="build only this split (train, test, unseen, overlapped)")
     build.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"))
-    build.add_argument("--workers", type=positive_int, default=None, help="processes (default: all cores)")
+    build.add_argument("--workers", type=positive_int, default=None,
+                       help="processes (default: all cores), or with --backend ray actors (default: the cluster's "
+                            "CPUs; they synthesise, this process writes the cache)")
+    add_backend_args(build)
     build.set_defaults(func=_cmd_build)
 
     info = csub.add_parser("info", help="print a corpus's speakers, split sizes and cache state as JSON")
@@ -67,7 +72,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
     corpus = corpus_of(args)
     items = None if args.split is None else _items(corpus, args.split, args.protocol)
     t0 = time.perf_counter()
-    n = corpus.build(items, workers=args.workers)
+    with backend_of(args, local_workers=None) as backend:
+        n = corpus.build(items, backend=backend)
     total = len(corpus.all_items() if items is None else items)
     print(json.dumps({"corpus": str(corpus.root), "synthesised": n, "clips": total,
                       "seconds": round(time.perf_counter() - t0, 2)}))

@@ -30,6 +30,7 @@ of processes still writing into the same cache
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import random
@@ -46,10 +47,10 @@ from navir_avsr.media.atomic import remove_stale_temporaries
 from navir_avsr.media.clip import Clip, WordSpan, atomic_write
 from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 
-from .workers import worker_pool
+from .backends import Backend, JobFailure, LocalBackend
 
 __all__ = ["CorpusSpec", "Corpus", "CorpusItem", "PROTOCOLS", "SPLITS", "default_cache_dir", "resolve_split",
-           "write_clip_file", "read_clip_file"]
+           "write_clip_file", "read_clip_file", "clip_file_bytes"]
 
 PROTOCOLS = ("unseen", "overlapped")
 #: Split names accepted by :meth:`Corpus.items`: ``train``/``test`` of a
@@ -248,11 +249,17 @@ class Corpus:
         return [it for it in items if not self.is_cached(it)]
 
     def build(self, items: Sequence[CorpusItem] | None = None, *, workers: int | None = None,
-              progress: bool = True) -> int:
+              progress: bool = True, backend: Backend | None = None) -> int:
         """Synthesise and cache every missing clip of ``items`` (all by default).
 
-        Runs in ``workers`` processes (default: all cores) and resumes an
-        interrupted build.  Returns the number of clips synthesised now.
+        Runs in ``workers`` processes of this machine (default: all cores), or on ``backend``
+        (:mod:`navir_avsr.data.backends`, e.g. a ``RayBackend``: its workers synthesise, this process
+        writes the files, so the cluster needs no shared folder). Resumes an interrupted build: clips
+        already cached are skipped, and each file appears complete or not at all. Returns the number
+        of clips synthesised now.
+
+        Raises:
+            RuntimeError: a clip failed to synthesise (the clips written before it stay cached).
         """
         items = self.all_items() if items is None else list(items)
         todo = self.missing(items)
@@ -260,21 +267,21 @@ class Corpus:
         self._remove_stale_temporaries()
         if not todo:
             return 0
-        workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
+        if backend is None:
+            backend = LocalBackend(max(1, min(workers or os.cpu_count() or 1, len(todo))))
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(todo), desc=f"corpus {self.spec.name}", unit="clip", disable=not progress)
+        self.clip_dir.mkdir(parents=True, exist_ok=True)
         try:
-            if workers == 1:
-                for it in todo:
-                    self._synthesise_and_store(it)
-                    bar.update()
-            else:
-                # Small chunks keep the bar moving; each worker pays the espeak start-up once. worker_pool:
-                # the workers die with this process, and an exception (SIGTERM's Terminated) stops them.
-                with worker_pool(workers, initializer=_worker_init, initargs=(self,)) as pool:
-                    for _ in pool.map(_worker_build, todo, chunksize=4):
-                        bar.update()
+            for pos, blob in backend.imap_unordered(_worker_synthesise, todo, initializer=_worker_init,
+                                                    initargs=(self,)):
+                if isinstance(blob, JobFailure):
+                    raise RuntimeError(f"cannot synthesise {todo[pos].clip_id} ({todo[pos].sentence!r}): "
+                                       f"{blob.error}")
+                path = self.path(todo[pos])
+                atomic_write(path, lambda p, b=blob: Path(p).write_bytes(b))
+                bar.update()
         finally:
             bar.close()
         return len(todo)
@@ -335,8 +342,15 @@ def write_clip_file(path: str | os.PathLike, clip: Clip) -> None:
 
     The cache's clip file; folder corpora (:mod:`navir_avsr.data.folder`) and the GRID cache use it too.
     """
-    record = json.dumps(clip.record())
-    atomic_write(path, lambda p: _savez(p, audio=clip.audio, frames=clip.frames, record=np.array(record)))
+    blob = clip_file_bytes(clip)
+    atomic_write(path, lambda p: Path(p).write_bytes(blob))
+
+
+def clip_file_bytes(clip: Clip) -> bytes:
+    """The bytes of ``clip``'s file (:func:`write_clip_file`), for a process that writes what another made."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, audio=clip.audio, frames=clip.frames, record=np.array(json.dumps(clip.record())))
+    return buf.getvalue()
 
 
 def read_clip_file(path: str | os.PathLike) -> Clip:
@@ -349,12 +363,6 @@ def read_clip_file(path: str | os.PathLike) -> Clip:
         rec = json.loads(str(z["record"]))
         audio, frames = z["audio"], z["frames"]
     return _clip_from_record(audio, frames, rec)
-
-
-def _savez(path: Path, **arrays: np.ndarray) -> None:
-    # np.savez appends ".npz" to names without it; write through a file object instead.
-    with open(path, "wb") as f:
-        np.savez_compressed(f, **arrays)
 
 
 def _clip_from_record(audio: np.ndarray, frames: np.ndarray, rec: dict) -> Clip:
@@ -380,7 +388,7 @@ def _worker_init(corpus: Corpus) -> None:
     _WORKER_CORPUS = corpus
 
 
-def _worker_build(item: CorpusItem) -> None:
+def _worker_synthesise(item: CorpusItem) -> bytes:
+    """The clip file of ``item`` (:func:`write_clip_file`'s bytes), from the worker's corpus."""
     assert _WORKER_CORPUS is not None
-    if not _WORKER_CORPUS.is_cached(item):
-        _WORKER_CORPUS._synthesise_and_store(item)
+    return clip_file_bytes(_WORKER_CORPUS.synthesise(item))

@@ -1,0 +1,266 @@
+"""navir_avsr.data.backends: every job exactly once, failures as data, dead workers' jobs re-run, Ray = local."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navir_avsr.data.backends import (
+    MAX_ATTEMPTS,
+    WORKER_ENV,
+    BackendError,
+    JobFailure,
+    LocalBackend,
+    RayBackend,
+    make_backend,
+)
+
+_STATE: dict = {}
+
+
+def square(x: int) -> int:
+    if x == 7:
+        raise ValueError("seven is not welcome")
+    return x * x
+
+
+def set_offset(offset: int) -> None:
+    _STATE["offset"] = offset
+
+
+def offset_square(x: int) -> tuple[int, int]:
+    return x * x + _STATE["offset"], os.getpid()
+
+
+def thread_settings(_: int) -> dict:
+    return {k: os.environ.get(k) for k in WORKER_ENV}
+
+
+class DieOnce:
+    """A job function that kills its worker the first time it meets ``victim`` (a marker file remembers)."""
+
+    def __init__(self, marker: str, victim: int, always: int | None = None) -> None:
+        self.marker, self.victim, self.always = marker, victim, always
+
+    def __call__(self, x: int) -> int:
+        if x == self.always or (x == self.victim and not os.path.exists(self.marker)):
+            Path(self.marker).write_text("died")
+            os._exit(3)
+        return x * 10
+
+
+def slow(x: int) -> tuple[int, int]:
+    time.sleep(0.15)
+    return x, os.getpid()
+
+
+def outcomes(backend, fn, jobs, **kw) -> dict:
+    seen: dict = {}
+    for pos, out in backend.imap_unordered(fn, jobs, **kw):
+        assert pos not in seen, f"job {pos} came back twice"
+        seen[pos] = out
+    assert sorted(seen) == list(range(len(jobs))), "a job was lost"
+    return seen
+
+
+# -- local ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("workers", [1, 2])
+def test_local_returns_every_job_once_and_a_raising_job_as_a_failure(workers):
+    with LocalBackend(workers) as b:
+        got = outcomes(b, square, list(range(10)))
+    assert isinstance(got[7], JobFailure) and not got[7].worker_died and "seven" in got[7].error
+    assert {i: v for i, v in got.items() if i != 7} == {i: i * i for i in range(10) if i != 7}
+    assert b.runs_here == (workers == 1)
+
+
+def test_local_initializer_runs_in_every_worker():
+    with LocalBackend(2) as b:
+        got = outcomes(b, offset_square, list(range(6)), initializer=set_offset, initargs=(100,))
+    assert [got[i][0] for i in range(6)] == [i * i + 100 for i in range(6)]
+    assert os.getpid() not in {pid for _, pid in got.values()}
+
+
+def test_local_workers_start_single_threaded_and_this_environment_is_restored(monkeypatch):
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "7")
+    with LocalBackend(2) as b:
+        got = outcomes(b, thread_settings, [0, 1])
+    assert all(v == "1" for out in got.values() for v in out.values())
+    assert "OPENBLAS_NUM_THREADS" not in os.environ and os.environ["OMP_NUM_THREADS"] == "7"
+
+
+@pytest.mark.slow
+def test_local_worker_death_costs_only_the_job_that_causes_it(tmp_path):
+    fn = DieOnce(str(tmp_path / "m"), victim=-1, always=4)
+    with LocalBackend(2) as b:
+        got = outcomes(b, fn, list(range(8)))
+    assert isinstance(got[4], JobFailure) and got[4].worker_died
+    assert {i: v for i, v in got.items() if i != 4} == {i: i * 10 for i in range(8) if i != 4}
+
+
+def test_make_backend_checks_its_arguments(monkeypatch):
+    assert isinstance(make_backend("local", workers=3), LocalBackend) and make_backend("local").workers == 1
+    with pytest.raises(ValueError, match="unknown backend"):
+        make_backend("dask")
+    with pytest.raises(ValueError, match="ray backend"):
+        make_backend("local", address="10.0.0.1:6379")
+    with pytest.raises(ValueError, match="workers"):
+        LocalBackend(0)
+    with pytest.raises(ValueError, match="workers"):
+        RayBackend(workers=0)
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(BackendError, match=r"pip install 'navir\[ray\]'"):
+        make_backend("ray")
+
+
+# -- Ray -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_returns_every_job_once_with_the_initializer_and_failures(ray_cluster):
+    with RayBackend(workers=2) as b:
+        got = outcomes(b, offset_square, list(range(8)), initializer=set_offset, initargs=(5,))
+        assert [got[i][0] for i in range(8)] == [i * i + 5 for i in range(8)]
+        assert {pid for _, pid in got.values()} <= set(b.worker_pids()) and len(b.worker_pids()) == 2
+        failed = outcomes(b, square, list(range(9)))
+        assert isinstance(failed[7], JobFailure) and not failed[7].worker_died
+        assert isinstance(failed[7].exception, ValueError)
+        assert all(failed[i] == i * i for i in range(9) if i != 7)
+        assert outcomes(b, thread_settings, [0]) == {0: WORKER_ENV}
+
+
+def test_ray_reruns_the_job_of_a_dead_worker_and_gives_up_a_poisonous_one(ray_cluster, tmp_path):
+    fn = DieOnce(str(tmp_path / "marker"), victim=3, always=6)
+    with RayBackend(workers=2) as b:
+        got = outcomes(b, fn, list(range(10)))
+        assert len(b.worker_pids()) == 2, "dead workers are replaced"
+    assert (tmp_path / "marker").is_file(), "the victim's first run must have killed its worker"
+    assert got[3] == 30, "the job whose worker died once is re-run elsewhere"
+    assert isinstance(got[6], JobFailure) and got[6].worker_died and "worker process died" in got[6].error
+    assert MAX_ATTEMPTS == 2
+    assert {i: v for i, v in got.items() if i != 6} == {i: i * 10 for i in range(10) if i != 6}
+
+
+def test_ray_survives_a_worker_killed_from_outside_mid_run(ray_cluster):
+    with RayBackend(workers=2) as b:
+        seen: dict = {}
+        killed: list[int] = []
+        for pos, out in b.imap_unordered(slow, list(range(16))):
+            assert pos not in seen
+            seen[pos] = out
+            if len(seen) == 3 and not killed:
+                killed.append(b.worker_pids()[0])
+                os.kill(killed[0], signal.SIGKILL)  # a node lost mid-run
+        assert sorted(seen) == list(range(16)) and all(not isinstance(v, JobFailure) for v in seen.values())
+        assert killed[0] not in b.worker_pids()
+    assert [seen[i][0] for i in range(16)] == list(range(16))
+
+
+def test_ray_keeps_its_workers_across_runs_of_the_same_set_up(ray_cluster):
+    with RayBackend(workers=2) as b:
+        first = {pid for _, pid in outcomes(b, slow, list(range(4))).values()}
+        second = {pid for _, pid in outcomes(b, slow, list(range(4))).values()}
+    assert first == second  # a worker's cached env and model serve every run
+
+
+def test_ray_stopping_early_stops_the_workers(ray_cluster):
+    b = RayBackend(workers=2)
+    it = b.imap_unordered(slow, list(range(40)))
+    next(it)
+    pids = b.worker_pids()
+    it.close()  # the caller stopped (an exception, SIGTERM)
+    assert b.worker_pids() == []
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in pids)
+    b.close()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.is_file() and stat.read_text().split(")")[-1].split()[0] == "Z")
+
+
+# -- the users: evaluation and corpus builds give the same results on Ray --------------------------
+_TIMING = ("wall_s", "env_build_s", "finished_unix", "run")  # "run" names the policy
+
+
+def _records(path: Path) -> list[dict]:
+    import json
+
+    recs = [json.loads(line) for line in path.read_text().splitlines()]
+    return sorted(({k: v for k, v in r.items() if k not in _TIMING} for r in recs), key=lambda r: r["index"])
+
+
+class DieOnBatteryOnce:
+    """A policy factory whose policy kills its worker on 'pick up the battery' the first time only."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __call__(self):
+        from agents.scripted import ScriptedExpert
+        from navir_env.wrappers import command_from_one_hot
+
+        marker = self.marker
+
+        class Policy(ScriptedExpert):
+            def act(self, obs):
+                c = command_from_one_hot(obs["command"])
+                if c.verb == "pick" and c.object == "battery" and not os.path.exists(marker):
+                    Path(marker).write_text("died")
+                    os._exit(3)
+                return super().act(obs)
+
+        return Policy()
+
+
+@pytest.mark.slow
+def test_ray_evaluation_equals_local_even_when_a_worker_dies(ray_cluster, tmp_path):
+    from agents import evaluate as ev
+
+    kw = dict(verbs=("pick", "goto"), seed=0, progress=False)
+    ev.evaluate(12, workers=1, out_jsonl=tmp_path / "local.jsonl", **kw)
+    with RayBackend(workers=2) as b:
+        s = ev.evaluate(12, backend=b, out_jsonl=tmp_path / "ray.jsonl",
+                        policy=DieOnBatteryOnce(str(tmp_path / "b")), **kw)
+    assert (tmp_path / "b").is_file(), "episode 10 must have killed a Ray worker"
+    assert s["backend"] == "ray" and s["workers"] == 2 and s["errors"] == 0 and s["episodes"] == 12
+    assert _records(tmp_path / "ray.jsonl") == _records(tmp_path / "local.jsonl")
+
+
+@pytest.mark.slow
+def test_ray_corpus_build_writes_the_clips_a_local_build_writes(ray_cluster, tmp_path):
+    from navir_avsr.data.corpus import Corpus, CorpusSpec
+
+    spec = CorpusSpec(train_speakers=1, unseen_speakers=1)
+    local, remote = Corpus(spec, cache_dir=tmp_path / "local"), Corpus(spec, cache_dir=tmp_path / "ray")
+    items = local.all_items()[::15]
+    assert local.build(items, workers=2, progress=False) == len(items)
+    with RayBackend(workers=2) as b:
+        assert remote.build(items, backend=b, progress=False) == len(items)
+        assert remote.build(items, backend=b, progress=False) == 0  # resumes: nothing left to do
+    for it in items:
+        a, r = local.load(it), remote.load(it)
+        assert np.array_equal(a.audio, r.audio) and np.array_equal(a.frames, r.frames) and a.record() == r.record()
+
+
+def test_ray_backend_reports_where_it_ran(ray_cluster):
+    with RayBackend(workers=1) as b:
+        assert b.describe() == {"backend": "ray", "workers": 1, "address": "the Ray of this process"}
