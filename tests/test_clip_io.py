@@ -111,6 +111,36 @@ def test_a_wav_cut_inside_its_data_is_refused_naming_the_file(tmp_path, subtype,
             assert "truncated" not in str(exc)
 
 
+def _mp3(path, audio, rate):
+    import av
+
+    with av.open(str(path), "w", format="mp3") as c:
+        stream = c.add_stream("libmp3lame", rate=rate)
+        stream.layout = "mono"
+        frame = av.AudioFrame.from_ndarray(audio[None, :].astype(np.float32), format="flt", layout="mono")
+        frame.sample_rate = rate
+        for packet in [*stream.encode(frame), *stream.encode(None)]:
+            c.mux(packet)
+
+
+@pytest.mark.parametrize("kind", ["flac", "mp3"])
+def test_a_flac_or_mp3_cut_short_is_refused_and_a_whole_one_read(tmp_path, kind):
+    from navir_avsr.media.io import read_any_audio
+
+    audio = (0.3 * np.sin(np.arange(3 * 16000) * 2 * np.pi * 440 / 16000)).astype(np.float32)
+    whole = tmp_path / f"whole.{kind}"
+    if kind == "flac":
+        sf.write(whole, audio, 16000)
+    else:
+        _mp3(whole, audio, 16000)
+    data = whole.read_bytes()
+    (tmp_path / f"cut.{kind}").write_bytes(data[: len(data) // 2])
+    assert abs(read_any_audio(whole).size / 16000 - 3.0) < 0.1
+    with pytest.raises(MediaError, match="truncated") as err:
+        read_any_audio(tmp_path / f"cut.{kind}")
+    assert f"cut.{kind}" in str(err.value) and "3.00 s its header declares" in str(err.value)
+
+
 def test_video_errors(tmp_path):
     with pytest.raises(MediaError, match="no such video"):
         read_video(tmp_path / "none.mp4")

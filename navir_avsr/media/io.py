@@ -8,9 +8,15 @@ and encodes H.264 MP4 with an optional sound track, without a system ffmpeg
 
 All audio leaves this module as 1-D float32 in [-1, 1] at the requested rate.
 
-A WAV cut inside its sample data opens without complaint in libsndfile, which
-reads the samples that are there; :func:`read_audio` compares the data size its
-header declares with what the file holds and refuses a cut file.
+A file cut short decodes without complaint in libsndfile and FFmpeg, which
+return the samples that are there. :func:`read_audio` refuses a WAV whose data
+chunk is shorter than its header declares (:func:`wav_shortfall`) and a file of
+another format (FLAC) that yields fewer samples than its header's count;
+:func:`read_any_audio` also refuses what FFmpeg decodes (MP3, M4A, a film's sound
+track) to less than the duration its container declares, by more than
+:data:`TRUNCATION_TOLERANCE_S`. A stream that declares no length (an MP3 without a
+Xing/VBRI header, where FFmpeg estimates the duration from the file size) cannot
+be checked.
 """
 
 from __future__ import annotations
@@ -28,12 +34,22 @@ from navir_avsr.errors import NavirError
 from .mp4 import AUDIO_FRAME, Mp4Writer
 from .spec import SAMPLE_RATE
 
-__all__ = ["MediaError", "read_audio", "read_any_audio", "wav_shortfall", "write_wav", "read_video", "write_video",
+__all__ = ["MediaError", "TRUNCATION_TOLERANCE_S", "read_audio", "read_any_audio", "wav_shortfall", "write_wav",
+           "read_video", "write_video",
            "to_mono_float", "resample", "resample_frames"]
 
 
 class MediaError(NavirError, ValueError):
     """A media file that is missing, unreadable, truncated, or holds unusable samples."""
+
+
+class _Truncated(MediaError):
+    """A file cut short: never handed to another decoder, which would decode it as far as it goes too."""
+
+
+#: How much shorter than its declared duration a decoded file may be before it counts as cut, in seconds
+#: (codec priming and padding move the ends by a few milliseconds).
+TRUNCATION_TOLERANCE_S = 0.05
 
 
 def to_mono_float(samples: np.ndarray, *, source: str = "audio") -> np.ndarray:
@@ -115,11 +131,15 @@ def read_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE, *,
     if not path.is_file():
         raise MediaError(f"{path}: no such audio file")
     try:
+        declared = sf.info(str(path)).frames
         data, rate = sf.read(str(path), dtype="float32", always_2d=False)
     except Exception as exc:  # libsndfile raises its own error types
         raise MediaError(f"{path}: unreadable audio ({exc})") from exc
     if not allow_truncated:
         _refuse_truncated(path, len(data) / rate)
+        if 0 < len(data) < declared:  # e.g. FLAC: its STREAMINFO counts the samples; a WAV's count is what it holds
+            raise _Truncated(f"{path}: audio lasts {len(data) / rate:.2f} s of the {declared / rate:.2f} s its header "
+                             f"declares (truncated file)")
     audio = to_mono_float(data, source=str(path))
     if audio.size == 0:
         raise MediaError(f"{path}: audio file holds no samples")
@@ -130,7 +150,7 @@ def _refuse_truncated(path: Path, seconds: float) -> None:
     cut = wav_shortfall(path)
     if cut is not None:
         declared, present = cut
-        raise MediaError(f"{path}: audio lasts {seconds:.2f} s and stops short of its header's length "
+        raise _Truncated(f"{path}: audio lasts {seconds:.2f} s and stops short of its header's length "
                          f"(truncated WAV: the header declares {declared} bytes of samples, the file holds {present})")
 
 
@@ -145,18 +165,20 @@ def read_any_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> n
     try:
         return read_audio(path, sample_rate)
     except MediaError as first:
-        if not Path(path).is_file() or wav_shortfall(path) is not None:
-            raise  # FFmpeg would decode a cut WAV as far as it goes, too
+        if not Path(path).is_file() or isinstance(first, _Truncated):
+            raise  # FFmpeg would decode a cut file as far as it goes, too
         sf_error = first
     import av
 
     chunks: list[np.ndarray] = []
-    rate = None
+    rate, declared_s = None, None
     try:
         with av.open(str(path)) as container:
             if not container.streams.audio:
                 raise MediaError(f"{path}: no sound track ({sf_error})")
             stream = container.streams.audio[0]
+            if stream.duration is not None and stream.time_base is not None:
+                declared_s = float(stream.duration * stream.time_base)
             # One layout for every frame: planar float, mono, at the stream's own rate.
             resampler = av.AudioResampler(format="fltp", layout="mono", rate=stream.rate or None)
             for frame in container.decode(stream):
@@ -173,6 +195,9 @@ def read_any_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> n
     audio = to_mono_float(np.concatenate(chunks), source=str(path))
     if audio.size == 0:
         raise MediaError(f"{path}: audio file holds no samples")
+    if declared_s is not None and audio.size / rate < declared_s - TRUNCATION_TOLERANCE_S:
+        raise MediaError(f"{path}: audio lasts {audio.size / rate:.2f} s of the {declared_s:.2f} s its header "
+                         f"declares (truncated file)")
     return resample(audio, int(rate), sample_rate)
 
 
