@@ -34,6 +34,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from abc import ABC, abstractmethod
 from collections import deque
@@ -278,6 +279,27 @@ def _die_with_this_process() -> None:
             pass
 
 
+@contextmanager
+def _own_signal_handlers() -> Iterator[None]:
+    """Keep this process's SIGTERM and SIGINT handlers through ``ray.init``, which replaces them.
+
+    Ray's driver set-up installs a SIGTERM handler that calls ``sys.exit(15)`` and a C handler that
+    logs and ends the process; :func:`~navir_avsr.data.workers.exit_on_sigterm`'s handler (exit 143
+    after the ``finally`` blocks have closed files and stopped the cluster) is what navir's commands
+    rely on.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            if handler is not None:
+                signal.signal(sig, handler)
+
+
 class RayBackend(Backend):
     """One Ray actor per worker, each taking one CPU (needs ``pip install 'navir[ray]'``).
 
@@ -330,7 +352,8 @@ class RayBackend(Backend):
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
             try:
-                ray.init(address=address, logging_level="ERROR", log_to_driver=False)
+                with _own_signal_handlers():
+                    ray.init(address=address, logging_level="ERROR", log_to_driver=False)
                 break
             except (ConnectionError, RuntimeError) as exc:
                 if self._head is None or time.monotonic() > deadline or self._head.poll() is not None:
