@@ -170,7 +170,9 @@ _GENERATOR_STATE: tuple[tuple[str | None, str], ...] = tuple(
         "Flutter_ix", "wavephase", "phaseinc", "cycle_samples", "samplecount", "samplecount_start", "cycle_count",
         "agc", "h_switch_sign", "amplitude2", "maxh", "maxh2", "hswitch", "echo_complete",
     )
-) + (("synthesize.c", "wave_flag"),) + tuple((None, n) for n in ("echo_buf", "echo_head", "echo_tail", "espeak_rand_state")) + tuple(
+) + (("synthesize.c", "wave_flag"),) + tuple(
+    (None, n) for n in ("echo_buf", "echo_head", "echo_tail", "espeak_rand_state")
+) + tuple(
     # the Klatt generator (the +klatt* variants) keeps its own filter and noise memory
     ("klatt.c", n) for n in (
         "time_count", "nlast", "noise", "vwave", "vlast", "glotlast", "skew", "sample_count", "prev_fr",
