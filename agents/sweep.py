@@ -5,10 +5,12 @@
 (commands, layouts, phrasings, speakers, noise draws) and only the SNR or the
 modality changes. The folder gets, as cells finish:
 
-- ``results.jsonl``: one line per cell, appended and flushed at once: the cell's
+- ``results.jsonl``: one line per cell, appended whole (one write, fsynced:
+  :class:`~navir_avsr.media.atomic.JsonlAppender`) as the cell ends: the cell's
   summary (``status: "ok"``), ``"not available"`` for a modality whose model is
   not shipped (never a made-up number), or ``"error"`` with the reason;
-- ``episodes/<modality>_snr<X>.jsonl``: every episode record of a cell;
+- ``episodes/<modality>_snr<X>.jsonl``: every episode record of a cell, appended
+  as each episode ends;
 - ``sweep.md``: Markdown tables of success rate, command accuracy and success
   given a correct decode (modality rows x SNR columns), rewritten after each cell;
 - ``success_vs_snr.png``: success rate against SNR per modality, with 95 %
@@ -16,8 +18,13 @@ modality changes. The folder gets, as cells finish:
 - ``versions.json``: settings, library versions (mujoco, gymnasium, numpy, python)
   and each modality's model (file and sha256) or why it is not available.
 
-A sweep interrupted half-way keeps every finished cell; ``resume=True`` reuses
-the cells of ``results.jsonl`` whose settings and model match and runs the rest.
+A sweep interrupted half-way keeps every finished cell and the finished episodes
+of the cell it was in; ``resume=True`` reuses the cells of ``results.jsonl`` whose
+settings and model match, and runs each other cell on from the episodes its file
+already holds (:func:`agents.evaluate.evaluate` with ``resume``). A cell whose
+episodes file cannot be resumed (written with other settings, or not by
+``evaluate``) is run afresh, its file overwritten: the file belongs to the results
+folder, and the cell's settings are those of this sweep.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from navir_avsr.media.atomic import atomic_write
+from navir_avsr.media.atomic import JsonlAppender, atomic_write
 from navir_avsr.training.evaluate import versions as software_versions
 
 __all__ = ["run_sweep", "markdown_table", "plot_success", "success_figure", "wilson"]
@@ -77,14 +84,17 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         noise, speakers, verbs, workers, seed, policy, reverb, video_degrade: as in
             :func:`agents.evaluate.evaluate` (the same in every cell).
         progress: tqdm bars per cell.
-        resume: reuse matching finished cells of an existing ``results.jsonl``.
+        resume: reuse matching finished cells of an existing ``results.jsonl`` and run the other cells on
+            from the episodes their files hold (see the module docstring).
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
 
     Returns:
         ``{"out_dir", "results", "table", "plot", "versions", "episodes", "errors", "crash_rate", "cells": [...],
-        "unavailable": {...}, "rows": [...]}``: ``episodes`` and ``errors`` (crashed episodes) summed over the
-        finished cells, ``crash_rate`` their ratio (None when no cell ran), ``cells`` the headline figures per
-        cell, ``rows`` the full lines of this sweep's cells.
+        "unavailable": {...}, "errored_cells": [...], "rows": [...]}``: ``episodes`` and ``errors`` (crashed
+        episodes) summed over the finished cells, ``crash_rate`` their ratio (None when no cell ran), ``cells``
+        the headline figures per cell, ``errored_cells`` one ``{"modality", "snr_db", "error"}`` per cell whose
+        run raised (status ``"error"``; a modality without a model is ``unavailable``, not an error), ``rows``
+        the full lines of this sweep's cells.
 
     Raises:
         ValueError: bad modalities, SNRs, counts, verbs, noise, RT60, camera fault or policy, before any
@@ -146,10 +156,10 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                 row = json.loads(line)
             except ValueError:
                 continue  # a line cut by a crash
-            if row.get("status") == "ok":
+            if isinstance(row, dict) and row.get("status") == "ok":
                 previous[_key(row)] = row
-    else:
-        results_path.write_text("", encoding="utf-8")
+    # Appends after the kept rows on resume (a torn last row is ended first, so no new row is glued to it).
+    results = JsonlAppender(results_path, truncate=not resume, fsync=True)
 
     cells: list[dict] = []
     table_path, plot_path = out / "sweep.md", out / "success_vs_snr.png"
@@ -162,11 +172,23 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     def emit(row: dict, new: bool = True) -> None:
         cells.append(row)
         if new:
-            with results_path.open("a", encoding="utf-8") as f:
-                f.write(json.dumps(row, default=str) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
+            results.append(row)
         publish()
+
+    def run_cell(m: str, snr: float, episodes_path: Path) -> dict:
+        def run(again: bool) -> dict:
+            return ev.evaluate(episodes, modality=m, snr_db=snr, noise=noise, speakers=speakers, verbs=verbs_list,
+                               workers=workers, seed=seed, progress=progress, out_jsonl=episodes_path,
+                               policy=policy, reverb=reverb, video_degrade=video_degrade, resume=again, log=log)
+
+        if not (resume and episodes_path.is_file()):
+            return run(False)
+        try:
+            return run(True)
+        except ValueError as exc:  # another run's episodes (the settings were checked before the sweep)
+            if log:
+                log(f"sweep: {m} at {snr:g} dB starts afresh: {exc}")
+            return run(False)
 
     common = {"noise": noise, "speakers": speakers, "verbs": verbs_list, "seed": seed, "policy": policy,
               "episodes_requested": episodes, "reverb": reverb, "video_degrade": video_degrade}
@@ -185,10 +207,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                 t0 = time.perf_counter()
                 episodes_path = out / "episodes" / f"{_cell_name(m, snr)}.jsonl"
                 try:
-                    s = ev.evaluate(episodes, modality=m, snr_db=snr, noise=noise, speakers=speakers,
-                                    verbs=verbs_list, workers=workers, seed=seed, progress=progress,
-                                    out_jsonl=episodes_path, policy=policy, reverb=reverb,
-                                    video_degrade=video_degrade)
+                    s = run_cell(m, snr, episodes_path)
                 except (ev.ModelUnavailableError, ValueError, OSError, RuntimeError) as exc:
                     emit({**base, "status": "error", "episodes": 0, "error": f"{type(exc).__name__}: {exc}"})
                     continue
@@ -200,6 +219,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                     log(f"sweep: {m} at {snr:g} dB: success {row['success_rate']}, command accuracy "
                         f"{row['command_accuracy']} ({episodes} episodes, {time.perf_counter() - t0:.1f} s)")
     finally:
+        results.close()
         if cells:
             publish()
     # Crashed episodes over every finished cell (reused ones too): what --max-crash-rate judges.
@@ -207,6 +227,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     episodes_run, crashed = sum(int(c["episodes"]) for c in ran), sum(int(c.get("errors") or 0) for c in ran)
     return {"out_dir": str(out), "results": str(results_path), "table": str(table_path), "plot": str(plot_path),
             "versions": versions, "unavailable": unavailable,
+            "errored_cells": [{"modality": c["modality"], "snr_db": c["snr_db"], "error": c.get("error")}
+                              for c in cells if c.get("status") == "error"],
             "episodes": episodes_run, "errors": crashed,
             "crash_rate": round(crashed / episodes_run, 6) if episodes_run else None,
             "cells": [{k: c.get(k) for k in ("modality", "snr_db", "status", "episodes", "success_rate",

@@ -85,3 +85,111 @@ def test_a_temporary_is_stale_only_when_its_writer_is_gone(tmp_path):
     assert not is_stale_temporary(tmp_path / ".gone.npz.1.2.tmp")  # missing: nothing to remove
     assert remove_stale_temporaries(tmp_path) == [alive] and not alive.exists() and anonymous.exists()
     assert remove_stale_temporaries(tmp_path / "no-such-folder") == []
+
+
+# -- temporaries carry their host (a cache on NFS is shared by several hosts) --------------
+def _dead_pid() -> int:
+    """The PID of a child that has exited and been reaped (no process of this host has it, for now)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_a_temporary_names_its_host_and_is_judged_by_pid_only_on_that_host(tmp_path, monkeypatch):
+    import os
+    import time
+
+    from navir_avsr.media import atomic
+    from navir_avsr.media.atomic import STALE_TEMPORARY_AGE_S, is_stale_temporary, temporary_host, temporary_owner
+
+    monkeypatch.setattr(atomic.socket, "gethostname", lambda: "node 7.cluster_a.example.org")
+    assert atomic.host_name() == "node-7-cluster-a-example-org"  # only [A-Za-z0-9-]
+    tmp = AtomicFile(tmp_path / "a.b.npz").tmp
+    assert tmp.name.startswith(f".a.b.npz.{os.getpid()}@node-7-cluster-a-example-org.") and tmp.suffix == ".tmp"
+    assert temporary_owner(tmp) == os.getpid() and temporary_host(tmp) == "node-7-cluster-a-example-org"
+    monkeypatch.setattr(atomic.socket, "gethostname", lambda: "x" * 300)
+    assert len(atomic.host_name()) <= 64 and len(AtomicFile(tmp_path / "a").tmp.name) < 100  # names stay short
+    monkeypatch.setattr(atomic.socket, "gethostname", lambda: "this-host")
+
+    dead = _dead_pid()
+    here = tmp_path / f".c.npz.{dead}@this-host.7f00ab.tmp"
+    there = tmp_path / f".d.npz.{dead}@other-host.7f00ab.tmp"  # host B's writer; its PID means nothing here
+    legacy = tmp_path / f".e.npz.{dead}.7f00ab.tmp"  # earlier versions of this host: judged by PID, as before
+    legacy_short = tmp_path / f".f.npz.{dead}.tmp"
+    for p in (here, there, legacy, legacy_short):
+        p.write_bytes(b"")
+    assert temporary_host(there) == "other-host" and temporary_owner(there) == dead
+    assert temporary_host(legacy) is None and temporary_owner(legacy) == dead
+    assert is_stale_temporary(here) and is_stale_temporary(legacy) and is_stale_temporary(legacy_short)
+    assert not is_stale_temporary(there)  # a dead-looking PID of another host: kept while young
+    assert is_stale_temporary(there, now=time.time() + STALE_TEMPORARY_AGE_S + 1)  # the age rule alone
+    live = tmp_path / f".g.npz.{os.getpid()}@other-host.1.tmp"
+    live.write_bytes(b"")
+    os.utime(live, (time.time() - 2 * STALE_TEMPORARY_AGE_S,) * 2)
+    assert is_stale_temporary(live)  # another host's: a PID alive here does not keep it
+    assert sorted(p.name for p in atomic.remove_stale_temporaries(tmp_path)) == sorted(
+        p.name for p in (here, legacy, legacy_short, live))
+    assert there.exists()
+
+
+# -- JSON lines appended whole ------------------------------------------------------------
+def test_jsonl_appender_writes_each_line_with_one_write(tmp_path, monkeypatch):
+    import json
+    import os
+
+    from navir_avsr.media import atomic
+    from navir_avsr.media.atomic import JsonlAppender
+
+    writes = []
+    real_write = os.write
+
+    def counting_write(fd, data):
+        writes.append(bytes(data))
+        return real_write(fd, data)
+
+    p = tmp_path / "sub" / "a.jsonl"
+    p.parent.mkdir()
+    p.write_text('{"old": 1}\n')
+    monkeypatch.setattr(atomic.os, "write", counting_write)
+    with JsonlAppender(p) as out:  # appends by default
+        out.append({"i": 1, "path": tmp_path})  # default=str: a Path is written as its text
+        out.append({"i": 2, "s": "é" * 5000})  # a long line is one write too
+    assert out.closed
+    assert writes == [b'{"i": 1, "path": "' + str(tmp_path).encode() + b'"}\n',
+                      (json.dumps({"i": 2, "s": "é" * 5000}) + "\n").encode()]
+    assert [json.loads(line) for line in p.read_text().splitlines()][0] == {"old": 1}
+    with pytest.raises(ValueError, match="closed"):
+        out.append({"i": 3})
+    with JsonlAppender(p, truncate=True, fsync=True) as out:
+        out.append([1, 2])
+    assert p.read_bytes() == b"[1, 2]\n"
+    with pytest.raises(TypeError):  # nothing written for an object json cannot encode
+        with JsonlAppender(p) as out:
+            out.append({1j: 1})
+    assert p.read_bytes() == b"[1, 2]\n"
+
+
+def test_jsonl_appender_loops_on_a_short_write_and_ends_a_torn_tail(tmp_path, monkeypatch):
+    import os
+
+    from navir_avsr.media import atomic
+    from navir_avsr.media.atomic import JsonlAppender
+
+    real_write = os.write
+    chunks = []
+
+    def short_write(fd, data):  # a disk near full: the kernel takes at most 3 bytes per call
+        chunks.append(bytes(data[:3]))
+        return real_write(fd, data[:3])
+
+    p = tmp_path / "a.jsonl"
+    p.write_bytes(b'{"a": 1}\n{"b": ')  # a line torn by a kill of an earlier writer
+    monkeypatch.setattr(atomic.os, "write", short_write)
+    with JsonlAppender(p) as out:
+        out.append({"c": 3})
+    # the fragment is ended, so it stays a line of its own (readers skip it) and the new line is whole
+    assert p.read_bytes() == b'{"a": 1}\n{"b": \n{"c": 3}\n'
+    assert b"".join(chunks) == b'\n{"c": 3}\n'

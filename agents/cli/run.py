@@ -21,7 +21,9 @@ from pathlib import Path
 from .args import (
     SubCommands,
     UserError,
+    add_backend_args,
     add_condition_args,
+    backend_of,
     check_camera,
     check_noise,
     check_verbs,
@@ -60,7 +62,8 @@ def add_commands(sub: SubCommands) -> None:
     e.add_argument("--verbs", default=None,
                    help="comma list of verbs to cover (default all: move,pick,place,goto,rotate)")
     e.add_argument("--episodes", type=positive_int, default=50, help="episodes (per cell with --sweep; default 50)")
-    e.add_argument("--workers", type=positive_int, default=1, help="worker processes (default 1)")
+    e.add_argument("--workers", type=positive_int, default=None,
+                   help="worker processes (default 1), or with --backend ray actors (default: the cluster's CPUs)")
     e.add_argument("--seed", type=int, default=0, help="episode i uses seed + i (default 0)")
     e.add_argument("--out", type=Path, default=None, help="write every episode record to this JSON-lines file")
     e.add_argument("--video", nargs="?", const="", default=None, metavar="FILE.mp4",
@@ -75,6 +78,7 @@ def add_commands(sub: SubCommands) -> None:
                         "with --sweep: over all cells); the summary is printed first (default 0: any crash)")
     e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_backend_args(e)
     s = e.add_argument_group("sweep")
     s.add_argument("--sweep", action="store_true", help="sweep SNRs (--snr-db list) x modalities (--modalities)")
     s.add_argument("--modalities", default=None, help="comma list for --sweep (default audio,video,av)")
@@ -169,10 +173,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     _check_model(ev, args.modality)
     video = _video_path(args, Path("episode.mp4"))
     try:
-        summary = ev.evaluate(args.episodes, modality=args.modality, snr_db=snr, noise=args.noise,
-                              speakers=args.speakers, verbs=verbs, workers=args.workers, seed=args.seed,
-                              progress=not args.no_progress, out_jsonl=args.out, policy=args.policy,
-                              resume=args.resume, log=_log, **_condition_kwargs(args))
+        with backend_of(args, local_workers=1) as backend:
+            summary = ev.evaluate(args.episodes, modality=args.modality, snr_db=snr, noise=args.noise,
+                                  speakers=args.speakers, verbs=verbs, seed=args.seed,
+                                  progress=not args.no_progress, out_jsonl=args.out, policy=args.policy,
+                                  resume=args.resume, log=_log, backend=backend, **_condition_kwargs(args))
     except ev.ModelUnavailableError as exc:  # the file is there but does not load
         raise UserError(str(exc)) from None
     except ValueError as exc:  # evaluate validates everything before its first episode
@@ -252,7 +257,7 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
 
     try:
         result = run_sweep(out_dir, snrs, modalities, args.episodes, noise=args.noise, speakers=args.speakers,
-                           verbs=verbs, workers=args.workers, seed=args.seed, policy=args.policy,
+                           verbs=verbs, workers=args.workers or 1, seed=args.seed, policy=args.policy,
                            progress=not args.no_progress, resume=args.resume, log=_log, **_condition_kwargs(args))
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -266,7 +271,14 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
     else:
         print(Path(result["table"]).read_text(encoding="utf-8"))
         print(f"wrote {result['results']}, {result['table']}, {result['plot']}")
-    return _crash_status(result["errors"], result["episodes"], args.max_crash_rate, " (all cells)")
+    status = _crash_status(result["errors"], result["episodes"], args.max_crash_rate, " (all cells)")
+    failed = result["errored_cells"]  # cells whose run raised; a model not shipped is a reported row, not this
+    if failed:
+        where = ", ".join(f"{c['modality']} at {c['snr_db']:g} dB" for c in failed)
+        print(f"navir: {len(failed)} sweep cell{'s' if len(failed) > 1 else ''} failed: {where}; their errors are "
+              f"in {result['results']} (--resume runs them again)", file=sys.stderr)
+        return 1
+    return status
 
 
 # -- one video of a run (--video) ------------------------------------------------------

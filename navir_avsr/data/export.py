@@ -5,11 +5,18 @@ Output folder::
     <id>.wav  <id>.mp4  <id>.align  <id>.json   one clip (see navir_avsr.media.clip)
     manifest.jsonl                              one line per clip, written as each clip lands
     contact_sheet.png                           lip frames with the words under them
+
+Every file is written whole: clips and the contact sheet atomically
+(:mod:`navir_avsr.media.atomic`), each manifest line in one write
+(:class:`~navir_avsr.media.atomic.JsonlAppender`). An export that is killed
+leaves complete clips and manifest lines; running it again into the same folder
+starts over (the same seed gives the same bytes), rewriting the manifest and
+removing the temporaries the killed run left, so the folder ends as one
+uninterrupted run leaves it.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -17,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from navir_avsr.lang.grammar import GrammarError, parse
+from navir_avsr.media.atomic import JsonlAppender, atomic_write, remove_stale_temporaries
 from navir_avsr.media.clip import Clip
 from navir_avsr.speech.room import REVERB_META, add_reverb, check_rt60
 
@@ -46,7 +54,10 @@ def export_split(
     ``reverb`` (an RT60 in seconds) each clip's clean speech is first
     reverberated in a room drawn from the clip's generator
     (:func:`navir_avsr.speech.room.add_reverb`), then the noise is mixed.  Clips
-    missing from the cache are synthesised (and cached) on the way.
+    missing from the cache are synthesised (and cached) on the way. ``out`` may hold
+    an earlier export: its manifest is rewritten, its clips of the same names
+    replaced, and the temporaries of writers that are gone removed (see the module
+    docstring).
 
     Returns:
         the path of ``manifest.jsonl``.
@@ -77,17 +88,17 @@ def export_split(
     order = np.random.default_rng(seed).permutation(len(items))[:count]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)  # a killed export's half-written files; a live writer's stay
     manifest = out / "manifest.jsonl"
     shown: list[Clip] = []
-    with open(manifest, "w") as f:
+    with JsonlAppender(manifest, truncate=True) as f:
         for n, idx in enumerate(tqdm(order, desc=f"export {split}", unit="clip", disable=not progress)):
             item = items[int(idx)]
             rng = np.random.default_rng([seed, int(idx)])
             clip = add_reverb(corpus.load(item), reverb, rng, split=family)
             clip = add_noise(clip, source, snr_db, rng)
             clip.save(out, item.clip_id)
-            f.write(json.dumps(_manifest_line(item.clip_id, clip)) + "\n")
-            f.flush()  # a crash later loses nothing already written
+            f.append(_manifest_line(item.clip_id, clip))  # whole, at once: a crash later loses nothing written
             if len(shown) < 6:
                 shown.append(clip)
     if sheet:
@@ -148,6 +159,8 @@ def contact_sheet(clips: Sequence[Clip], path: str | os.PathLike, *, scale: int 
                 font, 0.4, (0, 0, 0), 1, cv2.LINE_AA,
             )
     path = Path(path)
-    if not cv2.imwrite(str(path), sheet):
+    ok, data = cv2.imencode(path.suffix or ".png", sheet)  # the format of the name, as cv2.imwrite picks it
+    if not ok:
         raise OSError(f"could not write {path}")
+    atomic_write(path, lambda p: Path(p).write_bytes(data.tobytes()))  # never a half-written sheet
     return path

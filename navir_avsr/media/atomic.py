@@ -1,34 +1,68 @@
 """Atomic file writes: a reader finds the old file or the complete new one under a name, never a partial one.
 
-A file is written under a hidden temporary name in the target's own folder
-(``.<name>.<pid>.<token>.tmp``: no real suffix, so globs for finished files
-such as ``*.npz`` never match it, and the final rename stays on one file
-system) and renamed onto the target with :func:`os.replace` once complete.
+A file is written under a hidden temporary name in the target's own folder,
+``.<name>.<pid>@<host>.<token>.tmp`` (no real suffix, so globs for finished
+files such as ``*.npz`` never match it, and the final rename stays on one file
+system), and renamed onto the target with :func:`os.replace` once complete.
+``<host>`` is this machine's name with every character outside
+``[A-Za-z0-9-]`` replaced by ``-`` (:func:`host_name`), so that writers on
+several hosts sharing a folder (a cache on NFS) tell their temporaries apart
+even when their PIDs coincide.
 
 A killed writer leaves its temporary behind. :func:`remove_stale_temporaries`
 deletes such leftovers only when their writer is provably gone
 (:func:`is_stale_temporary`), so a clean-up never breaks another process's
-write in progress.
+write in progress: a temporary of this host is judged by its PID, one of
+another host (whose PIDs cannot be probed from here) by its age alone. Names
+of earlier versions, ``.<name>.<pid>.<token>.tmp`` and ``.<name>.<pid>.tmp``
+(written on this host), are still judged by their PID.
+
+JSON-lines outputs are appended with :class:`JsonlAppender`: each line is
+encoded once and handed to the kernel in a single ``write`` on an ``O_APPEND``
+descriptor, so a kill of the writer leaves the file ending with a whole line
+(the rare exceptions the kernel allows are in its docstring).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import socket
+import stat
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-__all__ = ["AtomicFile", "atomic_write", "STALE_TEMPORARY_AGE_S", "temporary_owner", "is_stale_temporary",
-           "remove_stale_temporaries"]
+__all__ = ["AtomicFile", "atomic_write", "JsonlAppender", "STALE_TEMPORARY_AGE_S", "host_name", "temporary_owner",
+           "temporary_host", "is_stale_temporary", "remove_stale_temporaries"]
 
 #: Age (seconds since the last write) past which a temporary whose name carries no PID counts as stale.
 #: Generous: no writer of this project keeps one temporary open for that long.
 STALE_TEMPORARY_AGE_S: float = 3600.0
 
-# ``.<name>.<pid>.<token>.tmp`` (AtomicFile), tried first: a token may be all digits, and read as
-# the legacy form it would pass for the PID. Then ``.<name>.<pid>.tmp`` of earlier versions.
-_OWNED_TMP = (re.compile(r"^\..+\.(?P<pid>\d+)\.[0-9a-f]+\.tmp$"), re.compile(r"^\..+\.(?P<pid>\d+)\.tmp$"))
+#: Longest host part of a temporary's name: a long FQDN must not push names past the 255-byte limit.
+_HOST_CHARS = 64
+
+# ``.<name>.<pid>@<host>.<token>.tmp`` (AtomicFile), tried first. The "@" keeps the forms apart: with a
+# plain ``.<host>.`` field, ``.a.npz.123.7f.tmp`` of the earlier form would read as host "npz". Then
+# ``.<name>.<pid>.<token>.tmp`` (earlier AtomicFile), before ``.<name>.<pid>.tmp`` (earlier still): a
+# token may be all digits and would pass for that form's PID.
+_HOSTED_TMP = re.compile(r"^\..+\.(?P<pid>\d+)@(?P<host>[A-Za-z0-9-]+)\.[0-9a-f]+\.tmp$")
+_OWNED_TMP = (_HOSTED_TMP, re.compile(r"^\..+\.(?P<pid>\d+)\.[0-9a-f]+\.tmp$"),
+              re.compile(r"^\..+\.(?P<pid>\d+)\.tmp$"))
+
+
+def host_name() -> str:
+    """This host's name as temporaries carry it: :func:`socket.gethostname` with every character outside
+    ``[A-Za-z0-9-]`` replaced by ``-``, cut to 64 characters (``"localhost"`` for an empty name).
+
+    Two hosts whose names differ only in the replaced characters (``a.b`` and ``a-b``) look alike; a
+    shared folder needs host names that stay distinct after this replacement.
+    """
+    name = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:_HOST_CHARS]
+    return name or "localhost"
 
 
 class AtomicFile:
@@ -43,7 +77,7 @@ class AtomicFile:
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
-        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{id(self):x}.tmp")
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}@{host_name()}.{id(self):x}.tmp")
         self.done = False
 
     def commit(self) -> Path:
@@ -71,6 +105,92 @@ class AtomicFile:
         return False
 
 
+class JsonlAppender:
+    """Appends JSON lines to ``path`` so that a kill of the writer, even SIGKILL, leaves no partial line.
+
+    Each :meth:`append` encodes its object once (``json.dumps(obj, default=str)`` and a newline,
+    UTF-8) and hands the whole line to the kernel in a single :func:`os.write` on an ``O_APPEND``
+    descriptor: no signal handler or exception can run between two parts of a line, so the line
+    is in the file whole or not at all, and lines of processes appending to one file on a local
+    file system never interleave. Only a short write makes it write the rest in a second call:
+    a regular file gives one when the disk fills up (the error of the next call then propagates
+    and the line stays torn) or, on Linux, when a SIGKILL lands while a line that crosses a 4 KiB
+    page boundary of the file is being copied in (the process is gone; readers drop a last line
+    without its newline). No buffering: a line is in the file (the page cache) when
+    :meth:`append` returns, and on disk too with ``fsync=True``.
+
+    Opened without ``truncate`` on a file whose last line a killed writer tore (no final
+    newline), the first line appended is preceded by a newline: the fragment stays a line of its
+    own, which JSON readers skip, and the new lines stay whole. The parent folder must exist.
+
+    Use as a context manager, or call :meth:`close` (a second call is a no-op); :meth:`append`
+    after :meth:`close` raises :class:`ValueError`.
+
+    Args:
+        path: the JSON-lines file (created when missing).
+        truncate: empty the file first; otherwise append after its lines.
+        fsync: :func:`os.fsync` after every line (durable across a power loss, slower).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, truncate: bool = False, fsync: bool = False):
+        self.path = Path(path)
+        self.fsync = fsync
+        flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | (os.O_TRUNC if truncate else 0)
+        self._fd: int | None = os.open(self.path, flags | getattr(os, "O_CLOEXEC", 0), 0o666)
+        self._prefix = b"" if truncate else _torn_tail_prefix(self.path)
+
+    @property
+    def closed(self) -> bool:
+        return self._fd is None
+
+    def append(self, obj: Any) -> None:
+        """Write ``obj`` as one JSON line (see the class docstring).
+
+        Raises:
+            ValueError: the appender is closed.
+            TypeError, ValueError: ``obj`` cannot be encoded (nothing is written).
+            OSError: the write failed (e.g. the disk is full).
+        """
+        if self._fd is None:
+            raise ValueError(f"append to a closed JsonlAppender of {self.path}")
+        data = self._prefix + (json.dumps(obj, default=str) + "\n").encode("utf-8")
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self._fd, view):]
+            self._prefix = b""  # its first byte went out with this write
+        if self.fsync:
+            os.fsync(self._fd)
+
+    def close(self) -> None:
+        """Close the file; a second call is a no-op."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+    def __enter__(self) -> JsonlAppender:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        self.close()
+        return False
+
+    def __del__(self):
+        if getattr(self, "_fd", None) is not None:
+            self.close()
+
+
+def _torn_tail_prefix(path: Path) -> bytes:
+    """``b"\\n"`` when the regular file ``path`` is non-empty and does not end with a newline, else ``b""``."""
+    try:
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode) or f.seek(0, os.SEEK_END) == 0:
+                return b""
+            f.seek(-1, os.SEEK_END)
+            return b"" if f.read(1) == b"\n" else b"\n"
+    except OSError:  # unreadable (write-only permission): nothing to mend
+        return b""
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> None:
     """Call ``write(tmp_path)``, then rename the temporary file onto ``path``, so readers never see a partial file.
 
@@ -84,13 +204,21 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> No
 
 
 def temporary_owner(path: str | os.PathLike) -> int | None:
-    """The PID a temporary's name carries (``.<name>.<pid>.<token>.tmp``), or None for any other name."""
+    """The PID a temporary's name carries (``.<name>.<pid>@<host>.<token>.tmp`` or an earlier form), or None
+    for any other name. The PID is that of a process of :func:`temporary_host` (this host for earlier forms)."""
     name = Path(path).name
     for pattern in _OWNED_TMP:
         m = pattern.match(name)
         if m:
             return int(m["pid"])
     return None
+
+
+def temporary_host(path: str | os.PathLike) -> str | None:
+    """The host part (as :func:`host_name` writes it) of a ``.<name>.<pid>@<host>.<token>.tmp`` name, or None for
+    any other name (the earlier forms carry no host: they were written on this host)."""
+    m = _HOSTED_TMP.match(Path(path).name)
+    return m["host"] if m else None
 
 
 def _pid_alive(pid: int) -> bool:
@@ -113,16 +241,17 @@ def is_stale_temporary(path: str | os.PathLike, *, max_age: float = STALE_TEMPOR
                        now: float | None = None) -> bool:
     """True when ``path`` is a temporary whose writer is provably gone, so deleting it breaks no write.
 
-    A name carrying a PID (:func:`temporary_owner`) is stale when no process of
-    this host has that PID (a live PID, even one reused by another program, keeps
-    it; off POSIX, where no process can be probed, it is always kept); any other
-    name is stale once unmodified for ``max_age`` seconds. A missing file is not
-    stale. PIDs are this host's: a folder shared by writers on several hosts may
-    lose another host's temporary whose PID happens to be free here.
+    A name carrying this host's name (:func:`temporary_host` equal to :func:`host_name`), or
+    carrying a PID in an earlier form without a host, is stale when no process of this host has
+    that PID (:func:`temporary_owner`; a live PID, even one reused by another program, keeps it;
+    off POSIX, where no process can be probed, it is always kept). Any other name, another
+    host's temporary included, is stale once unmodified for ``max_age`` seconds (``now`` defaults
+    to the current time). A missing file is not stale.
     """
     p = Path(path)
     pid = temporary_owner(p)
-    if pid is not None:
+    host = temporary_host(p)
+    if pid is not None and (host is None or host == host_name()):
         return p.exists() and not _pid_alive(pid)
     try:
         mtime = p.stat().st_mtime
