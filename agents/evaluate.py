@@ -53,7 +53,7 @@ import numpy as np
 from navir_avsr.data.backends import WORKER_ENV, Backend, JobFailure, LocalBackend
 from navir_avsr.data.workers import trim_heap
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
-from navir_avsr.media.atomic import atomic_write
+from navir_avsr.media.atomic import JsonlAppender, atomic_write
 from navir_env.wrappers import Recognize
 
 from .factory import (
@@ -328,7 +328,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     if out_jsonl is not None:
         path = Path(out_jsonl)
         path.parent.mkdir(parents=True, exist_ok=True)
-        sink = path.open("a" if resume else "w", encoding="utf-8")
+        sink = JsonlAppender(path, truncate=not resume)
 
     from tqdm import tqdm
 
@@ -339,9 +339,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     def done(rec: dict) -> None:
         records.append(rec)
         if sink is not None:
-            # One write per line, flushed: a kill leaves at most the last line cut, which resume drops.
-            sink.write(json.dumps({**rec, "run": settings}, default=str) + "\n")
-            sink.flush()
+            sink.append({**rec, "run": settings})  # one whole line, even under SIGKILL
         bar.update(1)
         bar.set_postfix(success=f"{sum(r['success'] for r in records) / len(records):.3f}", refresh=False)
 

@@ -73,7 +73,8 @@ def _cell_name(modality: str, snr: float) -> str:
 def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Sequence[str], episodes: int, *,
               noise: str = "machinery", speakers: str = "unseen", verbs: Sequence[str] | None = None,
               workers: int = 1, seed: int = 0, policy: str = "scripted", progress: bool = True,
-              resume: bool = False, log=None, reverb: float | None = None, video_degrade: str | None = None) -> dict:
+              resume: bool = False, log=None, reverb: float | None = None, video_degrade: str | None = None,
+              backend=None) -> dict:
     """Run every (modality, SNR) cell and write the results folder (see the module docstring).
 
     Args:
@@ -87,6 +88,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         resume: reuse matching finished cells of an existing ``results.jsonl`` and run the other cells on
             from the episodes their files hold (see the module docstring).
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
+        backend: where every cell's episodes run (:mod:`navir_avsr.data.backends`, e.g. a ``RayBackend``,
+            whose workers then keep their env and model from cell to cell); None: ``workers`` local processes.
 
     Returns:
         ``{"out_dir", "results", "table", "plot", "versions", "episodes", "errors", "crash_rate", "cells": [...],
@@ -142,8 +145,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     out = Path(out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     settings = {"snrs": snrs, "modalities": modalities, "episodes": episodes, "noise": noise, "speakers": speakers,
-                "verbs": verbs_list, "workers": workers, "seed": seed, "policy": policy, "reverb": reverb,
-                "video_degrade": video_degrade}
+                "verbs": verbs_list, "seed": seed, "policy": policy, "reverb": reverb, "video_degrade": video_degrade,
+                **(backend.describe() if backend is not None else {"backend": "local", "workers": workers})}
     versions = software_versions("navir", "mujoco", "gymnasium", "numpy", "python", models=dict(models))
     versions_json = json.dumps({"settings": settings, **versions}, indent=2).encode()
     atomic_write(out / "versions.json", lambda p: p.write_bytes(versions_json))
@@ -178,7 +181,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     def run_cell(m: str, snr: float, episodes_path: Path) -> dict:
         def run(again: bool) -> dict:
             return ev.evaluate(episodes, modality=m, snr_db=snr, noise=noise, speakers=speakers, verbs=verbs_list,
-                               workers=workers, seed=seed, progress=progress, out_jsonl=episodes_path,
+                               workers=workers, backend=backend, seed=seed, progress=progress, out_jsonl=episodes_path,
                                policy=policy, reverb=reverb, video_degrade=video_degrade, resume=again, log=log)
 
         if not (resume and episodes_path.is_file()):

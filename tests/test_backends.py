@@ -264,3 +264,65 @@ def test_ray_corpus_build_writes_the_clips_a_local_build_writes(ray_cluster, tmp
 def test_ray_backend_reports_where_it_ran(ray_cluster):
     with RayBackend(workers=1) as b:
         assert b.describe() == {"backend": "ray", "workers": 1, "address": "the Ray of this process"}
+
+
+# -- the command line ------------------------------------------------------------------------
+def test_navir_eval_backend_ray_joins_this_process_ray_and_records_where_it_ran(ray_cluster, tmp_path, capsys):
+    import json
+
+    from agents.cli import main
+
+    out = tmp_path / "eps.jsonl"
+    rc = main(["eval", "--modality", "oracle", "--episodes", "4", "--verbs", "goto", "--backend", "ray",
+               "--workers", "2", "--out", str(out), "--json", "--no-progress"])
+    summary = json.loads(capsys.readouterr().out)
+    assert rc == 0 and summary["backend"] == "ray" and summary["workers"] == 2 and summary["episodes"] == 4
+    assert sorted(r["index"] for r in map(json.loads, out.read_text().splitlines())) == [0, 1, 2, 3]
+
+
+def test_navir_refuses_an_address_without_the_ray_backend_and_ray_when_absent(monkeypatch, capsys):
+    from agents.cli import main
+
+    assert main(["eval", "--modality", "oracle", "--episodes", "2", "--address", "1.2.3.4:6379"]) == 2
+    assert "address needs the ray backend" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)
+    assert main(["corpus", "build", "--train-speakers", "1", "--unseen-speakers", "1", "--backend", "ray"]) == 2
+    assert "pip install 'navir[ray]'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_a_killed_navir_eval_on_a_private_ray_cluster_leaves_no_process_behind(tmp_path, sig):
+    pytest.importorskip("ray")
+    from tests.process_helpers import complete_lines, start, stop, wait_for
+
+    out = tmp_path / "eps.jsonl"
+    proc = start(["eval", "--modality", "oracle", "--episodes", "300", "--workers", "2", "--verbs", "goto",
+                  "--backend", "ray", "--no-progress", "--out", str(out)], tmp_path)
+    wait_for(proc, lambda: out.is_file() and out.read_bytes().count(b"\n") >= 3, "three episodes", timeout=120)
+    kids, rc, err = stop(proc, sig)
+    assert len(kids) >= 5, "the private cluster (ray start, gcs, raylet, two actors) runs below navir"
+    records = complete_lines(out)
+    assert 3 <= len(records) < 300 and len({r["index"] for r in records}) == len(records)
+    if sig == signal.SIGTERM:
+        assert rc == 143, err
+
+
+@pytest.mark.slow
+def test_a_sweep_on_ray_equals_a_local_sweep(ray_cluster, tmp_path):
+    import json
+
+    from agents.sweep import run_sweep
+
+    kw = dict(verbs=("goto",), seed=2, progress=False)
+    run_sweep(tmp_path / "local", [-10.0, 0.0], ["oracle"], 4, workers=1, **kw)
+    with RayBackend(workers=2) as b:
+        res = run_sweep(tmp_path / "ray", [-10.0, 0.0], ["oracle"], 4, backend=b, **kw)
+        pids = set(b.worker_pids())
+    assert [c["status"] for c in res["cells"]] == ["ok", "ok"] and res["errors"] == 0
+    for cell in ("oracle_snrm10", "oracle_snrp0"):
+        assert _records(tmp_path / "ray" / "episodes" / f"{cell}.jsonl") == \
+            _records(tmp_path / "local" / "episodes" / f"{cell}.jsonl")
+    assert len(pids) == 2  # the same two actors served both cells (test_ray_keeps_its_workers_...)
+    settings = json.loads((tmp_path / "ray" / "versions.json").read_text())["settings"]
+    assert settings["backend"] == "ray" and settings["workers"] == 2

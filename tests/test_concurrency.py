@@ -69,9 +69,7 @@ def test_builds_in_a_loop_beside_eval_and_export_on_one_cache(tmp_path):
             while time.time() < deadline and build.poll() is None:
                 time.sleep(0.05)
             if build.poll() is None:
-                # SIGKILL: what SIGTERM does is test_kill_resume's subject (and a SIGTERM landing in espeak's
-                # ctypes callback is dropped there, so an in-process build would run on).
-                stop(build, signal.SIGKILL)
+                stop(build, signal.SIGKILL if builds % 2 else signal.SIGTERM)
             else:
                 assert build.returncode == 0, build.stderr_path.read_text()[-2000:]
         for name, proc in others.items():

@@ -111,10 +111,10 @@ def test_killed_eval_resumes_to_the_uninterrupted_result(tmp_path, sig, eval_bas
 
 
 # -- navir eval --sweep --out-dir D ----------------------------------------------------------
-# Two workers: the clips are synthesised in them, so SIGTERM never lands in this process's espeak callback,
-# where ctypes drops the exception it raises (see the export test).
+# One worker: the episodes (and the clips they synthesise) run in the command's own process, so SIGTERM
+# may land inside espeak's ctypes callback, which must pass it on (navir_avsr.speech.tts).
 SWEEP = ["eval", "--sweep", "--modalities", "oracle", "--snr-db", "-10,0", "--episodes", "8", "--verbs", "goto,pick",
-         "--seed", "4", "--workers", "2", "--json", "--no-progress"]
+         "--seed", "4", "--workers", "1", "--json", "--no-progress"]
 SWEEP_FILES = ("sweep.md", "success_vs_snr.png", "versions.json")
 
 
@@ -217,12 +217,11 @@ def export_baseline(tmp_path_factory):
 
 @SIGNALS
 def test_killed_corpus_export_rerun_ends_as_an_uninterrupted_one(tmp_path, sig, export_baseline):
-    baseline, warm_cache = export_baseline
+    baseline, _ = export_baseline
     out = tmp_path / "x"
-    # An export synthesises missing clips in its own process; a SIGTERM landing inside espeak's ctypes
-    # callback raises Terminated there, and ctypes prints and drops it (navir_avsr.speech.tts), so the
-    # export runs on to exit 0. Until that is fixed, the SIGTERM run reads the baseline's warm cache.
-    cache = warm_cache if sig == signal.SIGTERM else tmp_path / "c"
+    # An export synthesises missing clips in its own process, so a SIGTERM may land inside espeak's ctypes
+    # callback; it must still stop the export (navir_avsr.speech.tts passes it on).
+    cache = tmp_path / "c"
     argv = [*EXPORT, "--cache", str(cache), "--out", str(out)]
     at = kill_after(argv, tmp_path, sig, lambda: lines(out / "manifest.jsonl"), 2, 18, f"export-{sig}")
     written = complete_lines(out / "manifest.jsonl")

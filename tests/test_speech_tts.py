@@ -148,3 +148,23 @@ def test_a_corpus_clip_does_not_depend_on_the_clip_spoken_before_it(tmp_path):
     for before in ("train-0-pick_up_the_blue_cube", "train-0-grab_the_green_cube", "train-0-go_home"):
         corpus.synthesise(items[before])
         assert np.array_equal(corpus.synthesise(target).audio, alone), before
+
+
+def test_an_exception_raised_inside_the_synthesis_callback_reaches_the_caller(monkeypatch):
+    # A signal handler (SIGTERM's Terminated, Ctrl-C) runs wherever Python code runs, which during synthesis
+    # is espeak's callback; ctypes would print the exception and drop it, and the signal would be lost.
+    engine = tts.open_engine()
+    first = synthesize("grab the mouse", "en-us+m3", rate=180, pitch=50).audio
+    collect, calls = engine._collect, []
+
+    def interrupted(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return collect(*args)
+
+    monkeypatch.setattr(engine, "_collect", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        synthesize("grab the mouse", "en-us+m3", rate=180, pitch=50)
+    monkeypatch.setattr(engine, "_collect", collect)
+    assert np.array_equal(synthesize("grab the mouse", "en-us+m3", rate=180, pitch=50).audio, first)

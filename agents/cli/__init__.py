@@ -12,6 +12,7 @@ that knows every layer.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Sequence
 
@@ -38,7 +39,8 @@ def build_parser() -> NavirParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``navir ARGV`` (default ``sys.argv[1:]``); its exit code: 0, 2 for bad input (argparse exits itself),
-    1 for a run past its ``--max-crash-rate``, 143 after SIGTERM.
+    1 for a run past its ``--max-crash-rate``. After SIGTERM the process exits with 143 at once (``os._exit``,
+    once the command has unwound), so this does not return.
 
     SIGTERM unwinds the command (:func:`navir_avsr.data.workers.exit_on_sigterm`): worker pools are
     stopped, output files keep every complete record, and one line says so on stderr.
@@ -56,7 +58,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Terminated as exc:
         print("navir: terminated by SIGTERM; what was written so far is complete (--resume, or a corpus build run "
               "again, continues from it)", file=sys.stderr)
-        return int(exc.code)
+        # Every finally block has run: files are closed, pools and clusters stopped. The interpreter's own
+        # exit would join a process pool's manager thread, which a worker killed in the middle of sending
+        # its result leaves blocked on the pipe for good, so leave at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(int(exc.code))
 
 
 if __name__ == "__main__":

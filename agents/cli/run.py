@@ -256,9 +256,10 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
     video = _video_path(args, out_dir / "episode.mp4")
 
     try:
-        result = run_sweep(out_dir, snrs, modalities, args.episodes, noise=args.noise, speakers=args.speakers,
-                           verbs=verbs, workers=args.workers or 1, seed=args.seed, policy=args.policy,
-                           progress=not args.no_progress, resume=args.resume, log=_log, **_condition_kwargs(args))
+        with backend_of(args, local_workers=1) as backend:
+            result = run_sweep(out_dir, snrs, modalities, args.episodes, noise=args.noise, speakers=args.speakers,
+                               verbs=verbs, seed=args.seed, policy=args.policy, progress=not args.no_progress,
+                               resume=args.resume, log=_log, backend=backend, **_condition_kwargs(args))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for m, why in result["unavailable"].items():

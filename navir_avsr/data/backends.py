@@ -118,6 +118,11 @@ class Backend(ABC):
         """True when the jobs run in this process (so state built here, e.g. a cached env, serves them)."""
         return False
 
+    @property
+    def shares_files(self) -> bool:
+        """True when the workers see this process's files (so a worker may write its output itself)."""
+        return False
+
     def close(self) -> None:
         """Release the workers (and anything the backend started). Idempotent."""
 
@@ -180,6 +185,10 @@ class LocalBackend(Backend):
     @property
     def runs_here(self) -> bool:
         return self._workers == 1
+
+    @property
+    def shares_files(self) -> bool:
+        return True
 
     def imap_unordered(self, fn, jobs, *, initializer=None, initargs=()):
         jobs = list(jobs)

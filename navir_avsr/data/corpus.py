@@ -252,11 +252,11 @@ class Corpus:
               progress: bool = True, backend: Backend | None = None) -> int:
         """Synthesise and cache every missing clip of ``items`` (all by default).
 
-        Runs in ``workers`` processes of this machine (default: all cores), or on ``backend``
-        (:mod:`navir_avsr.data.backends`, e.g. a ``RayBackend``: its workers synthesise, this process
-        writes the files, so the cluster needs no shared folder). Resumes an interrupted build: clips
-        already cached are skipped, and each file appears complete or not at all. Returns the number
-        of clips synthesised now.
+        Runs in ``workers`` processes of this machine (default: all cores), which write the clip files,
+        or on ``backend`` (:mod:`navir_avsr.data.backends`); the workers of a backend that does not
+        share this machine's files (``RayBackend``) synthesise and this process writes, so a cluster
+        needs no shared folder. Resumes an interrupted build: clips already cached are skipped, and
+        each file appears complete or not at all. Returns the number of clips synthesised now.
 
         Raises:
             RuntimeError: a clip failed to synthesise (the clips written before it stay cached).
@@ -273,14 +273,16 @@ class Corpus:
 
         bar = tqdm(total=len(todo), desc=f"corpus {self.spec.name}", unit="clip", disable=not progress)
         self.clip_dir.mkdir(parents=True, exist_ok=True)
+        # Local workers write their clips themselves: a ~100 KB result cut by a worker killed while sending
+        # it would leave the pool's result pipe half-read.
+        job = _worker_build if backend.shares_files else _worker_synthesise
         try:
-            for pos, blob in backend.imap_unordered(_worker_synthesise, todo, initializer=_worker_init,
-                                                    initargs=(self,)):
+            for pos, blob in backend.imap_unordered(job, todo, initializer=_worker_init, initargs=(self,)):
                 if isinstance(blob, JobFailure):
                     raise RuntimeError(f"cannot synthesise {todo[pos].clip_id} ({todo[pos].sentence!r}): "
                                        f"{blob.error}")
-                path = self.path(todo[pos])
-                atomic_write(path, lambda p, b=blob: Path(p).write_bytes(b))
+                if blob is not None:
+                    atomic_write(self.path(todo[pos]), lambda p, b=blob: Path(p).write_bytes(b))
                 bar.update()
         finally:
             bar.close()
@@ -386,6 +388,13 @@ _WORKER_CORPUS: Corpus | None = None
 def _worker_init(corpus: Corpus) -> None:
     global _WORKER_CORPUS
     _WORKER_CORPUS = corpus
+
+
+def _worker_build(item: CorpusItem) -> None:
+    """Synthesise ``item`` and write its clip file into the worker's corpus cache (unless it is there now)."""
+    assert _WORKER_CORPUS is not None
+    if not _WORKER_CORPUS.is_cached(item):
+        write_clip_file(_WORKER_CORPUS.path(item), _WORKER_CORPUS.synthesise(item))
 
 
 def _worker_synthesise(item: CorpusItem) -> bytes:

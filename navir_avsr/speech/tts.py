@@ -283,11 +283,21 @@ class _Engine:
         self.deterministic = self.state.active
         self._chunks: list[np.ndarray] = []
         self._events: list[tuple[int, int, int, str]] = []
+        self._pending: BaseException | None = None  # raised inside the callback, re-raised by run()
         # Keep a reference: ctypes frees the trampoline with the Python object.
         self._callback = _SynthCallback(self._on_synth)
         lib.espeak_SetSynthCallback(self._callback)
 
     def _on_synth(self, wav, n_samples, events) -> int:
+        # A signal handler's exception (SIGTERM's Terminated, Ctrl-C) raised in here would be printed and
+        # dropped by ctypes, and the signal lost: keep it, abort the synthesis, and re-raise it in run().
+        try:
+            return self._collect(wav, n_samples, events)
+        except BaseException as exc:  # noqa: BLE001 - re-raised by run() once espeak_Synth returns
+            self._pending = exc
+            return 1  # 1 = abort
+
+    def _collect(self, wav, n_samples, events) -> int:
         if n_samples > 0:
             self._chunks.append(np.ctypeslib.as_array(wav, shape=(n_samples,)).copy())
         i = 0
@@ -310,10 +320,13 @@ class _Engine:
             raise EspeakError(f"espeak-ng has no voice {voice!r}")
         for param, value in ((_RATE, rate), (_PITCH, pitch), (_RANGE, pitch_range), (_WORDGAP, 0)):
             self.lib.espeak_SetParameter(param, int(value), 0)
-        self._chunks, self._events = [], []
+        self._chunks, self._events, self._pending = [], [], None
         data = text.encode("utf-8")
         buf = ctypes.create_string_buffer(data)
         err = self.lib.espeak_Synth(buf, len(data) + 1, 0, _POS_CHARACTER, 0, _CHARS_UTF8 | _PHONEMES, None, None)
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            raise pending
         if err != 0:
             raise EspeakError(f"espeak_Synth failed (code {err}) for {text!r}")
         audio = np.concatenate(self._chunks) if self._chunks else np.zeros(0, np.int16)
