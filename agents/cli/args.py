@@ -383,11 +383,12 @@ def add_backend_args(p: argparse.ArgumentParser) -> None:
 
 
 @contextmanager
-def backend_of(args: argparse.Namespace, *, local_workers: int | None) -> Iterator[Any]:
+def backend_of(args: argparse.Namespace, *, local_workers: int | None, preload: Sequence[str] = ()) -> Iterator[Any]:
     """The backend that :func:`add_backend_args`' options and ``--workers`` name, closed on leaving the block.
 
     ``local_workers`` is the local backend's worker count when ``--workers`` is not given (None: every
-    core); the Ray backend then takes every CPU of its cluster.
+    core); the Ray backend then takes every CPU of its cluster. ``preload``: modules Ray actors import as
+    they start (:class:`~navir_avsr.data.backends.RayBackend`).
 
     Raises:
         UserError: ``--address`` without ``--backend ray``, Ray not installed, or a cluster that cannot be joined.
@@ -400,12 +401,14 @@ def backend_of(args: argparse.Namespace, *, local_workers: int | None) -> Iterat
     if args.backend == "local" and workers is None:
         workers = local_workers or os.cpu_count() or 1
     try:
-        backend = make_backend(args.backend, workers=workers, address=args.address)
+        backend = make_backend(args.backend, workers=workers, address=args.address, preload=preload)
         if args.backend == "ray":
-            backend.start()
+            backend.start(wait=False)  # the cluster and its actors start while the command checks its inputs
     except (BackendError, ValueError) as exc:
         raise UserError(f"--backend {args.backend}: {exc}") from None
     try:
         yield backend
+    except BackendError as exc:  # the cluster could not be started or joined after all
+        raise UserError(f"--backend {args.backend}: {exc}") from None
     finally:
         backend.close()

@@ -72,7 +72,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     corpus = corpus_of(args)
     items = None if args.split is None else _items(corpus, args.split, args.protocol)
     t0 = time.perf_counter()
-    with backend_of(args, local_workers=None) as backend:
+    with backend_of(args, local_workers=None, preload=("navir_avsr.data.corpus", "navir_avsr.speech")) as backend:
         n = corpus.build(items, backend=backend)
     total = len(corpus.all_items() if items is None else items)
     print(json.dumps({"corpus": str(corpus.root), "synthesised": n, "clips": total,

@@ -106,6 +106,10 @@ def add_commands(sub: SubCommands) -> None:
     r.set_defaults(func=_cmd_render)
 
 
+#: What a Ray actor imports as it starts, before its first episode (:func:`agents.evaluate.run_episode`).
+_EPISODE_MODULES = ("agents.evaluate",)
+
+
 # -- shared checks (all before any work) ----------------------------------------------
 def _check_policy(ev, name: str) -> None:
     if name.startswith(ev.SB3_PREFIX):
@@ -173,7 +177,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     _check_model(ev, args.modality)
     video = _video_path(args, Path("episode.mp4"))
     try:
-        with backend_of(args, local_workers=1) as backend:
+        with backend_of(args, local_workers=1, preload=_EPISODE_MODULES) as backend:
             summary = ev.evaluate(args.episodes, modality=args.modality, snr_db=snr, noise=args.noise,
                                   speakers=args.speakers, verbs=verbs, seed=args.seed,
                                   progress=not args.no_progress, out_jsonl=args.out, policy=args.policy,
@@ -256,7 +260,7 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
     video = _video_path(args, out_dir / "episode.mp4")
 
     try:
-        with backend_of(args, local_workers=1) as backend:
+        with backend_of(args, local_workers=1, preload=_EPISODE_MODULES) as backend:
             result = run_sweep(out_dir, snrs, modalities, args.episodes, noise=args.noise, speakers=args.speakers,
                                verbs=verbs, seed=args.seed, policy=args.policy, progress=not args.no_progress,
                                resume=args.resume, log=_log, backend=backend, **_condition_kwargs(args))

@@ -16,11 +16,13 @@ worker's process across the jobs (and, for :class:`RayBackend`, across calls of
 :meth:`Backend.imap_unordered`), so a worker that caches state in module globals (an env, a
 loaded model) builds it once.
 
-A worker that dies (a segfault in native code, ``os._exit``, a lost cluster node) takes its job
-down with it. The job is re-run on another worker; one that has killed :data:`MAX_ATTEMPTS`
-workers is given up as ``JobFailure(worker_died=True)``, so one poisonous job costs only itself.
-A local pool dies as a whole when one worker does: its other in-flight jobs are re-run one at a
-time on fresh single-worker pools, which pins the death on the job that causes it.
+A worker that dies (a segfault in native code, ``os._exit``, a lost cluster node) takes the jobs
+it held down with it. They are re-run one at a time, each on a worker holding nothing else, which
+pins the death on the job that causes it: a local pool (which dies as a whole when one worker
+does) re-runs them on fresh single-worker pools and gives up a job that kills that worker too; a
+Ray backend replaces the dead actor and gives up a job that killed :data:`MAX_ATTEMPTS` actors
+while running alone. A given-up job comes back as ``JobFailure(worker_died=True)``; the other
+jobs are unaffected, so one poisonous job costs only itself.
 """
 
 from __future__ import annotations
@@ -49,13 +51,15 @@ from navir_avsr.errors import NavirError
 
 from .workers import worker_pool
 
-__all__ = ["BACKENDS", "MAX_ATTEMPTS", "WORKER_ENV", "Backend", "BackendError", "JobFailure", "LocalBackend",
-           "RayBackend", "make_backend", "ray_available"]
+__all__ = ["BACKENDS", "MAX_ATTEMPTS", "PIPELINE", "WORKER_ENV", "Backend", "BackendError", "JobFailure",
+           "LocalBackend", "RayBackend", "make_backend", "ray_available"]
 
 #: Backend names, as ``--backend`` takes them.
 BACKENDS = ("local", "ray")
-#: Runs of one job whose worker died before the job is given up (:class:`JobFailure` ``worker_died``).
+#: Deaths of a worker running one job alone before the job is given up (:class:`JobFailure` ``worker_died``).
 MAX_ATTEMPTS = 2
+#: Jobs a Ray actor holds at once: the next one starts without waiting for the round trip to this process.
+PIPELINE = 2
 #: What every worker process reads at start-up: one BLAS/OpenMP thread. A job here is one thread's
 #: work (MuJoCo, mink's IK, a single-threaded recognizer, a synthesiser); OpenBLAS would otherwise
 #: start a thread per core in every worker, and two workers on 2 cores ran no faster than one
@@ -73,8 +77,9 @@ class JobFailure:
 
     Attributes:
         error: ``"Type: message"`` of the exception the job raised, or why its worker died.
-        worker_died: True when the job's worker process died under it :data:`MAX_ATTEMPTS` times
-            (or once, for an in-flight job of a local pool whose re-run alone also killed its worker).
+        worker_died: True when the job was given up because it kills its worker: a Ray actor died
+            :data:`MAX_ATTEMPTS` times while running it alone, or its re-run alone on a fresh local pool
+            killed that pool's worker too.
         exception: the exception itself where it reached this process (None for a dead worker).
     """
 
@@ -84,6 +89,7 @@ class JobFailure:
 
     @classmethod
     def of(cls, exc: BaseException) -> JobFailure:
+        """The failure of a job that raised ``exc``."""
         return cls(f"{type(exc).__name__}: {exc}", False, exc)
 
 
@@ -259,6 +265,12 @@ def _import_ray():
 class _Worker:
     """The body of one Ray actor: runs the caller's initializer, then jobs, in one long-lived process."""
 
+    def __init__(self, preload: tuple[str, ...] = ()) -> None:
+        import importlib
+
+        for name in preload:  # while the caller still prepares its jobs
+            importlib.import_module(name)
+
     def setup(self, initializer, initargs) -> int:
         if initializer is not None:
             initializer(*initargs)
@@ -320,16 +332,22 @@ class RayBackend(Backend):
             --head --block`` child process, which on Linux is also stopped when this process dies).
         workers: actors (default: every CPU of the cluster).
         env: environment variables of the actors (default :data:`WORKER_ENV`).
+        preload: modules every actor imports as it starts (e.g. ``("agents.evaluate",)``), so their import
+            overlaps the caller's own preparation instead of delaying the first job.
 
     Every node needs this navir installed (same version) and, for decoded modalities, the models it
     names; clip caches are per node (each node synthesises what it lacks), unless ``NAVIR_CACHE``
     points at a shared folder.
+
+    Each actor holds up to :data:`PIPELINE` jobs, so it starts the next one without waiting for the
+    round trip to this process. When an actor dies, the jobs it held are re-run one at a time on an
+    actor holding nothing else, which pins the death on the job that causes it.
     """
 
     name = "ray"
 
     def __init__(self, address: str | None = None, *, workers: int | None = None,
-                 env: Mapping[str, str] | None = None) -> None:
+                 env: Mapping[str, str] | None = None, preload: Sequence[str] = ()) -> None:
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
             raise ValueError(f"workers must be an integer >= 1 or None, got {workers!r}")
         if address is not None and not str(address).strip():
@@ -337,40 +355,71 @@ class RayBackend(Backend):
         self.address = address
         self._requested = workers
         self.env = dict(WORKER_ENV if env is None else env)
+        self.preload = tuple(preload)
         self._ray = None
         self._head: subprocess.Popen | None = None
         self._temp_dir: str | None = None
         self._connected_here = False  # this backend called ray.init (so close() calls ray.shutdown)
         self._joined = False  # it uses the Ray this process had already initialised
-        self._actors: list[Any] = []
+        self._starting: threading.Thread | None = None
+        self._start_error: BaseException | None = None
+        self._connection = None  # the ray module once joined (by the start thread)
+        self._actors: list[Any] = []  # set up with self._setup
+        self._spare: list[Any] = []  # started, not set up yet
         self._pids: dict[int, int] = {}  # id(actor) -> pid
         self._setup: tuple | None = None  # the (initializer, initargs) the actors have run
 
     # -- the cluster --
-    def start(self) -> RayBackend:
-        """Join or start the cluster (done by the first :meth:`imap_unordered` otherwise); returns self."""
-        if self._ray is not None:
-            return self
-        ray = _import_ray()
-        if self.address is None and ray.is_initialized():
-            self._ray, self._joined = ray, True
-            return self
-        address = self.address
-        if address is None:
-            address = self._start_private_cluster()
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while True:
-            try:
-                with _own_signal_handlers():
-                    ray.init(address=address, logging_level="ERROR", log_to_driver=False)
-                break
-            except (ConnectionError, RuntimeError) as exc:
-                if self._head is None or time.monotonic() > deadline or self._head.poll() is not None:
-                    self._stop_head()
-                    raise BackendError(f"cannot join the Ray cluster at {address}: {exc}") from None
-                time.sleep(0.25)  # the private head is still starting
-        self._ray, self._connected_here = ray, True
+    def start(self, *, wait: bool = True) -> RayBackend:
+        """Join or start the cluster and start the actors (the first :meth:`imap_unordered` does it otherwise).
+
+        With ``wait=False`` it returns at once and the joining goes on in a background thread, so a
+        caller can prepare its work meanwhile; the next call that needs the cluster waits for it.
+        A private cluster's ``ray start`` process is started from the calling thread, which must
+        outlive the backend (Linux's parent-death signal follows the thread): the main thread.
+
+        Raises:
+            BackendError: Ray is missing, or the cluster cannot be started or joined.
+        """
+        if self._ray is None and self._starting is None:
+            ray = _import_ray()
+            if self.address is None and ray.is_initialized():
+                self._ray, self._joined = ray, True
+                self._spare = [self._new_actor() for _ in range(self._requested or 0)]
+                return self
+            address = self.address or self._start_private_cluster()
+            self._start_error = None
+            self._starting = threading.Thread(target=self._join, args=(ray, address), name="navir-ray-start",
+                                              daemon=True)
+            self._starting.start()
+        if wait and self._starting is not None:
+            self._starting.join()
+            self._starting = None
+            if self._start_error is not None:
+                self._stop_head()
+                error, self._start_error = self._start_error, None
+                raise error
+            self._ray, self._connected_here = self._connection, True
         return self
+
+    def _join(self, ray, address: str) -> None:
+        """The start thread: join the cluster, then start the actors, so they boot while the caller prepares."""
+        try:
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while True:
+                try:
+                    ray.init(address=address, logging_level="ERROR", log_to_driver=False)
+                    break
+                except (ConnectionError, RuntimeError) as exc:
+                    if self._head is None or time.monotonic() > deadline or self._head.poll() is not None:
+                        raise BackendError(f"cannot join the Ray cluster at {address}: {exc}") from None
+                    time.sleep(0.25)  # the private head is still starting
+            self._connection = ray
+            n = self._requested or max(1, int(ray.cluster_resources().get("CPU", 1)))
+            self._spare = [self._new_actor(ray) for _ in range(n)]
+        except BaseException as exc:  # noqa: BLE001 - handed to the thread that waits
+            self._start_error = exc if isinstance(exc, BackendError) else BackendError(
+                f"cannot join the Ray cluster at {address}: {type(exc).__name__}: {exc}")
 
     def _start_private_cluster(self) -> str:
         cpus = self._requested or os.cpu_count() or 1
@@ -411,15 +460,18 @@ class RayBackend(Backend):
         return {**super().describe(), "address": where}
 
     def worker_pids(self) -> list[int]:
-        """The process ids of the live actors (for monitoring, and for tests that kill one)."""
+        """The process ids of the live, set-up actors (for monitoring, and for tests that kill one)."""
         return [self._pids[id(a)] for a in self._actors if id(a) in self._pids]
 
     # -- the actors --
-    def _new_actor(self):
-        ray = self._ray
+    def _new_actor(self, ray=None):
+        ray = ray or self._ray
         cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0,
                          runtime_env={"env_vars": self.env})(_Worker)
-        return cls.remote()
+        return cls.remote(self.preload)
+
+    def _take_actor(self):
+        return self._spare.pop() if self._spare else self._new_actor()
 
     def _set_up(self, actors: list, initializer, initargs) -> None:
         refs = [a.setup.remote(initializer, initargs) for a in actors]
@@ -442,9 +494,17 @@ class RayBackend(Backend):
                 self._kill(a)
             self._actors = []
             self._setup = (initializer, initargs)
-        fresh = [self._new_actor() for _ in range(n - len(self._actors))]
+        fresh = [self._take_actor() for _ in range(n - len(self._actors))]
         self._set_up(fresh, initializer, initargs)
         self._actors += fresh
+
+    def _replace(self, actor, initializer, initargs):
+        self._actors.remove(actor)
+        self._kill(actor)
+        replacement = self._take_actor()
+        self._set_up([replacement], initializer, initargs)
+        self._actors.append(replacement)
+        return replacement
 
     def imap_unordered(self, fn, jobs, *, initializer=None, initargs=()):
         jobs = list(jobs)
@@ -455,36 +515,55 @@ class RayBackend(Backend):
         from ray.exceptions import RayActorError, RayTaskError
 
         self._ensure_actors(min(self.workers, len(jobs)), initializer, initargs)
-        queue = deque(range(len(jobs)))
-        attempts = [0] * len(jobs)
-        idle = list(self._actors)
+        queue = deque(range(len(jobs)))  # jobs not yet run
+        suspects: deque[int] = deque()  # jobs that were on an actor when it died: re-run alone
+        deaths = [0] * len(jobs)  # deaths of a worker running the job alone
+        held: dict[int, set] = {id(a): set() for a in self._actors}  # actor -> refs it holds
+        alone: set[int] = set()  # actors running a suspect (they take nothing else)
         running: dict[Any, tuple[Any, int]] = {}  # ObjectRef -> (actor, position)
         clean = False
         try:
-            while queue or running:
-                while queue and idle:  # one job in flight per actor: a death is pinned on its job
-                    actor, i = idle.pop(), queue.popleft()
-                    attempts[i] += 1
-                    running[actor.run.remote(fn, jobs[i])] = (actor, i)
+            while queue or suspects or running:
+                for actor in list(self._actors):  # hand out work
+                    mine = held[id(actor)]
+                    if id(actor) in alone:
+                        continue
+                    if suspects and not mine:
+                        i = suspects.popleft()
+                        alone.add(id(actor))
+                        ref = actor.run.remote(fn, jobs[i])
+                        running[ref] = (actor, i)
+                        mine.add(ref)
+                        continue
+                    while queue and len(mine) < PIPELINE and not suspects:
+                        i = queue.popleft()
+                        ref = actor.run.remote(fn, jobs[i])
+                        running[ref] = (actor, i)
+                        mine.add(ref)
                 (ref,), _ = ray.wait(list(running), num_returns=1)
                 actor, i = running.pop(ref)
+                held[id(actor)].discard(ref)
                 try:
                     result = ray.get(ref)
                 except RayTaskError as exc:  # the job raised; its actor lives on
                     cause = getattr(exc, "cause", None)
                     result = JobFailure.of(cause) if isinstance(cause, BaseException) else JobFailure(str(exc))
                 except RayActorError as exc:  # the actor's process (or node) died under the job
-                    self._actors.remove(actor)
-                    self._kill(actor)
-                    replacement = self._new_actor()
-                    self._set_up([replacement], initializer, initargs)
-                    self._actors.append(replacement)
-                    idle.append(replacement)
-                    if attempts[i] < MAX_ATTEMPTS:
-                        queue.appendleft(i)  # re-run elsewhere before anything new
-                        continue
-                    result = _failure_of_dead_worker(exc)
-                idle.append(actor)
+                    was_alone = id(actor) in alone
+                    if actor in self._actors:  # its first lost job: replace it, put back what it held
+                        others = [running.pop(r)[1] for r in list(held.pop(id(actor))) if r in running]
+                        alone.discard(id(actor))
+                        replacement = self._replace(actor, initializer, initargs)
+                        held[id(replacement)] = set()
+                        suspects.extend(others)
+                    if was_alone:
+                        deaths[i] += 1
+                        if deaths[i] >= MAX_ATTEMPTS:
+                            yield i, _failure_of_dead_worker(exc)
+                            continue
+                    suspects.appendleft(i)
+                    continue
+                alone.discard(id(actor))
                 yield i, result
             clean = True
         finally:
@@ -494,10 +573,15 @@ class RayBackend(Backend):
                 self._actors, self._setup = [], None
 
     def close(self) -> None:
+        if self._starting is not None:
+            try:
+                self.start()
+            except BackendError:
+                pass
         if self._ray is not None:
-            for a in self._actors:
+            for a in self._actors + self._spare:
                 self._kill(a)
-            self._actors, self._setup = [], None
+            self._actors, self._spare, self._setup = [], [], None
             if self._connected_here:
                 self._ray.shutdown()
             self._ray, self._connected_here, self._joined = None, False, False
@@ -505,11 +589,11 @@ class RayBackend(Backend):
 
 
 def make_backend(name: str = "local", *, workers: int | None = None, address: str | None = None,
-                 start_method: str | None = "spawn") -> Backend:
+                 start_method: str | None = "spawn", preload: Sequence[str] = ()) -> Backend:
     """The backend called ``name`` (:data:`BACKENDS`) with ``workers`` workers.
 
-    ``local`` takes ``workers`` (default 1) and ``start_method``; ``ray`` takes ``address`` and
-    ``workers`` (default: the cluster's CPUs). ``address`` with ``local`` is refused.
+    ``local`` takes ``workers`` (default 1) and ``start_method``; ``ray`` takes ``address``, ``preload``
+    and ``workers`` (default: the cluster's CPUs). ``address`` with ``local`` is refused.
 
     Raises:
         ValueError: an unknown name, a bad count, or an address for the local backend.
@@ -521,5 +605,5 @@ def make_backend(name: str = "local", *, workers: int | None = None, address: st
         return LocalBackend(1 if workers is None else workers, start_method=start_method)
     if name == "ray":
         _import_ray()
-        return RayBackend(address, workers=workers)
+        return RayBackend(address, workers=workers, preload=preload)
     raise ValueError(f"unknown backend {name!r}; expected one of {BACKENDS}")
