@@ -81,6 +81,8 @@ __all__ = [
     "model_name",
     "make_env",
     "episode_commands",
+    "episode_env",
+    "drop_episode_env",
     "run_episode",
     "evaluate",
     "run_settings",
@@ -122,6 +124,21 @@ def _cached_env(env_kwargs: Mapping[str, Any], modality: str, recognizer: Recogn
     if env is None:
         env = _ENV_CACHE[key] = make_env(env_kwargs, modality, recognizer)
     return env
+
+
+def episode_env(env_kwargs: Mapping[str, Any], modality: str, recognizer: Recognize | None = None) -> gym.Env:
+    """This process's command-wrapped env for ``env_kwargs`` and ``modality``, built once and kept.
+
+    What every episode of this process runs in (:func:`run_episode`, and :mod:`agents.demos`): the
+    env, its clip cache and its recognizer are built at the first call and reused after.
+    ``recognizer`` is used only when the env is built (default: the modality's shipped model).
+    """
+    return _cached_env(env_kwargs, modality, recognizer)
+
+
+def drop_episode_env(env_kwargs: Mapping[str, Any], modality: str) -> None:
+    """Close and forget the env :func:`episode_env` keeps for these settings (when the episodes run elsewhere)."""
+    _drop_env(env_kwargs, modality)
 
 
 def _drop_env(env_kwargs: Mapping[str, Any], modality: str) -> None:

@@ -46,6 +46,8 @@ __all__ = [
     "recognizer_factory",
     "resolve_recognizer",
     "make_env",
+    "command_env",
+    "command_env_spec",
     "model_name",
     "recognizer_name",
 ]
@@ -179,6 +181,23 @@ def make_env(env_kwargs: Mapping[str, Any], modality: str = ORACLE, recognizer: 
         env.close()
         raise
     return OracleCommand(env) if decoder is None else DecodeCommand(env, recognizer=decoder)
+
+
+def command_env(modality: str = ORACLE, **env_kwargs: Any) -> gym.Env:
+    """:func:`make_env` as a Gymnasium entry point (``"agents.factory:command_env"``), the modality a keyword.
+
+    What a dataset's env spec names (:func:`command_env_spec`), so ``gym.make(spec)`` (Minari's
+    ``recover_environment``) rebuilds the env a policy saw: ``NavirCell-v0`` with its command
+    wrapper and the modality's shipped recognizer.
+    """
+    return make_env(env_kwargs, modality)
+
+
+def command_env_spec(env_kwargs: Mapping[str, Any], modality: str = ORACLE) -> gym.envs.registration.EnvSpec:
+    """The Gymnasium spec of :func:`command_env` with these settings (JSON-serialisable ``env_kwargs``)."""
+    check_modality(modality)
+    return gym.envs.registration.EnvSpec(id=f"navir/NavirCell-{modality}-v0", entry_point="agents.factory:command_env",
+                                         kwargs={"modality": modality, **dict(env_kwargs)})
 
 
 def model_name(modality: str, recognizer: Recognize | None = None) -> str:

@@ -326,3 +326,21 @@ def test_a_sweep_on_ray_equals_a_local_sweep(ray_cluster, tmp_path):
     assert len(pids) == 2  # the same two actors served both cells (test_ray_keeps_its_workers_...)
     settings = json.loads((tmp_path / "ray" / "versions.json").read_text())["settings"]
     assert settings["backend"] == "ray" and settings["workers"] == 2
+
+
+@pytest.mark.slow
+def test_demos_on_ray_equal_local_demos(ray_cluster, tmp_path):
+    pytest.importorskip("minari")
+    import minari
+
+    from agents.demos import write_demos
+
+    kw = dict(modality="oracle", verbs=("goto",), seed=3, progress=False)
+    write_demos(tmp_path / "local-v0", 3, **kw)
+    with RayBackend(workers=2) as b:
+        write_demos(tmp_path / "ray-v0", 3, backend=b, **kw)
+    local, remote = (list(minari.MinariDataset(tmp_path / name / "data").iterate_episodes())
+                     for name in ("local-v0", "ray-v0"))
+    for x, y in zip(local, remote, strict=True):
+        assert x.id == y.id and np.array_equal(x.actions, y.actions)
+        assert all(np.array_equal(x.observations[k], y.observations[k]) for k in x.observations)

@@ -38,6 +38,7 @@ SNR_OPTIONS = [
     (["avsr", "finetune", "--corpus", "c", "--out", "run"], "--snr-db", "snr_db", "-2.5"),
     (["avsr", "ship", "ck.pt", "x"], "--snrs", "snrs", "-10,clean"),
     (["corpus", "export", "--count", "1", "--out", "out"], "--snr-db", "snr_db", "-5"),
+    (["demos", "--out", "d"], "--snr-db", "snr_db", "-5"),
 ]
 
 

@@ -1,0 +1,273 @@
+"""Demonstrations as a Minari dataset: the episodes of an evaluation, step by step, as the policy saw them.
+
+:func:`write_demos` runs the episodes :func:`agents.evaluate.evaluate` would run with the same
+settings (episode ``i``: seed ``seed + i``, command ``episode_commands(verbs)[i % n]``, the env
+drawing phrasing, layout, speaker and noise from the seed) and records each one:
+
+- ``observations``: what the policy was given, step by step (``T + 1`` entries of the
+  command-wrapped env's observation dict: robot and object state, and in ``command`` the one-hot
+  of the *decoded* command, or of the true one for ``oracle``);
+- ``actions`` (``T`` rows), ``rewards``, ``terminations``, ``truncations``;
+- ``infos``: ``is_success`` per step (``T + 1``, the reset's first). Nothing that names the spoken
+  command (its words, its one-hot, whether it was decoded right) is kept, so a learner cannot
+  read the answer from the data.
+
+The folder is a Minari dataset (HDF5): ``minari.MinariDataset(OUT / "data")`` reads it, as does
+``minari.load_dataset(OUT.name)`` with ``MINARI_DATASETS_PATH`` set to ``OUT``'s parent, offline;
+``dataset.recover_environment()`` rebuilds the env, command wrapper and recognizer included
+(:func:`agents.factory.command_env`). Its metadata (``dataset.storage.metadata["navir"]``) holds
+the settings, each episode's seed and command index, the recognizer's name and hash, and the
+versions of navir, mujoco, gymnasium and Minari.
+
+With ``keep_clips``, each episode's noisy clip (the audio and lip frames the recognizer heard,
+unpadded) is written to ``OUT/clips/episode_<id>.npz`` for learners that start from the clip.
+
+Nothing half-written: finished episodes go, one file each, into ``OUT.partial/``; the dataset is
+assembled there and renamed onto ``OUT`` once every episode is in. A killed run leaves no ``OUT``
+(only ``OUT.partial``, which ``resume=True`` continues from).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navir_avsr.data.backends import Backend, JobFailure, LocalBackend
+from navir_avsr.media.atomic import atomic_write
+
+from .errors import AgentsError
+from .factory import ModelUnavailableError, check_modality, model_name, resolve_recognizer
+
+__all__ = ["DemosError", "DEMO_INFO_KEYS", "ModelUnavailableError", "write_demos", "partial_dir"]
+
+#: The per-step info keys a dataset keeps (see the module docstring).
+DEMO_INFO_KEYS: tuple[str, ...] = ("is_success",)
+_FORMAT = 1  # of the files in OUT.partial/episodes
+
+
+class DemosError(AgentsError, ValueError):
+    """Bad settings for a demonstration dataset: an existing dataset, a partial run of other settings, ..."""
+
+
+def partial_dir(out: str | os.PathLike) -> Path:
+    """Where a run writing the dataset ``out`` keeps its finished episodes until the dataset is complete."""
+    out = Path(out)
+    return out.with_name(out.name + ".partial")
+
+
+def _demo_episode(job: tuple) -> dict:
+    """Run one episode in a worker and return its step arrays (see the module docstring)."""
+    from . import evaluate as ev
+
+    env_kwargs, seed, policy, command, modality, index, keep_clip = job
+    env = ev.episode_env(env_kwargs, modality)
+    agent = ev.resolve_policy(policy)()
+    act = getattr(agent, "act", agent)
+    if hasattr(agent, "reset"):
+        agent.reset()
+    obs, info = env.reset(seed=int(seed), options={"command": command})
+    observations, actions, rewards, terms, truncs = [obs], [], [], [], []
+    success = [bool(info.get("is_success", False))]
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action = np.asarray(act(obs), np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(action)
+        rewards.append(float(reward))
+        terms.append(bool(terminated))
+        truncs.append(bool(truncated))
+        success.append(bool(info.get("is_success", False)))
+    out = {"index": index, "seed": int(seed),
+           "observations": {k: np.stack([o[k] for o in observations]) for k in observations[0]},
+           "actions": np.stack(actions), "rewards": np.asarray(rewards, np.float64),
+           "terminations": np.asarray(terms), "truncations": np.asarray(truncs),
+           "is_success": np.asarray(success), "success": bool(success[-1]) and bool(terminated)}
+    if keep_clip:
+        clip = env.unwrapped.command_clip
+        n_audio, n_video = (int(np.asarray(clip[k]).reshape(-1)[0]) for k in ("audio_length", "video_length"))
+        out["clip"] = {"audio": clip["audio"][:n_audio], "frames": clip["video"][:n_video]}
+    return out
+
+
+def _save_episode(path: Path, ep: Mapping[str, Any]) -> None:
+    arrays = {f"obs.{k}": v for k, v in ep["observations"].items()}
+    arrays.update(actions=ep["actions"], rewards=ep["rewards"], terminations=ep["terminations"],
+                  truncations=ep["truncations"], is_success=ep["is_success"])
+    if "clip" in ep:
+        arrays.update({"clip.audio": ep["clip"]["audio"], "clip.frames": ep["clip"]["frames"]})
+    meta = {"format": _FORMAT, "index": ep["index"], "seed": ep["seed"], "success": ep["success"]}
+
+    def write(p: Path) -> None:
+        with open(p, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+
+    atomic_write(path, write)
+
+
+def _load_episode(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"]))
+        ep = {**meta, "observations": {k[4:]: z[k] for k in z.files if k.startswith("obs.")}}
+        for k in ("actions", "rewards", "terminations", "truncations", "is_success"):
+            ep[k] = z[k]
+        if "clip.audio" in z.files:
+            ep["clip"] = {"audio": z["clip.audio"], "frames": z["clip.frames"]}
+    return ep
+
+
+def write_demos(out: str | os.PathLike, n_episodes: int, *, policy: str | Callable[[], Any] = "scripted",
+                modality: str = "av", snr_db: float | None = -10.0, noise: str = "machinery",
+                speakers: str = "unseen", verbs: Sequence[str] | None = None, seed: int = 0,
+                keep_clips: bool = False, resume: bool = False, backend: Backend | None = None,
+                progress: bool = True, log: Callable[[str], None] | None = None) -> dict:
+    """Record ``n_episodes`` episodes into the Minari dataset folder ``out`` (see the module docstring).
+
+    Args:
+        out: the dataset folder to create (it must not exist).
+        n_episodes: episodes (>= 1).
+        policy, modality, snr_db, noise, speakers, verbs, seed: as in :func:`agents.evaluate.evaluate`.
+        keep_clips: also write each episode's noisy clip to ``out/clips/``.
+        resume: continue the run whose finished episodes are in :func:`partial_dir` (it must have been
+            started with the same settings); without it an existing partial folder is refused.
+        backend: where the episodes run (default: this process).
+        progress: a tqdm bar.
+        log: a callable taking one line of progress text, or None.
+
+    Returns:
+        ``{"out", "episodes", "steps", "successes", "success_rate", "kept", "seconds", "settings"}``
+        (``kept``: episodes taken from the partial folder).
+
+    Raises:
+        DemosError: ``out`` exists; a partial folder without ``resume``, or of other settings; bad names.
+        ModelUnavailableError: the modality's model cannot be loaded, before any episode runs.
+    """
+    from . import evaluate as ev
+
+    out = Path(out)
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
+        raise DemosError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
+    if out.exists():
+        raise DemosError(f"{out} exists; a dataset is written once: choose another folder, or delete it")
+    try:
+        check_modality(modality)
+        ev.resolve_policy(policy)
+        commands = ev.episode_commands(verbs)
+    except ValueError as exc:
+        raise DemosError(str(exc)) from None
+    recognizer = resolve_recognizer(modality)
+    model = model_name(modality, recognizer)
+    env_kwargs = {"snr_db": snr_db, "noise": noise, "speakers": speakers}
+    try:
+        probe = ev.episode_env(env_kwargs, modality, recognizer)  # checks noise, speakers, SNR before any episode
+    except ValueError as exc:
+        raise DemosError(str(exc)) from None
+    settings = ev.run_settings(n_episodes, seed=seed, modality=modality, model=model, policy=policy, snr_db=snr_db,
+                               noise=noise, speakers=speakers, verbs=commands, reverb=None, video_degrade=None)
+    settings["keep_clips"] = bool(keep_clips)
+
+    work = partial_dir(out)
+    episodes_dir = work / "episodes"
+    if work.exists():
+        if not resume:
+            raise DemosError(f"{work} holds a partial run; pass resume to continue it, or delete it")
+        theirs = json.loads((work / "settings.json").read_text()) if (work / "settings.json").is_file() else None
+        if theirs != settings:
+            raise DemosError(f"{work} holds a run with other settings ({theirs}); delete it, or write elsewhere")
+    episodes_dir.mkdir(parents=True, exist_ok=True)
+    blob = (json.dumps(settings, indent=2) + "\n").encode()
+    atomic_write(work / "settings.json", lambda p: Path(p).write_bytes(blob))
+
+    done = {int(p.stem) for p in episodes_dir.glob("[0-9]*.npz")}
+    jobs = [(env_kwargs, seed + i, policy, commands[i % len(commands)], modality, i, bool(keep_clips))
+            for i in range(n_episodes) if i not in done]
+    if log is not None and done:
+        log(f"demos: {len(done)} of {n_episodes} episodes kept from {work}; running the other {len(jobs)}")
+    backend = backend or LocalBackend(1)
+    if not backend.runs_here:
+        ev.drop_episode_env(env_kwargs, modality)
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    with tqdm(total=n_episodes, initial=len(done), desc="demos", unit="ep", disable=not progress) as bar:
+        for pos, ep in backend.imap_unordered(_demo_episode, jobs):
+            if isinstance(ep, JobFailure):
+                raise RuntimeError(f"demos: episode {jobs[pos][5]} (seed {jobs[pos][1]}) failed: {ep.error}; "
+                                   f"the {bar.n - len(done)} finished this run are kept in {work} (resume)")
+            _save_episode(episodes_dir / f"{ep['index']:06d}.npz", ep)
+            bar.update(1)
+
+    summary = _assemble(out, work, n_episodes, settings, probe)
+    summary.update(kept=len(done), seconds=round(time.perf_counter() - t0, 2), settings=settings)
+    return summary
+
+
+def _assemble(out: Path, work: Path, n: int, settings: dict, env) -> dict:
+    """Build the Minari dataset from the finished episodes in ``work`` and rename it onto ``out``."""
+    import gymnasium
+    import minari
+    import mujoco
+    from minari.data_collector import EpisodeBuffer
+
+    import navir_avsr
+
+    from .factory import command_env_spec
+
+    staging = work / "dataset"
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir()
+    spec = command_env_spec({"snr_db": settings["snr_db"], "noise": settings["noise"],
+                             "speakers": settings["speakers"]}, settings["modality"])
+    buffers, seeds, steps, successes = [], [], 0, 0
+    for i in range(n):
+        ep = _load_episode(work / "episodes" / f"{i:06d}.npz")
+        buffers.append(EpisodeBuffer(
+            id=i, seed=ep["seed"], observations=ep["observations"], actions=ep["actions"],
+            rewards=list(ep["rewards"]), terminations=list(ep["terminations"]),
+            truncations=list(ep["truncations"]), infos={"is_success": ep["is_success"]}))
+        steps += len(ep["actions"])
+        successes += bool(ep["success"])
+        seeds.append(ep["seed"])
+        if "clip" in ep:
+            clips = staging / "clips"
+            clips.mkdir(parents=True, exist_ok=True)
+            with open(clips / f"episode_{i}.npz", "wb") as f:
+                np.savez_compressed(f, audio=ep["clip"]["audio"], frames=ep["clip"]["frames"])
+    description = (f"{n} NavirCell-v0 episodes of the {settings['policy']} policy hearing the command through "
+                   f"{settings['modality']} ({settings['model']}) at {settings['snr_db']} dB {settings['noise']} "
+                   f"noise, {settings['speakers']} speakers; written by navir demos")
+    # Minari writes under $MINARI_DATASETS_PATH/<dataset id>: point it at the staging folder meanwhile.
+    old_root = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(staging)
+    try:
+        with warnings.catch_warnings():
+            # Minari's advice to name a code permalink, an author e-mail and an evaluation env: none apply.
+            warnings.filterwarnings("ignore", category=UserWarning, module="minari.utils")
+            dataset = minari.create_dataset_from_buffers(
+                out.name, buffers, env=spec, observation_space=env.observation_space, action_space=env.action_space,
+                algorithm_name=f"navir {settings['policy']} policy", author="navir", description=description,
+                data_format="hdf5", requirements=[f"mujoco=={mujoco.__version__}", f"minari=={minari.__version__}"])
+    finally:
+        if old_root is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old_root
+    dataset.storage.update_metadata({"navir": json.dumps({
+        "settings": settings, "seeds": seeds, "model": settings["model"],
+        "versions": {"navir": navir_avsr.__version__, "mujoco": mujoco.__version__,
+                     "gymnasium": gymnasium.__version__, "minari": minari.__version__}})})
+    if (staging / "clips").is_dir():
+        os.replace(staging / "clips", staging / out.name / "clips")
+    staging = staging / out.name
+    os.replace(staging, out)
+    shutil.rmtree(work)
+    return {"out": str(out), "episodes": n, "steps": steps, "successes": successes,
+            "success_rate": round(successes / n, 6)}
