@@ -1,6 +1,7 @@
 """Benchmark SB3 training throughput on NavirCell-v0 against raw env stepping, and the recognizer's share.
 
     python bench/sb3.py [--envs 1,2] [--steps 400] [--recognizer untrained-av|oracle] [--verbs goto]
+                        [--torch-threads 1] [--sac-gradient-steps N]
 
 For each K in ``--envs`` it builds the training VecEnv of :mod:`agents.sb3`
 (DummyVecEnv for K = 1, one process per env otherwise) and measures, on that
@@ -78,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-episode-steps", type=int, default=100,
                    help="episode length cap, so a short run sees several resets (default 100; the env's is 300)")
     p.add_argument("--algos", default="sac,ppo")
+    p.add_argument("--torch-threads", type=int, default=1,
+                   help="torch threads of the learner (default 1, as navir train-policy)")
+    p.add_argument("--sac-gradient-steps", type=int, default=None,
+                   help="override SAC's gradient_steps (default: agents.sb3's, -1 = one per transition)")
     args = p.parse_args(argv)
 
     import numpy as np
@@ -87,13 +92,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from agents import sb3
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.torch_threads)
     verbs = args.verbs.split(",")
     out: dict = {"bench": "SB3 training throughput vs raw env stepping (env steps per second of wall time)",
                  "recognizer": args.recognizer, "verbs": verbs, "steps_per_measurement": args.steps,
                  "max_episode_steps": args.max_episode_steps, "snr_db": list(sb3.DEFAULT_SNR_DB),
                  "load_average_before": [round(x, 2) for x in os.getloadavg()], "cpus": os.cpu_count(),
-                 "torch_threads_learner": 1, "results": {}}
+                 "torch_threads_learner": args.torch_threads, "results": {}}
     with tempfile.TemporaryDirectory() as tmp:
         if args.recognizer == "oracle":
             modality, recognizer = "oracle", None
@@ -118,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
                     hp = sb3.default_hyperparameters(algo, k)
                     if algo == "sac":
                         hp.update(learning_starts=100, buffer_size=20_000)
+                        if args.sac_gradient_steps is not None:
+                            hp["gradient_steps"] = args.sac_gradient_steps
                         model = SAC("MlpPolicy", venv, seed=0, device="cpu", **hp)
                         model.learn(hp["learning_starts"] + k)  # fill past learning_starts: gradient steps from here
 
