@@ -71,6 +71,9 @@ def _cmd_demos(args: argparse.Namespace) -> int:
                                         backend=backend, progress=not args.no_progress, log=_log)
     except (demos.DemosError, demos.ModelUnavailableError) as exc:
         raise UserError(str(exc)) from None
+    except RuntimeError as exc:  # an episode failed: the finished ones are kept for --resume
+        _log(f"navir: {exc}")
+        return 1
     print(json.dumps(summary, default=str))
     return 0
 
