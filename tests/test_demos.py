@@ -147,3 +147,25 @@ def test_navir_demos_command(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["episodes"] == 2 and (out / "data" / "main_data.hdf5").is_file()
     assert main(argv) == 2 and "exists" in capsys.readouterr().err
+
+
+def test_a_policy_zip_of_another_observation_size_is_refused_before_any_episode(tmp_path):
+    import zipfile
+    from pathlib import Path
+
+    import agents
+
+    shipped = Path(agents.__file__).parent / "policies" / "goto.zip"
+    wrong = tmp_path / "wrong.zip"
+    with zipfile.ZipFile(shipped) as zin, zipfile.ZipFile(wrong, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "data":
+                d = json.loads(data)
+                d["observation_space"]["_shape"] = [95]
+                data = json.dumps(d).encode()
+            zout.writestr(item, data)
+    out = tmp_path / "d-v0"
+    with pytest.raises(demos.DemosError, match="observation_space"):
+        demos.write_demos(out, 2, **{**KW, "policy": f"sb3:{wrong}"})
+    assert not out.exists() and not demos.partial_dir(out).exists()
