@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from navir_avsr.data.backends import Backend, JobFailure, LocalBackend
-from navir_avsr.media.atomic import atomic_write
+from navir_avsr.media.atomic import atomic_write, remove_stale_temporaries
 
 from .errors import AgentsError
 from .factory import ModelUnavailableError, check_modality, model_name, resolve_recognizer
@@ -183,6 +183,7 @@ def write_demos(out: str | os.PathLike, n_episodes: int, *, policy: str | Callab
         if theirs != settings:
             raise DemosError(f"{work} holds a run with other settings ({theirs}); delete it, or write elsewhere")
     episodes_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(episodes_dir)  # what a killed run was writing
     blob = (json.dumps(settings, indent=2) + "\n").encode()
     atomic_write(work / "settings.json", lambda p: Path(p).write_bytes(blob))
 

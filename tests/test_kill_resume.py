@@ -235,3 +235,40 @@ def test_killed_corpus_export_rerun_ends_as_an_uninterrupted_one(tmp_path, sig, 
     (out / f".{written[0]['id']}.wav.{int(reaped.stdout)}@{host_name()}.7f00ab.tmp").write_bytes(b"RIFF")
     run_to_end(argv, tmp_path, "again")  # an export has no --resume: it starts over
     assert _folder(out) == baseline
+
+
+# -- navir demos --out D ----------------------------------------------------------------
+DEMOS = ["demos", "--modality", "oracle", "--workers", "2", "--episodes", "16", "--verbs", "goto,pick", "--seed", "6",
+         "--no-progress"]
+
+
+def _dataset_arrays(out: Path) -> list[tuple]:
+    import minari
+
+    return [(e.id, e.actions.tobytes(), e.rewards.tobytes(),
+             *(e.observations[k].tobytes() for k in sorted(e.observations)))
+            for e in minari.MinariDataset(out / "data").iterate_episodes()]
+
+
+@pytest.fixture(scope="module")
+def demos_baseline(tmp_path_factory):
+    pytest.importorskip("minari")
+    d = tmp_path_factory.mktemp("demos-baseline")
+    run_to_end([*DEMOS, "--out", str(d / "base-v0")], d, "baseline")
+    return _dataset_arrays(d / "base-v0")
+
+
+@SIGNALS
+def test_killed_navir_demos_leaves_no_dataset_and_resumes_to_the_uninterrupted_one(tmp_path, sig, demos_baseline):
+    from agents.demos import partial_dir
+
+    out = tmp_path / "run-v0"
+    episodes = partial_dir(out) / "episodes"
+    at = kill_after([*DEMOS, "--out", str(out)], tmp_path, sig,
+                    lambda: len(list(episodes.glob("[0-9]*.npz"))) if episodes.is_dir() else 0, 2, 10,
+                    f"demos-{sig}")
+    assert not out.exists(), "a killed run must not leave a dataset at --out"
+    assert at <= len(list(episodes.glob("[0-9]*.npz"))) < 16
+    summary = json.loads(run_to_end([*DEMOS, "--out", str(out), "--resume"], tmp_path, "resumed"))
+    assert summary["kept"] >= at and summary["episodes"] == 16 and not partial_dir(out).exists()
+    assert _dataset_arrays(out) == demos_baseline
