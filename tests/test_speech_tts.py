@@ -168,3 +168,45 @@ def test_an_exception_raised_inside_the_synthesis_callback_reaches_the_caller(mo
         synthesize("grab the mouse", "en-us+m3", rate=180, pitch=50)
     monkeypatch.setattr(engine, "_collect", collect)
     assert np.array_equal(synthesize("grab the mouse", "en-us+m3", rate=180, pitch=50).audio, first)
+
+
+_SYNTHESIS_LOOP = """
+import sys
+from navir_avsr.data.workers import Terminated, exit_on_sigterm
+from navir_avsr.speech.tts import synthesize
+synthesize("warm up", "en-us", rate=175, pitch=50)
+print("ready", flush=True)
+try:
+    with exit_on_sigterm():
+        while True:
+            synthesize("pick up the blue cube", "en-gb+klatt5", rate=190, pitch=50)
+except Terminated:
+    sys.exit(143)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(__import__("os").name != "posix", reason="POSIX signals")
+def test_sigterm_during_synthesis_is_never_lost():
+    # Python runs a handler at the next Python code, which mid-synthesis is espeak's ctypes callback; an
+    # exception raised there was dropped, and the process ran on (41 of 60 SIGTERMs before tts held them).
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    rng = random.Random(3)
+    for _ in range(10):
+        proc = subprocess.Popen([sys.executable, "-c", _SYNTHESIS_LOOP], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(rng.uniform(0.02, 0.3))
+        proc.send_signal(signal.SIGTERM)
+        try:
+            rc = proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            pytest.fail(f"SIGTERM was lost: {proc.stderr.read()[-800:]}")
+        assert rc == 143, proc.stderr.read()[-800:]

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import ctypes
 import os
+import signal
 import struct
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -251,6 +253,45 @@ class _StateSnapshot:
             ctypes.memmove(address, saved, len(saved))
 
 
+_HELD_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGTERM and SIGINT off while espeak synthesises; their handlers run once it returns.
+
+    Python runs a signal's handler in the main thread at the next Python code, which during a
+    synthesis is espeak's ctypes callback: an exception the handler raises there (SIGTERM's
+    ``Terminated``, Ctrl-C's ``KeyboardInterrupt``) is printed and dropped by ctypes, and the signal
+    is lost (41 of 60 SIGTERMs sent to a synthesis loop were). Inside the block the handlers only
+    record the signal; on leaving it the first one recorded is handed to its own handler (or, for
+    the default action, sent again). Outside the main thread, which never runs handlers, this does
+    nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    saved = {}
+    for sig in _HELD_SIGNALS:
+        handler = signal.getsignal(sig)
+        if handler is not None:  # None: a handler set outside Python, which cannot be put back
+            saved[sig] = handler
+            signal.signal(sig, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+        if caught:
+            sig = caught[0]
+            handler = saved[sig]
+            if callable(handler):
+                handler(sig, None)
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), sig)
+
+
 class _Engine:
     """One initialised libespeak-ng; use :func:`open_engine` for the process-wide instance."""
 
@@ -289,8 +330,8 @@ class _Engine:
         lib.espeak_SetSynthCallback(self._callback)
 
     def _on_synth(self, wav, n_samples, events) -> int:
-        # A signal handler's exception (SIGTERM's Terminated, Ctrl-C) raised in here would be printed and
-        # dropped by ctypes, and the signal lost: keep it, abort the synthesis, and re-raise it in run().
+        # An exception raised in here would be printed and dropped by ctypes: keep it, abort the
+        # synthesis, and re-raise it in run(). (Signal handlers do not run in here: _signals_held.)
         try:
             return self._collect(wav, n_samples, events)
         except BaseException as exc:  # noqa: BLE001 - re-raised by run() once espeak_Synth returns
@@ -323,7 +364,8 @@ class _Engine:
         self._chunks, self._events, self._pending = [], [], None
         data = text.encode("utf-8")
         buf = ctypes.create_string_buffer(data)
-        err = self.lib.espeak_Synth(buf, len(data) + 1, 0, _POS_CHARACTER, 0, _CHARS_UTF8 | _PHONEMES, None, None)
+        with _signals_held():
+            err = self.lib.espeak_Synth(buf, len(data) + 1, 0, _POS_CHARACTER, 0, _CHARS_UTF8 | _PHONEMES, None, None)
         pending, self._pending = self._pending, None
         if pending is not None:
             raise pending
