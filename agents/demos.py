@@ -40,13 +40,13 @@ from typing import Any
 
 import numpy as np
 
-from navir_avsr.data.backends import Backend, JobFailure, LocalBackend
+from navir_avsr.data.backends import Backend, JobFailure, LocalBackend, environment
 from navir_avsr.media.atomic import atomic_write, remove_stale_temporaries
 
 from .errors import AgentsError
 from .factory import ModelUnavailableError, check_modality, model_name, resolve_recognizer
 
-__all__ = ["DemosError", "DEMO_INFO_KEYS", "ModelUnavailableError", "write_demos", "partial_dir"]
+__all__ = ["DemosError", "DEMO_INFO_KEYS", "ModelUnavailableError", "write_demos", "partial_dir", "check_new_dataset"]
 
 #: The per-step info keys a dataset keeps (see the module docstring).
 DEMO_INFO_KEYS: tuple[str, ...] = ("is_success",)
@@ -55,6 +55,16 @@ _FORMAT = 1  # of the files in OUT.partial/episodes
 
 class DemosError(AgentsError, ValueError):
     """Bad settings for a demonstration dataset: an existing dataset, a partial run of other settings, ..."""
+
+
+def check_new_dataset(out: str | os.PathLike) -> None:
+    """Refuse ``out`` when something is there: a dataset is written once.
+
+    Raises:
+        DemosError: ``out`` exists.
+    """
+    if Path(out).exists():
+        raise DemosError(f"{out} exists; a dataset is written once: choose another folder, or delete it")
 
 
 def partial_dir(out: str | os.PathLike) -> Path:
@@ -69,13 +79,10 @@ def _demo_episode(job: tuple) -> dict:
 
     env_kwargs, seed, policy, command, modality, index, keep_clip = job
     env = ev.episode_env(env_kwargs, modality)
-    agent = ev.resolve_policy(policy)()
-    act = getattr(agent, "act", agent)
-    if hasattr(agent, "reset"):
-        agent.reset()
+    act = ev.episode_actor(ev.resolve_policy(policy))
     obs, info = env.reset(seed=int(seed), options={"command": command})
     observations, actions, rewards, terms, truncs = [obs], [], [], [], []
-    success = [bool(info.get("is_success", False))]
+    infos = {k: [bool(info.get(k, False))] for k in DEMO_INFO_KEYS}
     terminated = truncated = False
     while not (terminated or truncated):
         action = np.asarray(act(obs), np.float32)
@@ -85,12 +92,14 @@ def _demo_episode(job: tuple) -> dict:
         rewards.append(float(reward))
         terms.append(bool(terminated))
         truncs.append(bool(truncated))
-        success.append(bool(info.get("is_success", False)))
+        for k in DEMO_INFO_KEYS:
+            infos[k].append(bool(info.get(k, False)))
     out = {"index": index, "seed": int(seed),
            "observations": {k: np.stack([o[k] for o in observations]) for k in observations[0]},
            "actions": np.stack(actions), "rewards": np.asarray(rewards, np.float64),
            "terminations": np.asarray(terms), "truncations": np.asarray(truncs),
-           "is_success": np.asarray(success), "success": bool(success[-1]) and bool(terminated)}
+           "infos": {k: np.asarray(v) for k, v in infos.items()},
+           "success": infos["is_success"][-1] and bool(terminated)}
     if keep_clip:
         clip = env.unwrapped.command_clip
         n_audio, n_video = (int(np.asarray(clip[k]).reshape(-1)[0]) for k in ("audio_length", "video_length"))
@@ -101,7 +110,7 @@ def _demo_episode(job: tuple) -> dict:
 def _save_episode(path: Path, ep: Mapping[str, Any]) -> None:
     arrays = {f"obs.{k}": v for k, v in ep["observations"].items()}
     arrays.update(actions=ep["actions"], rewards=ep["rewards"], terminations=ep["terminations"],
-                  truncations=ep["truncations"], is_success=ep["is_success"])
+                  truncations=ep["truncations"], **ep["infos"])
     if "clip" in ep:
         arrays.update({"clip.audio": ep["clip"]["audio"], "clip.frames": ep["clip"]["frames"]})
     meta = {"format": _FORMAT, "index": ep["index"], "seed": ep["seed"], "success": ep["success"]}
@@ -117,8 +126,9 @@ def _load_episode(path: Path) -> dict:
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
         ep = {**meta, "observations": {k[4:]: z[k] for k in z.files if k.startswith("obs.")}}
-        for k in ("actions", "rewards", "terminations", "truncations", "is_success"):
+        for k in ("actions", "rewards", "terminations", "truncations"):
             ep[k] = z[k]
+        ep["infos"] = {k: z[k] for k in DEMO_INFO_KEYS}
         if "clip.audio" in z.files:
             ep["clip"] = {"audio": z["clip.audio"], "frames": z["clip.frames"]}
     return ep
@@ -155,8 +165,7 @@ def write_demos(out: str | os.PathLike, n_episodes: int, *, policy: str | Callab
     out = Path(out)
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
         raise DemosError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
-    if out.exists():
-        raise DemosError(f"{out} exists; a dataset is written once: choose another folder, or delete it")
+    check_new_dataset(out)
     try:
         check_modality(modality)
         ev.resolve_policy(policy)
@@ -206,34 +215,31 @@ def write_demos(out: str | os.PathLike, n_episodes: int, *, policy: str | Callab
             _save_episode(episodes_dir / f"{ep['index']:06d}.npz", ep)
             bar.update(1)
 
-    summary = _assemble(out, work, n_episodes, settings, probe)
+    summary = _assemble(out, work, n_episodes, settings, env_kwargs, probe)
     summary.update(kept=len(done), seconds=round(time.perf_counter() - t0, 2), settings=settings)
     return summary
 
 
-def _assemble(out: Path, work: Path, n: int, settings: dict, env) -> dict:
+def _assemble(out: Path, work: Path, n: int, settings: dict, env_kwargs: Mapping[str, Any], env) -> dict:
     """Build the Minari dataset from the finished episodes in ``work`` and rename it onto ``out``."""
-    import gymnasium
     import minari
-    import mujoco
     from minari.data_collector import EpisodeBuffer
 
-    import navir_avsr
+    from navir_avsr.training.evaluate import versions
 
     from .factory import command_env_spec
 
     staging = work / "dataset"
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir()
-    spec = command_env_spec({"snr_db": settings["snr_db"], "noise": settings["noise"],
-                             "speakers": settings["speakers"]}, settings["modality"])
+    spec = command_env_spec(env_kwargs, settings["modality"])
     buffers, seeds, steps, successes = [], [], 0, 0
     for i in range(n):
         ep = _load_episode(work / "episodes" / f"{i:06d}.npz")
         buffers.append(EpisodeBuffer(
             id=i, seed=ep["seed"], observations=ep["observations"], actions=ep["actions"],
             rewards=list(ep["rewards"]), terminations=list(ep["terminations"]),
-            truncations=list(ep["truncations"]), infos={"is_success": ep["is_success"]}))
+            truncations=list(ep["truncations"]), infos=ep["infos"]))
         steps += len(ep["actions"])
         successes += bool(ep["success"])
         seeds.append(ep["seed"])
@@ -245,26 +251,17 @@ def _assemble(out: Path, work: Path, n: int, settings: dict, env) -> dict:
     description = (f"{n} NavirCell-v0 episodes of the {settings['policy']} policy hearing the command through "
                    f"{settings['modality']} ({settings['model']}) at {settings['snr_db']} dB {settings['noise']} "
                    f"noise, {settings['speakers']} speakers; written by navir demos")
+    software = versions("navir", "mujoco", "gymnasium", "minari")
     # Minari writes under $MINARI_DATASETS_PATH/<dataset id>: point it at the staging folder meanwhile.
-    old_root = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(staging)
-    try:
-        with warnings.catch_warnings():
-            # Minari's advice to name a code permalink, an author e-mail and an evaluation env: none apply.
-            warnings.filterwarnings("ignore", category=UserWarning, module="minari.utils")
-            dataset = minari.create_dataset_from_buffers(
-                out.name, buffers, env=spec, observation_space=env.observation_space, action_space=env.action_space,
-                algorithm_name=f"navir {settings['policy']} policy", author="navir", description=description,
-                data_format="hdf5", requirements=[f"mujoco=={mujoco.__version__}", f"minari=={minari.__version__}"])
-    finally:
-        if old_root is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = old_root
+    with environment({"MINARI_DATASETS_PATH": str(staging)}), warnings.catch_warnings():
+        # Minari's advice to name a code permalink, an author e-mail and an evaluation env: none apply.
+        warnings.filterwarnings("ignore", category=UserWarning, module="minari.utils")
+        dataset = minari.create_dataset_from_buffers(
+            out.name, buffers, env=spec, observation_space=env.observation_space, action_space=env.action_space,
+            algorithm_name=f"navir {settings['policy']} policy", author="navir", description=description,
+            data_format="hdf5", requirements=[f"{k}=={software[k]}" for k in ("mujoco", "minari")])
     dataset.storage.update_metadata({"navir": json.dumps({
-        "settings": settings, "seeds": seeds, "model": settings["model"],
-        "versions": {"navir": navir_avsr.__version__, "mujoco": mujoco.__version__,
-                     "gymnasium": gymnasium.__version__, "minari": minari.__version__}})})
+        "settings": settings, "seeds": seeds, "model": settings["model"], "versions": software})})
     if (staging / "clips").is_dir():
         os.replace(staging / "clips", staging / out.name / "clips")
     staging = staging / out.name

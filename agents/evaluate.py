@@ -50,7 +50,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from navir_avsr.data.backends import WORKER_ENV, Backend, JobFailure, LocalBackend
+from navir_avsr.data.backends import Backend, JobFailure, LocalBackend
 from navir_avsr.data.workers import trim_heap
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
 from navir_avsr.media.atomic import JsonlAppender, atomic_write
@@ -72,7 +72,6 @@ from .scripted import ScriptedExpert
 __all__ = [
     "MODALITIES",
     "POLICIES",
-    "WORKER_ENV",
     "SB3_PREFIX",
     "ModelUnavailableError",
     "check_model",
@@ -83,6 +82,7 @@ __all__ = [
     "episode_commands",
     "episode_env",
     "drop_episode_env",
+    "episode_actor",
     "run_episode",
     "evaluate",
     "run_settings",
@@ -118,14 +118,6 @@ def _env_key(env_kwargs: Mapping[str, Any], modality: str) -> str:
     return repr((modality, sorted((k, repr(v)) for k, v in env_kwargs.items())))
 
 
-def _cached_env(env_kwargs: Mapping[str, Any], modality: str, recognizer: Recognize | None = None) -> gym.Env:
-    key = _env_key(env_kwargs, modality)
-    env = _ENV_CACHE.get(key)
-    if env is None:
-        env = _ENV_CACHE[key] = make_env(env_kwargs, modality, recognizer)
-    return env
-
-
 def episode_env(env_kwargs: Mapping[str, Any], modality: str, recognizer: Recognize | None = None) -> gym.Env:
     """This process's command-wrapped env for ``env_kwargs`` and ``modality``, built once and kept.
 
@@ -133,15 +125,15 @@ def episode_env(env_kwargs: Mapping[str, Any], modality: str, recognizer: Recogn
     env, its clip cache and its recognizer are built at the first call and reused after.
     ``recognizer`` is used only when the env is built (default: the modality's shipped model).
     """
-    return _cached_env(env_kwargs, modality, recognizer)
+    key = _env_key(env_kwargs, modality)
+    env = _ENV_CACHE.get(key)
+    if env is None:
+        env = _ENV_CACHE[key] = make_env(env_kwargs, modality, recognizer)
+    return env
 
 
 def drop_episode_env(env_kwargs: Mapping[str, Any], modality: str) -> None:
     """Close and forget the env :func:`episode_env` keeps for these settings (when the episodes run elsewhere)."""
-    _drop_env(env_kwargs, modality)
-
-
-def _drop_env(env_kwargs: Mapping[str, Any], modality: str) -> None:
     env = _ENV_CACHE.pop(_env_key(env_kwargs, modality), None)
     if env is not None:
         try:
@@ -150,7 +142,14 @@ def _drop_env(env_kwargs: Mapping[str, Any], modality: str) -> None:
             pass
 
 
-def _resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
+def resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
+    """The zero-argument factory of a policy name in :data:`POLICIES`, of ``sb3:NAME_OR_PATH``
+    (a saved SB3 zip or a shipped ``agents/policies/<name>.zip``, see :mod:`agents.policy_io`),
+    or the factory itself.
+
+    Raises:
+        ValueError: an unknown name, a missing or unloadable SB3 zip, or a non-callable.
+    """
     if isinstance(policy, str):
         if policy.startswith(SB3_PREFIX):
             # A saved stable-baselines3 zip; loaded once per process, torch imported only here.
@@ -166,15 +165,12 @@ def _resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
     raise ValueError(f"policy must be a name in {tuple(POLICIES)} or a zero-argument factory, got {policy!r}")
 
 
-def resolve_policy(policy: PolicySpec) -> Callable[[], Any]:
-    """The zero-argument factory of a policy name in :data:`POLICIES`, of ``sb3:NAME_OR_PATH``
-    (a saved SB3 zip or a shipped ``agents/policies/<name>.zip``, see :mod:`agents.policy_io`),
-    or the factory itself.
-
-    Raises:
-        ValueError: an unknown name, a missing or unloadable SB3 zip, or a non-callable.
-    """
-    return _resolve_policy(policy)
+def episode_actor(factory: Callable[[], Any]) -> Callable[[Any], Any]:
+    """A fresh policy from ``factory`` (of :func:`resolve_policy`), reset for a new episode, as ``obs -> action``."""
+    agent = factory()
+    if hasattr(agent, "reset"):
+        agent.reset()
+    return getattr(agent, "act", agent)
 
 
 def _command_dict(c: Command | None) -> dict | None:
@@ -208,16 +204,13 @@ def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: Policy
                               "verb": command.verb if command is not None else None,
                               "success": False, "decoded_correct": None, "error": None, "env_build_s": 0.0}
     try:
-        factory = _resolve_policy(policy)
-        env = _cached_env(env_factory_kwargs, modality)
+        factory = resolve_policy(policy)
+        env = episode_env(env_factory_kwargs, modality)
         # A worker's first episode builds its env (model compile, imports): timed apart, so
         # wall_s is the episode itself (reset with the clip, decoding, control).
         record["env_build_s"] = round(time.perf_counter() - t0, 4)
         t0 = time.perf_counter()
-        agent = factory()
-        act = getattr(agent, "act", agent)
-        if hasattr(agent, "reset"):
-            agent.reset()
+        act = episode_actor(factory)
         options = {"command": command} if command is not None else None
         obs, info = env.reset(seed=int(seed), options=options)
         spoken: Command = info["command"]
@@ -239,7 +232,7 @@ def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: Policy
         record.update(success=False, error=f"{type(exc).__name__}: {exc}",
                       reason=f"crashed: {type(exc).__name__}: {exc}",
                       traceback=traceback.format_exc(limit=6))
-        _drop_env(env_factory_kwargs, modality)  # its state may be half-stepped
+        drop_episode_env(env_factory_kwargs, modality)  # its state may be half-stepped
     record["wall_s"] = round(time.perf_counter() - t0, 4)
     record["finished_unix"] = round(time.time(), 3)  # lets a reader measure a run's steady throughput
     _count_episode()
@@ -316,7 +309,7 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     if backend is None:
         backend = LocalBackend(workers)
     check_modality(modality)
-    _resolve_policy(policy)
+    resolve_policy(policy)
     commands = episode_commands(verbs)
     recognizer = resolve_recognizer(modality)  # a missing model fails here, not in every worker
     model = model_name(modality, recognizer)
@@ -325,9 +318,9 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     kwargs.update({k: v for k, v in (("reverb", reverb), ("video_degrade", video_degrade)) if v is not None})
     # Building the env here checks the noise path, speakers, SNR, RT60 and fault before any work;
     # with one worker this env is the one the episodes use.
-    _cached_env(kwargs, modality, recognizer)
+    episode_env(kwargs, modality, recognizer)
     if not backend.runs_here:
-        _drop_env(kwargs, modality)
+        drop_episode_env(kwargs, modality)
 
     settings = run_settings(n, seed=seed, modality=modality, model=model, policy=policy, snr_db=snr_db, noise=noise,
                             speakers=speakers, verbs=commands, reverb=reverb, video_degrade=video_degrade)

@@ -37,6 +37,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from navir_avsr.data.backends import LocalBackend
 from navir_avsr.media.atomic import JsonlAppender, atomic_write
 from navir_avsr.training.evaluate import versions as software_versions
 
@@ -119,6 +120,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     for name, value in (("episodes", episodes), ("workers", workers)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    backend = backend or LocalBackend(workers)
     ev.resolve_policy(policy)
     verbs_list = sorted({c.verb for c in ev.episode_commands(verbs)}, key=ev.VERBS.index)
     from navir_avsr.speech.camera import check_degradation
@@ -146,7 +148,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     settings = {"snrs": snrs, "modalities": modalities, "episodes": episodes, "noise": noise, "speakers": speakers,
                 "verbs": verbs_list, "seed": seed, "policy": policy, "reverb": reverb, "video_degrade": video_degrade,
-                **(backend.describe() if backend is not None else {"backend": "local", "workers": workers})}
+                **backend.describe()}
     versions = software_versions("navir", "mujoco", "gymnasium", "numpy", "python", models=dict(models))
     versions_json = json.dumps({"settings": settings, **versions}, indent=2).encode()
     atomic_write(out / "versions.json", lambda p: p.write_bytes(versions_json))
@@ -181,7 +183,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     def run_cell(m: str, snr: float, episodes_path: Path) -> dict:
         def run(again: bool) -> dict:
             return ev.evaluate(episodes, modality=m, snr_db=snr, noise=noise, speakers=speakers, verbs=verbs_list,
-                               workers=workers, backend=backend, seed=seed, progress=progress, out_jsonl=episodes_path,
+                               backend=backend, seed=seed, progress=progress, out_jsonl=episodes_path,
                                policy=policy, reverb=reverb, video_degrade=video_degrade, resume=again, log=log)
 
         if not (resume and episodes_path.is_file()):

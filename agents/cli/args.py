@@ -32,6 +32,7 @@ __all__ = [
     "UserError", "NavirParser", "SubCommands", "bind_number_values", "is_negative_number", "CLEAN",
     "int_at_least", "positive_int", "count", "fraction", "snr", "snr_value", "snr_values", "snr_list", "names",
     "noise_help", "rt60_arg", "add_condition_args", "add_corpus_args", "corpus_of", "add_backend_args", "backend_of",
+    "log_line",
     "check_noise", "check_verbs", "check_camera",
 ]
 
@@ -202,6 +203,11 @@ def rt60_arg(text: str) -> float:
         return check_rt60(text)
     except RoomError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def log_line(line: str) -> None:
+    """Print one line of a command's progress to stderr, at once (its stdout holds the result)."""
+    print(line, file=sys.stderr, flush=True)
 
 
 # -- values checked in the handlers (UserError) -----------------------------------------

@@ -18,6 +18,7 @@ from .args import (
     backend_of,
     check_noise,
     check_verbs,
+    log_line,
     noise_help,
     positive_int,
     snr_value,
@@ -61,24 +62,20 @@ def _cmd_demos(args: argparse.Namespace) -> int:
     verbs = check_verbs(args.verbs)
     snr = snr_value(args.snr_db)
     check_noise(args.noise)
-    if args.out.exists():
-        raise UserError(f"--out: {args.out} exists; a dataset is written once: choose another folder, or delete it")
+    try:
+        demos.check_new_dataset(args.out)  # before a Ray cluster is started for nothing
+    except demos.DemosError as exc:
+        raise UserError(f"--out: {exc}") from None
     try:
         with backend_of(args, local_workers=1, preload=("agents.demos",)) as backend:
             summary = demos.write_demos(args.out, args.episodes, policy=args.policy, modality=args.modality,
                                         snr_db=snr, noise=args.noise, speakers=args.speakers, verbs=verbs,
                                         seed=args.seed, keep_clips=args.keep_clips, resume=args.resume,
-                                        backend=backend, progress=not args.no_progress, log=_log)
+                                        backend=backend, progress=not args.no_progress, log=log_line)
     except (demos.DemosError, demos.ModelUnavailableError) as exc:
         raise UserError(str(exc)) from None
     except RuntimeError as exc:  # an episode failed: the finished ones are kept for --resume
-        _log(f"navir: {exc}")
+        log_line(f"navir: {exc}")
         return 1
     print(json.dumps(summary, default=str))
     return 0
-
-
-def _log(line: str) -> None:
-    import sys
-
-    print(line, file=sys.stderr, flush=True)

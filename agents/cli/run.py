@@ -28,6 +28,7 @@ from .args import (
     check_noise,
     check_verbs,
     fraction,
+    log_line,
     names,
     noise_help,
     positive_int,
@@ -181,7 +182,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             summary = ev.evaluate(args.episodes, modality=args.modality, snr_db=snr, noise=args.noise,
                                   speakers=args.speakers, verbs=verbs, seed=args.seed,
                                   progress=not args.no_progress, out_jsonl=args.out, policy=args.policy,
-                                  resume=args.resume, log=_log, backend=backend, **_condition_kwargs(args))
+                                  resume=args.resume, log=log_line, backend=backend, **_condition_kwargs(args))
     except ev.ModelUnavailableError as exc:  # the file is there but does not load
         raise UserError(str(exc)) from None
     except ValueError as exc:  # evaluate validates everything before its first episode
@@ -196,10 +197,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         print(_human(summary))
     return _crash_status(summary["errors"], summary["episodes"], args.max_crash_rate)
-
-
-def _log(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
 
 
 def _crash_status(crashed: int, episodes: int, max_rate: float, where: str = "") -> int:
@@ -263,11 +260,11 @@ def _cmd_sweep(args: argparse.Namespace, ev, verbs: list[str] | None) -> int:
         with backend_of(args, local_workers=1, preload=_EPISODE_MODULES) as backend:
             result = run_sweep(out_dir, snrs, modalities, args.episodes, noise=args.noise, speakers=args.speakers,
                                verbs=verbs, seed=args.seed, policy=args.policy, progress=not args.no_progress,
-                               resume=args.resume, log=_log, backend=backend, **_condition_kwargs(args))
+                               resume=args.resume, log=log_line, backend=backend, **_condition_kwargs(args))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for m, why in result["unavailable"].items():
-        _log(f"sweep: {m}: {why} (reported as 'not available')")
+        log_line(f"sweep: {m}: {why} (reported as 'not available')")
     if video is not None:
         result["video"] = _sweep_video(video, result, args)
     del result["rows"]  # the full rows are in results.jsonl

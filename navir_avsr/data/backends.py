@@ -52,7 +52,7 @@ from navir_avsr.errors import NavirError
 from .workers import worker_pool
 
 __all__ = ["BACKENDS", "MAX_ATTEMPTS", "PIPELINE", "WORKER_ENV", "Backend", "BackendError", "JobFailure",
-           "LocalBackend", "RayBackend", "make_backend", "ray_available"]
+           "LocalBackend", "RayBackend", "environment", "make_backend"]
 
 #: Backend names, as ``--backend`` takes them.
 BACKENDS = ("local", "ray")
@@ -149,8 +149,12 @@ def _failure_of_dead_worker(exc: BaseException) -> JobFailure:
 
 # -- this machine --------------------------------------------------------------------------
 @contextmanager
-def _environment(env: Mapping[str, str]) -> Iterator[None]:
-    """Set ``env`` while workers are started (they copy the environment); restore it after."""
+def environment(env: Mapping[str, str]) -> Iterator[None]:
+    """Set the variables ``env`` in this process's environment inside the block; restore them after.
+
+    What workers started inside the block copy (:class:`LocalBackend`), or what a library reads
+    meanwhile from ``os.environ``.
+    """
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
@@ -211,7 +215,7 @@ class LocalBackend(Backend):
                 yield i, result
             return
         ctx = multiprocessing.get_context(self.start_method)
-        with _environment(self.env):
+        with environment(self.env):
             yield from self._pooled(fn, jobs, ctx, initializer, initargs)
 
     def _pooled(self, fn, jobs, ctx, initializer, initargs):
@@ -245,15 +249,6 @@ class LocalBackend(Backend):
 
 
 # -- a Ray cluster -----------------------------------------------------------------------------
-def ray_available() -> bool:
-    """Whether Ray can be imported (``pip install 'navir[ray]'``)."""
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _import_ray():
     try:
         import ray
@@ -368,6 +363,7 @@ class RayBackend(Backend):
         self._spare: list[Any] = []  # started, not set up yet
         self._pids: dict[int, int] = {}  # id(actor) -> pid
         self._setup: tuple | None = None  # the (initializer, initargs) the actors have run
+        self._actor_class = None  # _Worker as a Ray actor class, made once
 
     # -- the cluster --
     def start(self, *, wait: bool = True) -> RayBackend:
@@ -465,10 +461,10 @@ class RayBackend(Backend):
 
     # -- the actors --
     def _new_actor(self, ray=None):
-        ray = ray or self._ray
-        cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0,
-                         runtime_env={"env_vars": self.env})(_Worker)
-        return cls.remote(self.preload)
+        if self._actor_class is None:
+            self._actor_class = (ray or self._ray).remote(num_cpus=1, max_restarts=0, max_task_retries=0,
+                                                          runtime_env={"env_vars": self.env})(_Worker)
+        return self._actor_class.remote(self.preload)
 
     def _take_actor(self):
         return self._spare.pop() if self._spare else self._new_actor()
@@ -521,25 +517,24 @@ class RayBackend(Backend):
         held: dict[int, set] = {id(a): set() for a in self._actors}  # actor -> refs it holds
         alone: set[int] = set()  # actors running a suspect (they take nothing else)
         running: dict[Any, tuple[Any, int]] = {}  # ObjectRef -> (actor, position)
+
+        def submit(actor, i: int) -> None:
+            ref = actor.run.remote(fn, jobs[i])
+            running[ref] = (actor, i)
+            held[id(actor)].add(ref)
+
         clean = False
         try:
             while queue or suspects or running:
                 for actor in list(self._actors):  # hand out work
-                    mine = held[id(actor)]
                     if id(actor) in alone:
                         continue
-                    if suspects and not mine:
-                        i = suspects.popleft()
+                    if suspects and not held[id(actor)]:
                         alone.add(id(actor))
-                        ref = actor.run.remote(fn, jobs[i])
-                        running[ref] = (actor, i)
-                        mine.add(ref)
+                        submit(actor, suspects.popleft())
                         continue
-                    while queue and len(mine) < PIPELINE and not suspects:
-                        i = queue.popleft()
-                        ref = actor.run.remote(fn, jobs[i])
-                        running[ref] = (actor, i)
-                        mine.add(ref)
+                    while queue and len(held[id(actor)]) < PIPELINE and not suspects:
+                        submit(actor, queue.popleft())
                 (ref,), _ = ray.wait(list(running), num_returns=1)
                 actor, i = running.pop(ref)
                 held[id(actor)].discard(ref)

@@ -394,7 +394,7 @@ def _worker_build(item: CorpusItem) -> None:
     """Synthesise ``item`` and write its clip file into the worker's corpus cache (unless it is there now)."""
     assert _WORKER_CORPUS is not None
     if not _WORKER_CORPUS.is_cached(item):
-        write_clip_file(_WORKER_CORPUS.path(item), _WORKER_CORPUS.synthesise(item))
+        _WORKER_CORPUS._synthesise_and_store(item)
 
 
 def _worker_synthesise(item: CorpusItem) -> bytes:
