@@ -3,8 +3,8 @@
 The policy input is one flat float32 vector built from an *allow-list* of
 observation keys, in this order::
 
-    robot (ROBOT_SIZE = 20) | objects (OBJECTS_SHAPE = 8 x 7, row-major) | command (COMMAND_SIZE = 18 one-hots)
-        ->  (OBS_SIZE = 94,)
+    robot (ROBOT_SIZE = 25) | objects (OBJECTS_SHAPE = 8 x 8, row-major) | command (COMMAND_SIZE = 18 one-hots)
+        ->  (OBS_SIZE = 107,)
 
 The robot and objects layouts are :mod:`navir_env.obs`'s; the robot block comes
 first, so its named indices (``TCP_POS`` ...) index the flat vector as well.

@@ -24,13 +24,15 @@ goto      track the target (object + clearance, container rim + clearance,
 rotate    grasp, lift 1 cm, turn the wrist clockwise, lower, release, rise
 ========  ==================================================================
 
-Waypoints become actions through a model of the env's end-effector
-controller (:class:`~navir_env.robot.EEController`): the expert keeps its own
-copy of the controller's TCP target and moves it with the controller's own
-:func:`~navir_env.robot.integrate_target` (action x step, clamped to ``lead``
-around the measured TCP and to the workspace), so an action lands the target
-exactly on the waypoint instead of chasing the lagging arm and overshooting.
-The observation layout it reads is :mod:`navir_env.obs`.
+Waypoints become actions through the env's end-effector controller
+(:class:`~navir_env.robot.EEController`): the expert reads the controller's TCP
+target from the observation (``TARGET_POS``, ``TARGET_YAW``) and emits the
+action that moves that target onto the waypoint (action x step, as
+:func:`~navir_env.robot.integrate_target` integrates it), instead of chasing
+the lagging arm and overshooting. How far each object has turned is read from
+the observation too (``TURN``), so apart from where its plan has got to, the
+expert acts on nothing the observation does not show. The observation layout
+it reads is :mod:`navir_env.obs`.
 """
 
 from __future__ import annotations
@@ -42,7 +44,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
-from navir_env.obs import GRIPPER, POSE_POS, POSE_QUAT, TCP_POS, TCP_QUAT, object_row
+from navir_env.obs import (
+    GRIPPER,
+    GRIPPER_TARGET,
+    POSE_POS,
+    POSE_QUAT,
+    TARGET_POS,
+    TARGET_YAW,
+    TCP_POS,
+    TCP_QUAT,
+    TURN,
+    object_row,
+)
 from navir_env.robot import MAX_OPENING, EELimits, integrate_target, pose_tcp
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 from navir_env.tasks import GOTO_CLEARANCE, LIFT_HEIGHT, ROTATE_ANGLE, twist_about_z
@@ -105,13 +118,21 @@ class Waypoint:
 
 @dataclass(frozen=True)
 class View:
-    """The parts of an observation the expert uses, unpacked (layout: :mod:`navir_env.obs`)."""
+    """The parts of an observation the expert uses, unpacked (layout: :mod:`navir_env.obs`).
+
+    ``target`` / ``target_yaw``: the controller's TCP target; ``turn``: each object's accumulated
+    turn about +z since the episode began (rad, counter-clockwise positive).
+    """
 
     tcp: np.ndarray
     yaw: float
     opening: float
     object_pose: Mapping[str, np.ndarray]
     container_pos: Mapping[str, np.ndarray]
+    target: np.ndarray
+    target_yaw: float
+    gripper_target: float
+    turn: Mapping[str, float]
 
     @classmethod
     def from_obs(cls, obs: Mapping[str, np.ndarray]) -> View:
@@ -126,6 +147,10 @@ class View:
             opening=float(robot[GRIPPER]),
             object_pose={n: poses[object_row(n)] for n in OBJECTS},
             container_pos={n: poses[object_row(n), POSE_POS] for n in CONTAINERS},
+            target=robot[TARGET_POS].copy(),
+            target_yaw=float(robot[TARGET_YAW]),
+            gripper_target=float(robot[GRIPPER_TARGET]),
+            turn={n: float(poses[object_row(n), TURN]) for n in OBJECTS},
         )
 
     def pos(self, name: str) -> np.ndarray:
@@ -140,7 +165,8 @@ class View:
 
 
 class _TargetModel:
-    """The env controller's TCP target, integrated by the controller's own :func:`~navir_env.robot.integrate_target`."""
+    """The env controller's TCP target: read from each observation, then moved by the action the expert emits
+    (with the controller's own :func:`~navir_env.robot.integrate_target`)."""
 
     def __init__(self, limits: EELimits):
         self.limits = limits
@@ -150,9 +176,8 @@ class _TargetModel:
         self.yaw = 0.0
 
     def sync(self, view: View) -> None:
-        # EEController.reset: target = measured TCP clipped to the workspace
-        self.pos = np.clip(view.tcp, self.lower, self.upper)
-        self.yaw = view.yaw
+        self.pos = view.target.astype(float)
+        self.yaw = view.target_yaw
 
     def action(self, view: View, wp: Waypoint) -> np.ndarray:
         lim = self.limits
@@ -203,36 +228,18 @@ class ScriptedExpert:
         self._plan: Plan | None = None
         self._command: Command | None = None
         self._last: Waypoint | None = None
-        self._quat: dict[str, np.ndarray] = {}
-        self.turned: dict[str, float] = {}  # accumulated turn about +z since the episode's first step
+        self.turned: dict[str, float] = {}  # accumulated turn about +z since the episode began (obs TURN)
         self.view: View | None = None
         self.phase = "idle"
-
-    @property
-    def synced(self) -> bool:
-        """Whether this episode's target model has been set from a measured TCP (the first :meth:`act` does it)."""
-        return not self._fresh
-
-    @property
-    def target(self) -> tuple[np.ndarray, float]:
-        """The expert's model of the controller's TCP target: (position (3,) copy, yaw)."""
-        return self._model.pos.copy(), float(self._model.yaw)
-
-    def set_target(self, pos, yaw: float | None = None) -> None:
-        """Overwrite the model of the controller's target; ``pos`` is clipped to the workspace
-        (as the controller's reset does), ``yaw`` (None: kept) is taken as given."""
-        self._model.pos = np.clip(np.asarray(pos, float), self._model.lower, self._model.upper)
-        if yaw is not None:
-            self._model.yaw = float(yaw)
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The action (5,) float32 for one observation (robot, objects, decoded-command one-hot)."""
         command = self._decode(obs)
         view = View.from_obs(obs)
         self.view = view
-        self._track_turns(view)
+        self.turned = dict(view.turn)
+        self._model.sync(view)
         if self._fresh:
-            self._model.sync(view)
             self._fresh = False
             self._plan = self._make_plan(command)
             self._command = command
@@ -261,15 +268,6 @@ class ScriptedExpert:
             return command_from_one_hot(np.asarray(vec))
         except ValueError:  # a malformed vector decodes to no command
             return None
-
-    def _track_turns(self, view: View) -> None:
-        for name in OBJECTS:
-            q = view.object_pose[name][POSE_QUAT].astype(float)
-            if name in self._quat:
-                self.turned[name] += twist_about_z(self._quat[name], q)
-            else:
-                self.turned[name] = 0.0
-            self._quat[name] = q
 
     # -- plans ------------------------------------------------------------------
     def _make_plan(self, command: Command | None) -> Plan:

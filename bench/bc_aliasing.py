@@ -4,12 +4,14 @@
 
 Runs the scripted expert on ``oracle`` episodes of one verb, no noise, and for every step keeps
 the policy's observation vector (:func:`agents.policy_io.policy_vector`), the expert's action,
-its phase, and how far its model of the controller's target (``ScriptedExpert.target``) is from
-the measured TCP (position in metres, yaw in radians). A cloned policy sees only the measured
-TCP, so that gap is hidden state. Then, for the 20 % of steps whose nearest other step (in the
-standardised observation) is closest, it compares the two steps' expert actions: a large
-difference between near-identical observations is an action the observation cannot determine.
-Prints JSON: the gaps' percentiles, the disagreement overall, per action dimension and per phase.
+its phase, and how far the controller's target (``TARGET_POS``, ``TARGET_YAW`` of
+:mod:`navir_env.obs`) is from the measured TCP (position in metres, yaw in radians). Then, for
+the 20 % of steps whose nearest other step (in the standardised observation) is closest, it
+compares the two steps' expert actions: a large difference between near-identical observations
+is an action the observation cannot determine. ``--hide-targets`` drops the controller's targets
+and the objects' turns from the vectors first, which is what a policy saw before they were in the
+observation. Prints JSON: the gaps' percentiles, the disagreement overall, per action dimension and
+per phase.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--verb", default="pick")
     p.add_argument("--episodes", type=int, default=24)
     p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--hide-targets", action="store_true",
+                   help="compare observations without the controller's targets and the objects' turns")
     args = p.parse_args(argv)
 
     from scipy.spatial import cKDTree
@@ -44,12 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from agents.factory import make_env
     from agents.policy_io import policy_vector
     from agents.scripted import ScriptedExpert
-    from navir_env.obs import ROBOT_FIELDS
-
-    offsets, at = {}, 0
-    for name, size in ROBOT_FIELDS:
-        offsets[name] = slice(at, at + size)
-        at += size
+    from navir_env.obs import GRIPPER_TARGET, OBJECTS_SHAPE, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TCP_POS, TCP_QUAT, TURN
     env = make_env({"snr_db": None}, "oracle")
     commands = episode_commands((args.verb,))
     xs, acts, gaps, phases, wins = [], [], [], [], 0
@@ -60,12 +59,11 @@ def main(argv: list[str] | None = None) -> int:
         done = False
         while not done:
             action = expert.act(obs)
-            target_pos, target_yaw = expert.target
             robot = obs["robot"]
-            dyaw = (target_yaw - _yaw(robot[offsets["tcp_quat"]]) + math.pi) % (2 * math.pi) - math.pi
+            dyaw = (float(robot[TARGET_YAW]) - _yaw(robot[TCP_QUAT]) + math.pi) % (2 * math.pi) - math.pi
             xs.append(policy_vector(obs))
             acts.append(action)
-            gaps.append((float(np.linalg.norm(target_pos - robot[offsets["tcp_pos"]])), abs(dyaw)))
+            gaps.append((float(np.linalg.norm(robot[TARGET_POS] - robot[TCP_POS])), abs(dyaw)))
             phases.append(expert.phase)
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
@@ -73,6 +71,10 @@ def main(argv: list[str] | None = None) -> int:
     env.close()
 
     x, a, g, ph = np.array(xs), np.array(acts), np.array(gaps), np.array(phases)
+    if args.hide_targets:
+        hidden = [*range(TARGET_POS.start, TARGET_POS.stop), TARGET_YAW, GRIPPER_TARGET]
+        hidden += [ROBOT_SIZE + row * OBJECTS_SHAPE[1] + TURN for row in range(OBJECTS_SHAPE[0])]
+        x = np.delete(x, hidden, axis=1)
     z = (x - x.mean(0)) / (x.std(0) + 1e-6)
     dist, idx = cKDTree(z).query(z, k=2)
     close = dist[:, 1] <= np.percentile(dist[:, 1], 20)
@@ -83,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         return {f"p{q}": round(float(np.percentile(v, q)), 4) for q in (50, 90, 100)}
 
     out = {"bench": "scripted expert: hidden state behind its actions", "verb": args.verb,
+           "targets_and_turns_in_the_compared_observation": not args.hide_targets,
            "episodes": args.episodes, "expert_successes": wins, "steps": len(x),
            "target_minus_tcp_m": pct(g[:, 0]), "target_minus_tcp_yaw_rad": pct(g[:, 1]),
            "phases": dict(Counter(phases).most_common()),

@@ -338,8 +338,13 @@ class NavirCellEnv(gym.Env):
 
     def _obs(self) -> dict[str, Any]:
         command = {k: v.copy() for k, v in self._command_obs.items()}
-        return {"robot": robot_vector(self.arm, self.data), "objects": objects_array(self.cell, self.data),
-                "command": command}
+        if self.control == "ee":
+            target_pos, target_yaw = self.controller.target_pos, self.controller.target_yaw
+        else:  # joint control has no Cartesian target: the arm's own TCP stands in (navir_env.obs)
+            target_pos, target_yaw = self.arm.tcp_pos(self.data), self.arm.tcp_yaw(self.data)
+        assert self.task is not None
+        return {"robot": robot_vector(self.arm, self.data, target_pos, target_yaw),
+                "objects": objects_array(self.cell, self.data, self.task.turns), "command": command}
 
     def _info(self, outcome) -> dict[str, Any]:
         assert self.task is not None

@@ -1,27 +1,43 @@
 """The layout of ``NavirCellEnv``'s ``robot`` and ``objects`` observations: the one home of every index.
 
-``obs["robot"]`` is a float32 vector of :data:`ROBOT_SIZE` (20) entries, in this order:
+``obs["robot"]`` is a float32 vector of :data:`ROBOT_SIZE` (25) entries, in this order:
 
-==============  =====  =========================================================
-name            size   content
-==============  =====  =========================================================
-:data:`JOINT_POS`   6  arm joint angles (rad), ``joint1`` .. ``joint6``
-:data:`JOINT_VEL`   6  arm joint velocities (rad/s)
-:data:`GRIPPER`     1  gripper opening, the distance between the finger pads (m)
-:data:`TCP_POS`     3  TCP position (m) in the world (= robot base) frame
-:data:`TCP_QUAT`    4  TCP orientation, unit quaternion (w, x, y, z)
-==============  =====  =========================================================
+=======================  =====  ==============================================================
+name                     size   content
+=======================  =====  ==============================================================
+:data:`JOINT_POS`            6  arm joint angles (rad), ``joint1`` .. ``joint6``
+:data:`JOINT_VEL`            6  arm joint velocities (rad/s)
+:data:`GRIPPER`              1  gripper opening, the distance between the finger pads (m)
+:data:`TCP_POS`              3  TCP position (m) in the world (= robot base) frame
+:data:`TCP_QUAT`             4  TCP orientation, unit quaternion (w, x, y, z)
+:data:`TARGET_POS`           3  the controller's TCP target (m): where ``control="ee"``
+                                is taking the TCP (it leads the TCP by up to
+                                :attr:`~navir_env.robot.EELimits.lead`); with
+                                ``control="joint"``, the measured TCP
+:data:`TARGET_YAW`           1  the controller's yaw target (rad); with ``control="joint"``,
+                                the measured yaw
+:data:`GRIPPER_TARGET`       1  the commanded gripper opening (m)
+=======================  =====  ==============================================================
 
-``JOINT_POS``, ``JOINT_VEL``, ``TCP_POS`` and ``TCP_QUAT`` are slices;
-``GRIPPER`` is an int index, so ``robot[GRIPPER]`` is a scalar.
-:data:`JOINT_STATE` spans the joint angles and velocities together.
+The targets are the controller's state: actions move them, and the arm follows
+them over the next steps, so what an action does depends on them. They are in
+the observation so that a memoryless policy sees everything its next action
+acts on.
 
-``obs["objects"]`` is a float32 array of shape :data:`OBJECTS_SHAPE` (8, 7): one
+``JOINT_POS``, ``JOINT_VEL``, ``TCP_POS``, ``TCP_QUAT`` and ``TARGET_POS`` are slices;
+``GRIPPER``, ``TARGET_YAW`` and ``GRIPPER_TARGET`` are int indices, so ``robot[GRIPPER]``
+is a scalar. :data:`JOINT_STATE` spans the joint angles and velocities together.
+
+``obs["objects"]`` is a float32 array of shape :data:`OBJECTS_SHAPE` (8, 8): one
 row per name of :data:`OBJECT_NAMES` (the grammar's
 :data:`~navir_avsr.lang.grammar.OBJECTS` in order, then its
 :data:`~navir_avsr.lang.grammar.CONTAINERS`, the box and the bin), found by
 :func:`object_row`; the columns are the position (:data:`POSE_POS`, 3) and the
-quaternion (:data:`POSE_QUAT`, w x y z, 4) of that body.
+quaternion (:data:`POSE_QUAT`, w x y z, 4) of that body, then (:data:`TURN`) how far
+it has turned about the vertical since the episode began (rad, counter-clockwise
+positive, accumulated step by step so turns past half a circle count;
+:class:`~navir_env.tasks.Task` keeps it). A clockwise turn is what ``rotate`` asks
+for, and no single pose shows how far an object has come.
 
 Non-finite values (a physics blow-up) read as 0 in both arrays, so an
 observation always lies in the env's observation space.
@@ -50,10 +66,14 @@ __all__ = [
     "GRIPPER",
     "TCP_POS",
     "TCP_QUAT",
+    "TARGET_POS",
+    "TARGET_YAW",
+    "GRIPPER_TARGET",
     "OBJECT_NAMES",
     "POSE_POS",
     "POSE_QUAT",
     "POSE_SIZE",
+    "TURN",
     "OBJECTS_SHAPE",
     "object_row",
     "robot_vector",
@@ -62,7 +82,8 @@ __all__ = [
 
 #: (name, size) of the blocks of ``obs["robot"]``, in order; every index below is derived from it.
 ROBOT_FIELDS: tuple[tuple[str, int], ...] = (
-    ("joint_pos", 6), ("joint_vel", 6), ("gripper", 1), ("tcp_pos", 3), ("tcp_quat", 4))
+    ("joint_pos", 6), ("joint_vel", 6), ("gripper", 1), ("tcp_pos", 3), ("tcp_quat", 4),
+    ("target_pos", 3), ("target_yaw", 1), ("gripper_target", 1))
 
 
 def _blocks(fields: tuple[tuple[str, int], ...]) -> dict[str, slice]:
@@ -81,13 +102,17 @@ JOINT_STATE: slice = slice(JOINT_POS.start, JOINT_VEL.stop)  # the two blocks ar
 GRIPPER: int = _ROBOT["gripper"].start
 TCP_POS: slice = _ROBOT["tcp_pos"]
 TCP_QUAT: slice = _ROBOT["tcp_quat"]
+TARGET_POS: slice = _ROBOT["target_pos"]
+TARGET_YAW: int = _ROBOT["target_yaw"].start
+GRIPPER_TARGET: int = _ROBOT["gripper_target"].start
 
 #: Row names of ``obs["objects"]``: the grammar's objects, then its containers.
 OBJECT_NAMES: tuple[str, ...] = OBJECTS + CONTAINERS
 POSE_POS = slice(0, 3)
 POSE_QUAT = slice(3, 7)
 POSE_SIZE = POSE_QUAT.stop
-OBJECTS_SHAPE: tuple[int, int] = (len(OBJECT_NAMES), POSE_SIZE)
+TURN: int = POSE_SIZE  # the column after the pose
+OBJECTS_SHAPE: tuple[int, int] = (len(OBJECT_NAMES), TURN + 1)
 
 _ROWS = {name: i for i, name in enumerate(OBJECT_NAMES)}
 
@@ -108,15 +133,16 @@ def _finite32(x: np.ndarray) -> np.ndarray:
     return np.nan_to_num(x.astype(np.float32), posinf=0.0, neginf=0.0)
 
 
-def robot_vector(arm: Arm, data: mujoco.MjData) -> np.ndarray:
-    """``obs["robot"]`` for the state in ``data``: (:data:`ROBOT_SIZE`,) float32, finite, in :data:`ROBOT_FIELDS`
-    order."""
+def robot_vector(arm: Arm, data: mujoco.MjData, target_pos, target_yaw: float) -> np.ndarray:
+    """``obs["robot"]`` for the state in ``data`` and the controller's TCP target: (:data:`ROBOT_SIZE`,)
+    float32, finite, in :data:`ROBOT_FIELDS` order (the commanded opening is read from ``data.ctrl``)."""
     parts = {"joint_pos": arm.q(data), "joint_vel": arm.qd(data), "gripper": [arm.opening(data)],
-             "tcp_pos": arm.tcp_pos(data), "tcp_quat": arm.tcp_quat(data)}
-    return _finite32(np.concatenate([parts[name] for name, _ in ROBOT_FIELDS]))
+             "tcp_pos": arm.tcp_pos(data), "tcp_quat": arm.tcp_quat(data), "target_pos": target_pos,
+             "target_yaw": [target_yaw], "gripper_target": [data.ctrl[arm.gripper_actuator]]}
+    return _finite32(np.concatenate([np.asarray(parts[name], float) for name, _ in ROBOT_FIELDS]))
 
 
-def objects_array(cell: Cell, data: mujoco.MjData) -> np.ndarray:
-    """``obs["objects"]`` for the state in ``data``: :data:`OBJECTS_SHAPE` float32, finite, rows as
-    :func:`object_row`."""
-    return _finite32(cell.poses(data))
+def objects_array(cell: Cell, data: mujoco.MjData, turns) -> np.ndarray:
+    """``obs["objects"]`` for the state in ``data`` and each row's accumulated turn ``turns``
+    (one per row): :data:`OBJECTS_SHAPE` float32, finite, rows as :func:`object_row`."""
+    return _finite32(np.column_stack([cell.poses(data), np.asarray(turns, float)]))

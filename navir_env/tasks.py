@@ -53,6 +53,7 @@ import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
 
+from .obs import OBJECT_NAMES, POSE_QUAT, object_row
 from .robot import MAX_OPENING, Arm, pose_q, pose_tcp, solve_pose
 from .scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP, Cell, Layout
 
@@ -74,6 +75,7 @@ __all__ = [
     "RotateTask",
     "make_task",
     "twist_about_z",
+    "twists_about_z",
 ]
 
 LIFT_HEIGHT = 0.10  # m, object bottom above the table for "pick"
@@ -102,17 +104,26 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def twist_about_z(q_from, q_to) -> float:
-    """Angle (rad, in [-pi, pi)) of the rotation from ``q_from`` to ``q_to`` about world +z.
+def twists_about_z(q_from, q_to) -> np.ndarray:
+    """Row by row, the angle (rad, in [-pi, pi)) of the rotation from ``q_from`` to ``q_to`` about world +z.
 
-    The swing-twist decomposition of the relative world-frame rotation, so a
-    ball that also rolls still reports only its turn about the vertical.
+    ``q_from`` and ``q_to`` are (N, 4) unit quaternions (w, x, y, z). The swing-twist
+    decomposition of the relative world-frame rotation ``q_to * conj(q_from)``, so a ball
+    that also rolls still reports only its turn about the vertical.
     """
-    rel = np.zeros(4)
-    inv = np.zeros(4)
-    mujoco.mju_negQuat(inv, np.asarray(q_from, float))
-    mujoco.mju_mulQuat(rel, np.asarray(q_to, float), inv)
-    return _wrap(2.0 * math.atan2(rel[3], rel[0]))
+    a = np.asarray(q_from, float)
+    b = np.asarray(q_to, float)
+    w1, x1, y1, z1 = b.T
+    w2, x2, y2, z2 = a[:, 0], -a[:, 1], -a[:, 2], -a[:, 3]
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    return np.mod(2.0 * np.arctan2(z, w) + math.pi, 2.0 * math.pi) - math.pi
+
+
+def twist_about_z(q_from, q_to) -> float:
+    """Angle (rad, in [-pi, pi)) of the rotation from ``q_from`` to ``q_to`` about world +z
+    (one row of :func:`twists_about_z`)."""
+    return float(twists_about_z(np.reshape(q_from, (1, 4)), np.reshape(q_to, (1, 4)))[0])
 
 
 def _touching(data: mujoco.MjData, geoms_a: frozenset[int], geoms_b: frozenset[int]) -> bool:
@@ -148,6 +159,10 @@ class Task:
         self._left_pad = frozenset({cell.model.geom("left_pad").id})
         self._right_pad = frozenset({cell.model.geom("right_pad").id})
         self._initial: dict[str, np.ndarray] = {}
+        #: Accumulated turn about +z (rad, counter-clockwise positive) of every row of
+        #: :data:`~navir_env.obs.OBJECT_NAMES` since :meth:`record_initial`; ``obs["objects"][:, TURN]``.
+        self.turns = np.zeros(len(OBJECT_NAMES))
+        self._last_quats = np.tile([1.0, 0.0, 0.0, 0.0], (len(OBJECT_NAMES), 1))
         self._check_command()
 
     # -- episode -------------------------------------------------------------
@@ -171,10 +186,14 @@ class Task:
         """Remember every object's pose, for rotation tracking and disturbance bookkeeping."""
         self._initial = {n: data.qpos[self.cell.object_qpos[n]:self.cell.object_qpos[n] + 7].copy()
                          for n in OBJECTS}
-        self._reset_tracking(data)
+        self._last_quats = self.cell.poses(data)[:, POSE_QUAT]
+        self.turns = np.zeros(len(OBJECT_NAMES))
 
     def update(self, data: mujoco.MjData) -> None:
-        """Per control step bookkeeping (accumulated rotation); cheap, idempotent."""
+        """Per control step bookkeeping: accumulate :attr:`turns`; cheap, idempotent."""
+        quats = self.cell.poses(data)[:, POSE_QUAT]
+        self.turns += twists_about_z(self._last_quats, quats)
+        self._last_quats = quats
 
     def evaluate(self, data: mujoco.MjData) -> Outcome:
         raise NotImplementedError
@@ -204,9 +223,6 @@ class Task:
         pass
 
     def _setup_task(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        pass
-
-    def _reset_tracking(self, data: mujoco.MjData) -> None:
         pass
 
     def _shaping(self, data: mujoco.MjData) -> float:
@@ -403,14 +419,10 @@ class RotateTask(Task):
     def _check_command(self) -> None:
         self._require("object", OBJECTS)
 
-    def _reset_tracking(self, data: mujoco.MjData) -> None:
-        self._last_quat = self.cell.object_quat(data, self.command.object)
-        self.turned = 0.0  # accumulated turn about +z (rad); clockwise is negative
-
-    def update(self, data: mujoco.MjData) -> None:
-        quat = self.cell.object_quat(data, self.command.object)
-        self.turned += twist_about_z(self._last_quat, quat)
-        self._last_quat = quat
+    @property
+    def turned(self) -> float:
+        """Accumulated turn of the named object about +z (rad); clockwise is negative."""
+        return float(self.turns[object_row(self.command.object)])
 
     @property
     def clockwise(self) -> float:

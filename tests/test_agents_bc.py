@@ -18,6 +18,7 @@ from agents import evaluate as ev
 from agents.cli import main as _main
 from agents.policy_io import OBS_SIZE, load_sb3
 from navir_avsr.lang.grammar import COMMANDS, parse
+from navir_env.obs import GRIPPER, OBJECTS_SHAPE, POSE_POS, ROBOT_SIZE, TARGET_POS, TCP_POS, TCP_QUAT
 from navir_env.wrappers import COMMAND_SIZE, command_one_hot
 
 from .agents_helpers import HEARD, SpyClips, always_go_home
@@ -26,6 +27,10 @@ from .agents_helpers import HEARD, SpyClips, always_go_home
 def navir(*argv: str) -> int:
     return _main(list(argv))
 
+
+# The policy vector's blocks (agents.policy_io.OBS_LAYOUT): robot | objects | command.
+R, NOBJ = ROBOT_SIZE, int(np.prod(OBJECTS_SHAPE))
+ROBOT, OBJS, CMD = slice(0, R), slice(R, R + NOBJ), slice(R + NOBJ, None)
 
 TINY = dict(episodes=6, dagger_iters=1, dagger_episodes=3, steps=20, net_arch=(32, 32), max_steps=30,
             progress=False)
@@ -94,7 +99,7 @@ def test_bc_policy_reloads_and_evaluates_like_any_sb3_policy(bc_run):
     assert np.allclose(a, torch.tanh(mean).numpy()[0], atol=1e-6)
 
 
-def _labels(perturb: bool) -> tuple[list, list]:
+def _labels(perturb: bool) -> list:
     import navir_env  # noqa: F401
     from agents.oracle import OracleCommand
 
@@ -103,30 +108,25 @@ def _labels(perturb: bool) -> tuple[list, list]:
     labeler = bc.ExpertLabeler()
     labeler.reset()
     rng, hidden = np.random.default_rng(0), np.random.default_rng(1)
-    ctrl = env.unwrapped.controller
-    labels, yaw_gaps = [], []
+    labels = []
     for t in range(25):
-        if perturb and t > 0:  # whatever hidden target the expert believed in ...
+        if perturb and t > 0:  # whatever the expert last believed about the controller's target ...
             labeler.expert._model.pos = labeler.expert._model.pos + hidden.uniform(-0.04, 0.04, 3)
+            labeler.expert._model.yaw += hidden.uniform(-0.3, 0.3)
         y = labeler.label(obs)
         labels.append(y)
         a = y if t % 3 == 0 else rng.uniform(-1, 1, 5).astype(np.float32)  # a learner acting most steps
-        labeler.executed(obs, a)
         obs, *_ = env.step(a)
-        yaw_gaps.append(abs(labeler.expert._model.yaw - ctrl.target_yaw))
     env.close()
-    return labels, yaw_gaps
+    return labels
 
 
-def test_labels_are_a_function_of_the_observation_and_the_yaw_target_tracks_the_controller():
-    plain, gaps = _labels(False)
-    perturbed, _ = _labels(True)
+def test_labels_are_a_function_of_the_observation_even_when_a_learner_acts():
+    plain = _labels(False)
+    perturbed = _labels(True)
     assert all(y.shape == (5,) and np.all(np.abs(y) <= 1.0) for y in plain)
-    # ... the labels are the same: they depend on the measured TCP, not on an unobserved target
-    assert np.allclose(np.array(plain), np.array(perturbed), atol=1e-6)
-    # the yaw target the expert integrates moves with the controller's, learner actions included (the
-    # constant offset is the expert's own start-of-episode yaw estimate, from the TCP quaternion)
-    assert max(gaps) - min(gaps) < 1e-9
+    # ... the labels are the same: the expert reads the controller's target from the observation
+    assert np.array_equal(np.array(plain), np.array(perturbed))
     assert len({tuple(np.round(y[:3], 3)) for y in plain}) > 3  # not a constant labeler
 
 
@@ -168,31 +168,34 @@ def test_goto_augmentation_relabels_copies_with_the_donor_objects_target():
     rng = np.random.default_rng(0)
     n = 40
     obs = np.zeros((n, OBS_SIZE), np.float32)
-    obs[:, 13:16] = rng.uniform([0.25, -0.3, 0.1], [0.55, 0.3, 0.4], (n, 3))  # TCP
-    obs[:, 16] = 1.0  # TCP quaternion (w)
-    obs[:, 12] = 0.08  # open hand
-    objects = rng.uniform([0.25, -0.3, 0.03, 1, 0, 0, 0], [0.55, 0.3, 0.03, 1, 0, 0, 0], (n, 8, 7)).astype(np.float32)
-    obs[:, 20:76] = objects.reshape(n, -1)
+    obs[:, TCP_POS] = rng.uniform([0.25, -0.3, 0.1], [0.55, 0.3, 0.4], (n, 3))
+    obs[:, TARGET_POS] = obs[:, TCP_POS] + rng.uniform(-0.04, 0.04, (n, 3))  # the controller's target leads
+    obs[:, TCP_QUAT.start] = 1.0  # TCP quaternion (w)
+    obs[:, GRIPPER] = 0.08  # open hand
+    lo, hi = np.zeros(OBJECTS_SHAPE[1]), np.zeros(OBJECTS_SHAPE[1])
+    lo[:4], hi[:4] = [0.25, -0.3, 0.03, 1], [0.55, 0.3, 0.03, 1]  # position, quaternion w; no turn
+    objects = rng.uniform(lo, hi, (n,) + OBJECTS_SHAPE).astype(np.float32)
+    obs[:, OBJS] = objects.reshape(n, -1)
     goto, pick = Command("goto", object="mouse"), Command("pick", object="mouse")
-    obs[:, 76:] = command_one_hot(goto)
-    obs[: n // 4, 76:] = command_one_hot(pick)
+    obs[:, CMD] = command_one_hot(goto)
+    obs[: n // 4, CMD] = command_one_hot(pick)
     act = rng.uniform(-1, 1, (n, 5)).astype(np.float32)
     x, y = bc.augment_goto(obs, act, 3, np.random.default_rng(1))
     assert len(x) == 3 * (n - n // 4)
-    assert np.all(x[:, 76:] == command_one_hot(goto))  # only goto-decoded rows are copied
+    assert np.all(x[:, CMD] == command_one_hot(goto))  # only goto-decoded rows are copied
     lim, m = EELimits(), OBJECTS.index("mouse")
     for xi, yi in zip(x, y):
-        src = np.flatnonzero((obs[:, :20] == xi[:20]).all(axis=1))[0]
+        src = np.flatnonzero((obs[:, ROBOT] == xi[ROBOT]).all(axis=1))[0]
         assert np.array_equal(yi[3:], act[src, 3:])  # yaw and gripper labels kept
-        donor = xi[20:76].reshape(8, 7)
+        donor = xi[OBJS].reshape(OBJECTS_SHAPE)
         assert any(np.array_equal(donor, o) for o in objects)
-        target = donor[m, :3] + [0.0, 0.0, GOTO_CLEARANCE]
-        want = np.clip((target - np.clip(xi[13:16], lim.lower, lim.upper)) / lim.step_pos, -1, 1)
+        target = donor[m, POSE_POS] + [0.0, 0.0, GOTO_CLEARANCE]
+        want = np.clip((target - xi[TARGET_POS]) / lim.step_pos, -1, 1)  # a step of the controller's target
         assert np.allclose(yi[:3], want, atol=1e-5)
     labeler = bc.ExpertLabeler()  # the vectorised labels are the expert's own
     for xi, yi in zip(x[:10], y[:10]):
         labeler.reset()
-        got = labeler.label({"robot": xi[:20], "objects": xi[20:76].reshape(8, 7), "command": xi[76:]})
+        got = labeler.label({"robot": xi[ROBOT], "objects": xi[OBJS].reshape(OBJECTS_SHAPE), "command": xi[CMD]})
         assert np.allclose(got[:3], yi[:3], atol=1e-6)
 
 
@@ -202,23 +205,23 @@ def test_pick_augmentation_swaps_only_the_other_objects_and_keeps_the_label():
     rng = np.random.default_rng(2)
     n = 60
     obs = np.zeros((n, OBS_SIZE), np.float32)
-    obs[:, 13:16] = rng.uniform([0.25, -0.3, 0.1], [0.55, 0.3, 0.4], (n, 3))
-    obs[:, 20:76] = rng.uniform(-0.4, 0.6, (n, 56))
-    obs[:, 76:] = command_one_hot(Command("pick", object="battery"))
-    obs[: n // 3, 76:] = command_one_hot(Command("goto", object="battery"))
+    obs[:, TCP_POS] = rng.uniform([0.25, -0.3, 0.1], [0.55, 0.3, 0.4], (n, 3))
+    obs[:, OBJS] = rng.uniform(-0.4, 0.6, (n, NOBJ))
+    obs[:, CMD] = command_one_hot(Command("pick", object="battery"))
+    obs[: n // 3, CMD] = command_one_hot(Command("goto", object="battery"))
     act = rng.uniform(-1, 1, (n, 5)).astype(np.float32)
     x, y = bc.augment_distractors(obs, act, 4, np.random.default_rng(3))
     assert 0 < len(x) <= 4 * (n - n // 3)
-    assert np.all(x[:, 76:] == command_one_hot(Command("pick", object="battery")))
+    assert np.all(x[:, CMD] == command_one_hot(Command("pick", object="battery")))
     b = OBJECTS.index("battery")
     for xi, yi in zip(x, y):
-        src = np.flatnonzero((obs[:, :20] == xi[:20]).all(axis=1))[0]
+        src = np.flatnonzero((obs[:, ROBOT] == xi[ROBOT]).all(axis=1))[0]
         assert np.array_equal(yi, act[src])  # the label is kept
-        mine, theirs = xi[20:76].reshape(8, 7), obs[src, 20:76].reshape(8, 7)
+        mine, theirs = xi[OBJS].reshape(OBJECTS_SHAPE), obs[src, OBJS].reshape(OBJECTS_SHAPE)
         assert np.array_equal(mine[b], theirs[b])  # the named object stays where it was
         others = np.delete(mine, b, axis=0)
         assert np.all(np.linalg.norm(others[:, :2] - mine[b, :2], axis=1) >= bc.DISTRACTOR_CLEARANCE)
-        assert np.all(np.linalg.norm(others[:, :2] - xi[13:15], axis=1) >= bc.DISTRACTOR_CLEARANCE)
+        assert np.all(np.linalg.norm(others[:, :2] - xi[TCP_POS][:2], axis=1) >= bc.DISTRACTOR_CLEARANCE)
 
 
 def test_bc_checks_reject_bad_input_before_any_work(tmp_path):
@@ -268,7 +271,7 @@ def test_shipped_policy_loads_acts_and_has_a_card(name):
     policy = policy_io.SB3PolicyFactory(f"sb3:{name}")()
     rng = np.random.default_rng(0)
     for c in [c for c in COMMANDS if c.verb in card["verbs"]][:5]:
-        obs = {"robot": rng.normal(size=20), "objects": rng.normal(size=(8, 7)), "command": command_one_hot(c)}
+        obs = {"robot": rng.normal(size=R), "objects": rng.normal(size=OBJECTS_SHAPE), "command": command_one_hot(c)}
         a = policy.act(obs)
         assert a.shape == (5,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1.0)
 

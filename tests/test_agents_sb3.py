@@ -20,6 +20,7 @@ from agents import evaluate as ev
 from agents import factory, policy_io, sb3
 from agents.policy_io import OBS_SIZE, PolicyObservation, load_sb3
 from navir_avsr.lang.grammar import COMMANDS, parse
+from navir_env.obs import OBJECTS_SHAPE, ROBOT_SIZE
 from navir_env.wrappers import COMMAND_SIZE, command_one_hot
 
 from .agents_helpers import HEARD, SpyClips, always_go_home
@@ -82,7 +83,8 @@ def test_replay_buffer_holds_the_decoded_command_not_the_spoken_one(sac_run):
         buf = pickle.load(f)
     n = buf.size()
     obs = buf.observations[:n].reshape(-1, buf.observations.shape[-1])
-    assert obs.shape[1] == OBS_SIZE == 20 + 8 * 7 + COMMAND_SIZE  # robot, objects, one-hots: no clip
+    # robot, objects, one-hots: no clip
+    assert obs.shape[1] == OBS_SIZE == ROBOT_SIZE + int(np.prod(OBJECTS_SHAPE)) + COMMAND_SIZE
     assert obs.dtype == np.float32
     heard = command_one_hot(parse(HEARD))
     assert np.array_equal(obs[:, -COMMAND_SIZE:], np.broadcast_to(heard, (len(obs), COMMAND_SIZE)))
@@ -128,7 +130,7 @@ def test_tiny_ppo_run_oracle_reloads(tmp_path):
     model, _, _ = load_sb3(f"sb3:{out / 'policy'}")  # .zip may be left off
     assert type(model).__name__ == "PPO"
     policy = policy_io.SB3PolicyFactory(f"sb3:{out / 'policy.zip'}")()
-    obs = {"robot": np.zeros(20), "objects": np.zeros((8, 7)), "command": command_one_hot(COMMANDS[0])}
+    obs = {"robot": np.zeros(ROBOT_SIZE), "objects": np.zeros(OBJECTS_SHAPE), "command": command_one_hot(COMMANDS[0])}
     a = policy.act(obs)
     assert a.shape == (5,) and np.all(np.abs(a) <= 1.0)
     with pytest.raises(ValueError, match="command"):

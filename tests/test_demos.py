@@ -151,18 +151,18 @@ def test_navir_demos_command(tmp_path, capsys):
 
 def test_a_policy_zip_of_another_observation_size_is_refused_before_any_episode(tmp_path):
     import zipfile
-    from pathlib import Path
 
-    import agents
+    from agents.bc import new_model
 
-    shipped = Path(agents.__file__).parent / "policies" / "goto.zip"
+    right = tmp_path / "right.zip"
+    new_model((8,), 0).save(right)  # a policy zip of this navir's layout, then one of another size
     wrong = tmp_path / "wrong.zip"
-    with zipfile.ZipFile(shipped) as zin, zipfile.ZipFile(wrong, "w") as zout:
+    with zipfile.ZipFile(right) as zin, zipfile.ZipFile(wrong, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
             if item.filename == "data":
                 d = json.loads(data)
-                d["observation_space"]["_shape"] = [95]
+                d["observation_space"]["_shape"] = [d["observation_space"]["_shape"][0] + 1]
                 data = json.dumps(d).encode()
             zout.writestr(item, data)
     out = tmp_path / "d-v0"

@@ -4,28 +4,34 @@ from __future__ import annotations
 
 import numpy as np
 
-from navir_env.obs import TCP_POS
+from navir_env.obs import OBJECTS_SHAPE, POSE_POS, TARGET_POS, TCP_POS
 from navir_env.robot import EELimits
 
 from ..policy_io import OBS_LAYOUT
 
 __all__ = ["augment_goto", "augment_distractors", "goto_position_labels", "DISTRACTOR_CLEARANCE"]
 
-# Sizes of the robot and objects blocks of a policy vector, and the TCP's columns in it.
+# Sizes of the robot and objects blocks of a policy vector; the robot block comes first, so its
+# named indices (TCP_POS, TARGET_POS) index the vector too.
 _ROBOT, _OBJECTS = (int(np.prod(shape)) for _, shape in OBS_LAYOUT[:2])
-_TCP = TCP_POS  # the robot block comes first in the vector
+_ROWS = OBJECTS_SHAPE[0]
+
+
+def _objects(x: np.ndarray) -> np.ndarray:
+    """The objects block of policy vectors ``x`` (N, ...) as (N, *OBJECTS_SHAPE)."""
+    return x[:, _ROBOT:_ROBOT + _OBJECTS].reshape((-1,) + OBJECTS_SHAPE)
 
 
 def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,
                  donors: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``copies`` relabelled copies of every goto-decoded sample, each with the objects of another sample.
 
-    A goto label's position part is a function of the observation alone (``ExpertLabeler``:
-    ``clip((target - tcp) / step)``, the target read off the objects block and the decoded
-    command), so a state with the robot and command of one sample and the object/container
-    poses of another (drawn at random from the data) is labelled exactly as the expert would
-    label it; the yaw and gripper labels (which depend on the expert's integrated yaw target
-    and the hand) are kept. This shows the actor many more layouts per command than episodes
+    A goto label's position part is a function of the observation alone
+    (``clip((goal - controller target) / step)``, the goal read off the objects block and the
+    decoded command), so a state with the robot and command of one sample and the
+    object/container poses of another (drawn at random from the data) is labelled exactly as
+    the expert would label it; the yaw and gripper labels (which depend on the robot block
+    only) are kept. This shows the actor many more layouts per command than episodes
     were run, which is what a goto actor fit to ~1000 layouts lacked (it stopped a few cm
     short on new ones). Samples decoded as another verb are not copied (their labels depend
     on the plan's progress, not on the observation alone). ``donors``: the samples whose objects
@@ -82,15 +88,15 @@ def augment_distractors(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.r
     src = np.repeat(rows, copies)
     x = obs[src].copy()
     named = x[:, c0:c0 + len(OBJECTS)].argmax(axis=1)
-    block = x[:, _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7)
-    donor = pool[rng.integers(0, len(pool), src.size), _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7)
-    keep = np.zeros((len(x), 8), bool)
+    block = _objects(x)
+    donor = _objects(pool[rng.integers(0, len(pool), src.size)])
+    keep = np.zeros((len(x), _ROWS), bool)
     keep[np.arange(len(x)), named] = True
     new = np.where(keep[:, :, None], block, donor)
     target_xy = block[np.arange(len(x)), named, :2]
-    others = new[:, :, :2][~keep].reshape(len(x), 7, 2)
+    others = new[:, :, :2][~keep].reshape(len(x), _ROWS - 1, 2)
     near = lambda p: (np.linalg.norm(others - p[:, None, :], axis=2) < DISTRACTOR_CLEARANCE).any(axis=1)  # noqa: E731
-    ok = ~near(target_xy) & ~near(x[:, _TCP][:, :2])
+    ok = ~near(target_xy) & ~near(x[:, TCP_POS][:, :2])
     x[:, _ROBOT:_ROBOT + _OBJECTS] = new.reshape(len(x), -1)
     return x[ok], act[src][ok].copy()
 
@@ -99,9 +105,9 @@ def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.nda
     """The expert's goto position labels (N, 3) for policy vectors decoded as goto, vectorised.
 
     Exactly what :class:`ExpertLabeler` gives for them (the tests check it):
-    ``clip((clip(target) - clip(tcp)) / step_pos, -1, 1)`` with both points clipped to the
-    workspace and the target that of ``ScriptedExpert._goto`` (object + clearance, container
-    rim + clearance, or the named pose's TCP).
+    ``clip((clip(goal) - target) / step_pos, -1, 1)`` with the goal clipped to the workspace,
+    ``target`` the controller's TCP target in the vector (``TARGET_POS``) and the goal that of
+    ``ScriptedExpert._goto`` (object + clearance, container rim + clearance, or the named pose's TCP).
     """
     from navir_avsr.lang.grammar import CONTAINERS, LOCATIONS, OBJECTS, VERBS
     from navir_env.robot import pose_tcp
@@ -111,21 +117,21 @@ def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.nda
     n_obj, c0 = len(OBJECTS), _ROBOT + _OBJECTS + len(VERBS)
     obj = x[:, c0:c0 + n_obj + 1].argmax(axis=1)
     loc = x[:, c0 + n_obj + 1:c0 + n_obj + 1 + len(LOCATIONS) + 1].argmax(axis=1)
-    poses = x[:, _ROBOT:_ROBOT + _OBJECTS].reshape(-1, 8, 7).astype(np.float64)
+    poses = _objects(x).astype(np.float64)
     target = np.full((len(x), 3), np.nan)
     is_obj = obj < n_obj
-    target[is_obj] = poses[np.flatnonzero(is_obj), obj[is_obj], :3] + [0.0, 0.0, GOTO_CLEARANCE]
+    target[is_obj] = poses[np.flatnonzero(is_obj), obj[is_obj], POSE_POS] + [0.0, 0.0, GOTO_CLEARANCE]
     for j, name in enumerate(LOCATIONS):
         m = ~is_obj & (loc == j)
         if not m.any():
             continue
         if name in CONTAINERS:
             k = n_obj + CONTAINERS.index(name)
-            target[m] = poses[m, k, :3] + [0.0, 0.0, CONTAINER_SPECS[name].height + GOTO_CLEARANCE]
+            target[m] = poses[m, k, POSE_POS] + [0.0, 0.0, CONTAINER_SPECS[name].height + GOTO_CLEARANCE]
         else:
             target[m] = pose_tcp(name)
     if np.isnan(target).any():
         raise ValueError("a goto policy vector names neither an object nor a location")
     lo, hi = np.array(limits.lower), np.array(limits.upper)
-    tcp = np.clip(x[:, _TCP].astype(np.float64), lo, hi)
-    return np.clip((np.clip(target, lo, hi) - tcp) / limits.step_pos, -1.0, 1.0).astype(np.float32)
+    here = x[:, TARGET_POS].astype(np.float64)
+    return np.clip((np.clip(target, lo, hi) - here) / limits.step_pos, -1.0, 1.0).astype(np.float32)

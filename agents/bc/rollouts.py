@@ -45,10 +45,8 @@ def collect(env: gym.Env, commands: Sequence, episodes: int, seed0: int, *, acto
             y = labeler.label(obs)
             if actor is not None and rng.random() >= beta:
                 a = np.asarray(actor(x[None])[0], np.float32)
-                labeler.executed(obs, a)
             elif noise > 0:
                 a = np.clip(y + rng.normal(0.0, noise, ACTION_SIZE), -1.0, 1.0).astype(np.float32)
-                labeler.executed(obs, a)
             else:
                 a = y
             xs.append(x)
