@@ -67,6 +67,7 @@ from .factory import (
     resolve_recognizer,
 )
 from .policy_io import SB3_PREFIX  # "sb3:NAME_OR_PATH" names a saved stable-baselines3 policy
+from .reactive import ReactiveExpert
 from .scripted import ScriptedExpert
 
 __all__ = [
@@ -90,7 +91,7 @@ __all__ = [
 ]
 
 #: Policy name -> zero-argument factory of an object with ``reset()`` and ``act(obs)``.
-POLICIES: dict[str, Callable[[], Any]] = {"scripted": ScriptedExpert}
+POLICIES: dict[str, Callable[[], Any]] = {"scripted": ScriptedExpert, "reactive": ReactiveExpert}
 ORACLE_NOTE = "oracle: the policy is given the true command, so command_accuracy is 1.0 by construction"
 
 PolicySpec = str | Callable[[], Any]

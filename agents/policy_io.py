@@ -1,13 +1,26 @@
 """What a learned policy sees, and loading a saved stable-baselines3 policy as an evaluator policy.
 
 The policy input is one flat float32 vector built from an *allow-list* of
-observation keys, in this order::
+observation keys, then one block derived from them, in this order::
 
     robot (ROBOT_SIZE = 25) | objects (OBJECTS_SHAPE = 8 x 8, row-major) | command (COMMAND_SIZE = 18 one-hots)
-        ->  (OBS_SIZE = 107,)
+    | focus (FOCUS_SIZE = 15)      ->  (OBS_SIZE = 122,)
 
 The robot and objects layouts are :mod:`navir_env.obs`'s; the robot block comes
 first, so its named indices (``TCP_POS`` ...) index the flat vector as well.
+
+``focus`` (:func:`focus_features`, fields :data:`FOCUS_FIELDS`) is the decoded
+command's object and container seen from the controller's TCP target: the
+object's position minus ``TARGET_POS``, its heading relative to ``TARGET_YAW``
+as ``sin(k d), cos(k d)`` for ``k`` in :data:`HEADING_HARMONICS` (a cube's grasp
+repeats each quarter turn, the mouse's and battery's each half turn), its
+accumulated turn, whether the command names an object, then the container's
+position minus ``TARGET_POS`` and whether it names one. It holds nothing the
+observation does not (it is recomputed from the vector's own blocks by
+:func:`refresh_focus`), but an MLP gets from it directly what it otherwise has
+to compute by gating eight poses with a one-hot and unwrapping a quaternion's
+half-angle: behaviour cloning of pick stalled 1-2 cm short of the object, the
+wrist label's sign averaged away, at 1 % success without it.
 
 ``command`` must already be the decoded one-hot of
 :class:`~navir_env.wrappers.DecodeCommand` (or the reference
@@ -46,16 +59,25 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from navir_env.obs import OBJECTS_SHAPE, ROBOT_SIZE
-from navir_env.wrappers import COMMAND_SIZE
+from navir_avsr.lang.grammar import CONTAINERS, OBJECTS
+from navir_env.obs import OBJECTS_SHAPE, POSE_POS, POSE_QUAT, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TURN
+from navir_env.tasks import twists_about_z
+from navir_env.wrappers import COMMAND_LOCATION, COMMAND_OBJECT, COMMAND_SIZE
 
 __all__ = [
     "OBS_LAYOUT",
+    "HEADING_HARMONICS",
+    "FOCUS_FIELDS",
+    "FOCUS_SIZE",
+    "RAW_SIZE",
     "OBS_SIZE",
+    "COMMAND_SLICE",
     "ACTION_SIZE",
     "ALGOS",
     "SB3_PREFIX",
     "policy_vector",
+    "focus_features",
+    "refresh_focus",
     "policy_space",
     "PolicyObservation",
     "shipped_policies_dir",
@@ -69,14 +91,76 @@ __all__ = [
 #: (key, shape) of the policy input, in order. The command is the decoded one-hot, never the clip.
 OBS_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (("robot", (ROBOT_SIZE,)), ("objects", OBJECTS_SHAPE),
                                                        ("command", (COMMAND_SIZE,)))
-OBS_SIZE = sum(int(np.prod(s)) for _, s in OBS_LAYOUT)
+#: Size of the observation blocks of :data:`OBS_LAYOUT`; the derived ``focus`` follows them.
+RAW_SIZE = sum(int(np.prod(s)) for _, s in OBS_LAYOUT)
+#: Harmonics ``k`` of the named object's relative heading in the ``focus`` block.
+HEADING_HARMONICS: tuple[int, ...] = (1, 2, 4)
+#: (name, size) of the derived ``focus`` block (see the module docstring), in order.
+FOCUS_FIELDS: tuple[tuple[str, int], ...] = (
+    ("object_offset", 3), ("object_heading", 2 * len(HEADING_HARMONICS)), ("object_turn", 1), ("object_named", 1),
+    ("container_offset", 3), ("container_named", 1))
+FOCUS_SIZE = sum(size for _, size in FOCUS_FIELDS)
+OBS_SIZE = RAW_SIZE + FOCUS_SIZE
 ACTION_SIZE = 5  # control="ee": dx, dy, dz, dyaw, gripper
 ALGOS = ("sac", "ppo")
 SB3_PREFIX = "sb3:"
+#: Where the decoded command's one-hot lies in a policy vector.
+COMMAND_SLICE = slice(RAW_SIZE - COMMAND_SIZE, RAW_SIZE)
+_OBJECTS_AT = int(np.prod(OBS_LAYOUT[0][1]))  # the objects block follows the robot block
+_OBJECTS_SIZE = int(np.prod(OBJECTS_SHAPE))
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def focus_features(robot: np.ndarray, objects: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """The ``focus`` block (:data:`FOCUS_FIELDS`) for a batch: (N, :data:`FOCUS_SIZE`) float32.
+
+    Args:
+        robot: (N, ROBOT_SIZE) ``obs["robot"]``; objects: (N, *OBJECTS_SHAPE) ``obs["objects"]``;
+        command: (N, COMMAND_SIZE) decoded one-hots (all zeros: nothing decoded, nothing named).
+    """
+    robot = np.asarray(robot, np.float64)
+    objects = np.asarray(objects, np.float64)
+    command = np.asarray(command)
+    n = len(robot)
+    rows = np.arange(n)
+    target = robot[:, TARGET_POS]
+    out = np.zeros((n, FOCUS_SIZE))
+    at = {}
+    start = 0
+    for name, size in FOCUS_FIELDS:
+        at[name] = slice(start, start + size)
+        start += size
+    obj_hot = command[:, COMMAND_OBJECT][:, :len(OBJECTS)]
+    named = obj_hot.max(axis=1) > 0.5
+    obj = objects[rows, obj_hot.argmax(axis=1)]  # object rows come first in obs["objects"]
+    quat = obj[:, POSE_QUAT].copy()
+    quat[~np.isfinite(quat).all(axis=1) | (np.linalg.norm(quat, axis=1) < 1e-6)] = _IDENTITY  # a zeroed pose
+    d = twists_about_z(np.broadcast_to(_IDENTITY, quat.shape), quat) - robot[:, TARGET_YAW]
+    kd = d[:, None] * np.asarray(HEADING_HARMONICS, np.float64)
+    out[:, at["object_offset"]] = obj[:, POSE_POS] - target
+    out[:, at["object_heading"]] = np.concatenate([np.sin(kd), np.cos(kd)], axis=1)
+    out[:, at["object_turn"]] = obj[:, TURN:TURN + 1]
+    out[:, at["object_named"]] = 1.0
+    out[~named, :at["object_named"].stop] = 0.0
+    loc_hot = command[:, COMMAND_LOCATION][:, :len(CONTAINERS)]  # LOCATIONS = CONTAINERS + POSES
+    in_container = loc_hot.max(axis=1) > 0.5
+    box = objects[rows, len(OBJECTS) + loc_hot.argmax(axis=1)]  # container rows follow the objects
+    out[:, at["container_offset"]] = box[:, POSE_POS] - target
+    out[:, at["container_named"]] = 1.0
+    out[~in_container, at["container_offset"].start:] = 0.0
+    return out.astype(np.float32)
+
+
+def refresh_focus(x: np.ndarray) -> np.ndarray:
+    """Recompute the ``focus`` block of policy vectors ``x`` (N, OBS_SIZE) from their own robot, objects and
+    command blocks, in place (for data whose blocks were edited, e.g. augmentation); returns ``x``."""
+    objects = x[:, _OBJECTS_AT:_OBJECTS_AT + _OBJECTS_SIZE].reshape((-1,) + OBJECTS_SHAPE)
+    x[:, RAW_SIZE:] = focus_features(x[:, :ROBOT_SIZE], objects, x[:, COMMAND_SLICE])
+    return x
 
 
 def policy_vector(obs: Mapping[str, Any]) -> np.ndarray:
-    """The (:data:`OBS_SIZE`,) float32 policy input of one ``Dict`` observation (see :data:`OBS_LAYOUT`).
+    """The (:data:`OBS_SIZE`,) float32 policy input of one ``Dict`` observation (see the module docstring).
 
     Raises:
         ValueError: a key is missing or has the wrong shape (e.g. the command is still a clip).
@@ -93,14 +177,15 @@ def policy_vector(obs: Mapping[str, Any]) -> np.ndarray:
             raise ValueError(f"observation {key!r} has shape {value.shape}, expected {shape}"
                              + (" (a decoded one-hot: wrap the env with DecodeCommand)" if key == "command" else ""))
         parts.append(value.reshape(-1))
-    return np.concatenate(parts)
+    focus = focus_features(parts[0][None], parts[1].reshape((1,) + OBJECTS_SHAPE), parts[2][None])
+    return np.concatenate([*parts, focus[0]])
 
 
 def policy_space() -> spaces.Box:
-    """The flat observation space of :class:`PolicyObservation` (command bounded to [0, 1])."""
+    """The flat observation space of :class:`PolicyObservation` (the command's one-hots in [0, 1])."""
     low = np.full(OBS_SIZE, -np.inf, np.float32)
     high = np.full(OBS_SIZE, np.inf, np.float32)
-    low[-COMMAND_SIZE:], high[-COMMAND_SIZE:] = 0.0, 1.0
+    low[COMMAND_SLICE], high[COMMAND_SLICE] = 0.0, 1.0
     return spaces.Box(low, high, dtype=np.float32)
 
 

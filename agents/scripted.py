@@ -61,8 +61,9 @@ from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 from navir_env.tasks import GOTO_CLEARANCE, LIFT_HEIGHT, ROTATE_ANGLE, twist_about_z
 from navir_env.wrappers import COMMAND_SIZE, command_from_one_hot
 
-__all__ = ["ScriptedExpert", "ExpertConfig", "View", "Waypoint"]
+__all__ = ["ScriptedExpert", "ExpertConfig", "View", "Waypoint", "OPEN", "CLOSED"]
 
+#: The gripper action of an open and a closed hand.
 OPEN, CLOSED = 1.0, -1.0
 
 # Turn symmetry of each object's grasp: fingers close along the body y axis;
@@ -90,6 +91,8 @@ class ExpertConfig:
         rotate_lift: object lift while turning, so it does not scrape the table.
         attempts: tries per plan before the expert gives up and holds.
         pos_tol, fine_tol, yaw_tol: "reached" tolerances for transit, grasp and wrist.
+        target_yaw_tol: how close the controller's yaw target must be to the waypoint's yaw for
+            "reached" (rad); not zero, so a policy it labels that stops a hair short still moves on.
     """
 
     min_grasp_z: float = 0.024
@@ -105,6 +108,7 @@ class ExpertConfig:
     pos_tol: float = 0.012
     fine_tol: float = 0.005
     yaw_tol: float = 0.05
+    target_yaw_tol: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -296,16 +300,17 @@ class ScriptedExpert:
         self.phase = "goto"
         grip = self._keep_grip()
         yaw = self._model.yaw
-
-        def target(v: View) -> np.ndarray:
-            if c.object is not None:
-                return v.pos(c.object) + [0.0, 0.0, GOTO_CLEARANCE]
-            if c.location in CONTAINERS:
-                return v.container_pos[c.location] + [0.0, 0.0, CONTAINER_SPECS[c.location].height + GOTO_CLEARANCE]
-            return pose_tcp(c.location)
-
         while True:
-            yield Waypoint(target(self._v), yaw, grip)
+            yield Waypoint(self._goto_target(c), yaw, grip)
+
+    def _goto_target(self, c: Command) -> np.ndarray:
+        """Where a goto command takes the TCP: above the object, above the container's rim, or the named pose."""
+        v = self._v
+        if c.object is not None:
+            return v.pos(c.object) + [0.0, 0.0, GOTO_CLEARANCE]
+        if c.location in CONTAINERS:
+            return v.container_pos[c.location] + [0.0, 0.0, CONTAINER_SPECS[c.location].height + GOTO_CLEARANCE]
+        return pose_tcp(c.location)
 
     def _pick(self, name: str) -> Plan:
         cfg = self.config
@@ -444,7 +449,7 @@ class ScriptedExpert:
             y = float(np.clip(yaw(v) if callable(yaw) else yaw, -math.pi, math.pi))
             goal = np.clip(target, self._model.lower, self._model.upper)
             close = (np.linalg.norm(v.tcp - goal) < tol and abs(_wrap(v.yaw - y)) < yaw_tol
-                     and abs(self._model.yaw - y) < 1e-6)
+                     and abs(self._model.yaw - y) < self.config.target_yaw_tol)
             inside = inside + 1 if close else 0
             if inside >= settle:
                 return True

@@ -1,7 +1,9 @@
 """Benchmark the scripted expert with the oracle command: success, failures, episode time, worker scaling.
 
-    python bench/scripted.py [--episodes 500] [--speedup-episodes 100] [--snr-db -10] [--seed 0]
+    python bench/scripted.py [--episodes 500] [--speedup-episodes 100] [--snr-db -10] [--seed 0] [--policy reactive]
 
+``--policy reactive`` measures :class:`agents.reactive.ReactiveExpert` (the feedback-law twin that
+behaviour cloning learns from) instead of ``ScriptedExpert``.
 Prints JSON: success rate overall and per verb, every failure with its seed
 and reason, mean / p95 / max episode wall time (one worker, so one core), and
 the speed-up of ``workers=2`` over ``workers=1`` on a smaller run (total wall
@@ -35,17 +37,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jsonl", default=None, help="episode records of the main run (JSON lines)")
     p.add_argument("--progress", action="store_true")
+    p.add_argument("--policy", default="scripted", choices=("scripted", "reactive"))
     args = p.parse_args(argv)
 
     import mujoco
 
     from agents.evaluate import evaluate
 
-    common = dict(modality="oracle", snr_db=args.snr_db, noise=args.noise, speakers="unseen")
+    common = dict(modality="oracle", snr_db=args.snr_db, noise=args.noise, speakers="unseen", policy=args.policy)
     main_run = evaluate(args.episodes, workers=1, seed=args.seed, progress=args.progress, out_jsonl=args.jsonl,
                         **common)
     out: dict = {
-        "bench": "scripted expert, oracle command (reference upper bound)",
+        "bench": f"{args.policy} expert, oracle command (reference upper bound)",
         "episodes": main_run["episodes"],
         "coverage": main_run["coverage"],
         "success_rate": main_run["success_rate"],

@@ -27,7 +27,8 @@ from gymnasium import spaces
 
 from navir_avsr.lang.grammar import LOCATIONS, OBJECTS, VERBS, Command, GrammarError, parse
 
-__all__ = ["CommandWrapper", "DecodeCommand", "Recognize", "COMMAND_SIZE", "command_one_hot", "command_from_one_hot"]
+__all__ = ["CommandWrapper", "DecodeCommand", "Recognize", "COMMAND_SIZE", "COMMAND_VERB", "COMMAND_OBJECT",
+           "COMMAND_LOCATION", "command_one_hot", "command_from_one_hot"]
 
 
 class Recognize(Protocol):
@@ -48,6 +49,11 @@ class Recognize(Protocol):
 
 _SIZES = (len(VERBS), len(OBJECTS) + 1, len(LOCATIONS) + 1)
 COMMAND_SIZE = sum(_SIZES)
+#: The three one-hots of :func:`command_one_hot`: the verb (over ``VERBS``), the object (over ``OBJECTS``, then
+#: one for "no object") and the location (over ``LOCATIONS``, then one for "no location").
+COMMAND_VERB = slice(0, _SIZES[0])
+COMMAND_OBJECT = slice(_SIZES[0], _SIZES[0] + _SIZES[1])
+COMMAND_LOCATION = slice(_SIZES[0] + _SIZES[1], COMMAND_SIZE)
 
 
 def command_one_hot(command: Command | None) -> np.ndarray:

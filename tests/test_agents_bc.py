@@ -30,7 +30,7 @@ def navir(*argv: str) -> int:
 
 # The policy vector's blocks (agents.policy_io.OBS_LAYOUT): robot | objects | command.
 R, NOBJ = ROBOT_SIZE, int(np.prod(OBJECTS_SHAPE))
-ROBOT, OBJS, CMD = slice(0, R), slice(R, R + NOBJ), slice(R + NOBJ, None)
+ROBOT, OBJS, CMD = slice(0, R), slice(R, R + NOBJ), slice(R + NOBJ, R + NOBJ + COMMAND_SIZE)
 
 TINY = dict(episodes=6, dagger_iters=1, dagger_episodes=3, steps=20, net_arch=(32, 32), max_steps=30,
             progress=False)
@@ -70,7 +70,7 @@ def test_bc_run_saves_a_dataset_a_policy_and_a_card(bc_run):
 def test_bc_dataset_holds_the_decoded_command_never_the_spoken_one(bc_run):
     out, _, clips = bc_run
     with np.load(out / "dataset.npz") as d:
-        cmd = d["obs"][:, -COMMAND_SIZE:]
+        cmd = d["obs"][:, CMD]
     heard = command_one_hot(parse(HEARD))
     assert np.array_equal(cmd, np.broadcast_to(heard, cmd.shape))  # the decoded one-hot, on every row
     spoken = {parse(s) for s in clips.spoken}
@@ -88,7 +88,7 @@ def test_bc_policy_reloads_and_evaluates_like_any_sb3_policy(bc_run):
                     env_kwargs={"max_episode_steps": 20, "clip_source": SpyClips()})
     assert s["episodes"] == 2 and s["errors"] == 0
     x = np.zeros((1, OBS_SIZE), np.float32)
-    x[0, -COMMAND_SIZE:] = command_one_hot(COMMANDS[0])
+    x[0, policy_io.COMMAND_SLICE] = command_one_hot(COMMANDS[0])
     a, _ = model.predict(x[0], deterministic=True)
     assert a.shape == (5,) and np.all(np.abs(a) <= 1.0)
     # the zip holds the actor bc fitted: its deterministic action is tanh(mu)

@@ -84,15 +84,16 @@ def test_replay_buffer_holds_the_decoded_command_not_the_spoken_one(sac_run):
     n = buf.size()
     obs = buf.observations[:n].reshape(-1, buf.observations.shape[-1])
     # robot, objects, one-hots: no clip
-    assert obs.shape[1] == OBS_SIZE == ROBOT_SIZE + int(np.prod(OBJECTS_SHAPE)) + COMMAND_SIZE
+    raw = ROBOT_SIZE + int(np.prod(OBJECTS_SHAPE)) + COMMAND_SIZE
+    assert obs.shape[1] == OBS_SIZE == raw + policy_io.FOCUS_SIZE
     assert obs.dtype == np.float32
     heard = command_one_hot(parse(HEARD))
-    assert np.array_equal(obs[:, -COMMAND_SIZE:], np.broadcast_to(heard, (len(obs), COMMAND_SIZE)))
+    assert np.array_equal(obs[:, policy_io.COMMAND_SLICE], np.broadcast_to(heard, (len(obs), COMMAND_SIZE)))
     spoken = {parse(s) for s in clips.spoken}
     assert len(spoken) > 1 and any(c != parse(HEARD) for c in spoken)  # other commands were spoken
     # the one-hot of what was really spoken never shows up in a stored observation
     for c in spoken - {parse(HEARD)}:
-        assert not (obs[:, -COMMAND_SIZE:] == command_one_hot(c)).all(axis=1).any()
+        assert not (obs[:, policy_io.COMMAND_SLICE] == command_one_hot(c)).all(axis=1).any()
 
 
 def test_saved_policy_evaluates_through_agents_evaluate(sac_run):
@@ -175,7 +176,7 @@ def test_policy_observation_refuses_the_raw_clip():
         assert venv.observation_space.shape == (OBS_SIZE,) and venv.num_envs == 2
         obs = venv.reset()
         assert obs.shape == (2, OBS_SIZE)
-        assert np.array_equal(obs[:, -COMMAND_SIZE:], np.stack([command_one_hot(parse(HEARD))] * 2))
+        assert np.array_equal(obs[:, policy_io.COMMAND_SLICE], np.stack([command_one_hot(parse(HEARD))] * 2))
     finally:
         venv.close()
 

@@ -7,7 +7,7 @@ import numpy as np
 from navir_env.obs import OBJECTS_SHAPE, POSE_POS, TARGET_POS, TCP_POS
 from navir_env.robot import EELimits
 
-from ..policy_io import OBS_LAYOUT
+from ..policy_io import OBS_LAYOUT, refresh_focus
 
 __all__ = ["augment_goto", "augment_distractors", "goto_position_labels", "DISTRACTOR_CLEARANCE"]
 
@@ -47,6 +47,7 @@ def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.G
     src = np.repeat(rows, copies)
     x = obs[src].copy()
     x[:, _ROBOT:_ROBOT + _OBJECTS] = pool[rng.integers(0, len(pool), src.size), _ROBOT:_ROBOT + _OBJECTS]
+    refresh_focus(x)
     y = act[src].copy()
     y[:, :3] = goto_position_labels(x)
     return x, y
@@ -98,6 +99,7 @@ def augment_distractors(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.r
     near = lambda p: (np.linalg.norm(others - p[:, None, :], axis=2) < DISTRACTOR_CLEARANCE).any(axis=1)  # noqa: E731
     ok = ~near(target_xy) & ~near(x[:, TCP_POS][:, :2])
     x[:, _ROBOT:_ROBOT + _OBJECTS] = new.reshape(len(x), -1)
+    refresh_focus(x)
     return x[ok], act[src][ok].copy()
 
 

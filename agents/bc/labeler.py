@@ -9,22 +9,22 @@ import numpy as np
 
 from navir_env.robot import EELimits
 
-from ..scripted import ScriptedExpert
+from ..reactive import ReactiveExpert
 
 __all__ = ["ExpertLabeler"]
 
 
 class ExpertLabeler:
-    """The scripted expert as a labeler of states a (possibly different) policy visits.
+    """The expert as a labeler of states a (possibly different) policy visits.
 
-    ``label(obs)`` is the expert's action for ``obs``. The expert reads the controller's
-    TCP target and every object's accumulated turn from the observation
-    (:mod:`navir_env.obs`), so whoever acted before, each label is the expert's answer to
-    what the policy sees, given how far the expert's plan has got along the visited states.
+    ``label(obs)`` is :class:`~agents.reactive.ReactiveExpert`'s action for ``obs``: the
+    scripted expert's plans decided afresh from each observation (the controller's targets
+    and every object's accumulated turn are in it, :mod:`navir_env.obs`), so whoever acted
+    before, each label is a function of what the policy sees.
     """
 
     def __init__(self, limits: EELimits = EELimits()):
-        self.expert = ScriptedExpert(limits=limits)
+        self.expert = ReactiveExpert(limits=limits)
 
     def reset(self) -> None:
         """Start a new episode."""

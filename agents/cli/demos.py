@@ -38,7 +38,9 @@ def add_commands(sub: SubCommands) -> None:
                     "recover_environment() rebuilds the env with its command wrapper and recognizer.")
     d.add_argument("--out", type=Path, required=True, help="the dataset folder to create (must not exist)")
     d.add_argument("--episodes", type=positive_int, default=100, help="episodes (default 100)")
-    d.add_argument("--policy", default="scripted", help="scripted, or sb3:NAME_OR_PATH (default scripted)")
+    d.add_argument("--policy", default="scripted",
+                   help="scripted, reactive (its feedback-law twin, the teacher of BC), or sb3:NAME_OR_PATH "
+                        "(default scripted)")
     d.add_argument("--modality", default="av", help="av, audio, video or oracle (default av)")
     d.add_argument("--snr-db", default="-10", numbers=True, help="noise SNR in dB, or 'clean' (default -10)")
     d.add_argument("--noise", default="machinery", help=noise_help())

@@ -49,8 +49,9 @@ def add_commands(sub: SubCommands) -> None:
                     "print the summary. --sweep runs every SNR x modality cell into a results folder "
                     "(results.jsonl, sweep.md, success_vs_snr.png, versions.json).")
     e.add_argument("--policy", default="scripted",
-                   help="scripted, or sb3:NAME_OR_PATH for a saved stable-baselines3 policy zip (a shipped name "
-                        "under agents/policies/ or a path) (default scripted)")
+                   help="scripted, reactive (the scripted plans as a feedback law, the teacher of --algo bc), or "
+                        "sb3:NAME_OR_PATH for a saved stable-baselines3 policy zip (a shipped name under "
+                        "agents/policies/ or a path) (default scripted)")
     e.add_argument("--modality", default="av",
                    help="av, audio, video (the shipped recognizer) or oracle (the true command, a reference) "
                         "(default av)")
@@ -100,7 +101,7 @@ def add_commands(sub: SubCommands) -> None:
     r.add_argument("--speakers", default="unseen", choices=_SPEAKERS)
     r.add_argument("--camera", default="front", help="front, overhead or wrist (default front)")
     r.add_argument("--modality", default="av", help="av, audio, video or oracle (default av)")
-    r.add_argument("--policy", default="scripted", help="scripted or sb3:NAME_OR_PATH (default scripted)")
+    r.add_argument("--policy", default="scripted", help="scripted, reactive or sb3:NAME_OR_PATH (default scripted)")
     r.add_argument("--width", type=positive_int, default=480)
     r.add_argument("--height", type=positive_int, default=480)
     r.add_argument("--fps", type=float, default=None, help="video frame rate (default: the env's control rate, 20)")

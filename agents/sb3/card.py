@@ -10,7 +10,7 @@ from pathlib import Path
 
 from navir_avsr.training.evaluate import versions
 
-from ..policy_io import OBS_LAYOUT
+from ..policy_io import FOCUS_FIELDS, HEADING_HARMONICS, OBS_LAYOUT
 from ..seeds import EVAL_SEED0
 from .config import TrainSettings
 
@@ -29,7 +29,9 @@ def card_versions() -> dict[str, str]:
 
 def observation_entry() -> dict:
     """The card's ``observation``: the policy input's layout and the action's meaning."""
-    return {"layout": [[k, list(s)] for k, s in OBS_LAYOUT], "action": "ee (dx, dy, dz, dyaw, gripper)"}
+    return {"layout": [[k, list(s)] for k, s in OBS_LAYOUT] + [["focus", [sum(n for _, n in FOCUS_FIELDS)]]],
+            "focus": [[k, n] for k, n in FOCUS_FIELDS], "heading_harmonics": list(HEADING_HARMONICS),
+            "action": "ee (dx, dy, dz, dyaw, gripper)"}
 
 
 def card(settings: TrainSettings, timesteps: int, state: dict, final: dict, results: list[dict], timing: dict,
