@@ -10,7 +10,8 @@ the 20 % of steps whose nearest other step (in the standardised observation) is 
 compares the two steps' expert actions: a large difference between near-identical observations
 is an action the observation cannot determine. ``--hide-targets`` drops the controller's targets
 and the objects' turns from the vectors first, which is what a policy saw before they were in the
-observation. Prints JSON: the gaps' percentiles, the disagreement overall, per action dimension and
+observation. ``--expert reactive`` measures :class:`agents.reactive.ReactiveExpert`, whose actions
+are a function of the observation by construction. Prints JSON: the gaps' percentiles, the disagreement overall, per action dimension and
 per phase.
 """
 
@@ -38,6 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--verb", default="pick")
     p.add_argument("--episodes", type=int, default=24)
     p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--expert", default="scripted", choices=("scripted", "reactive"),
+                   help="the generator-based ScriptedExpert, or ReactiveExpert (its feedback-law twin)")
     p.add_argument("--hide-targets", action="store_true",
                    help="compare observations without the controller's targets and the objects' turns")
     args = p.parse_args(argv)
@@ -47,13 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     from agents.evaluate import episode_commands
     from agents.factory import make_env
     from agents.policy_io import policy_vector
-    from agents.scripted import ScriptedExpert
+    from agents.evaluate import POLICIES
     from navir_env.obs import GRIPPER_TARGET, OBJECTS_SHAPE, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TCP_POS, TCP_QUAT, TURN
     env = make_env({"snr_db": None}, "oracle")
     commands = episode_commands((args.verb,))
     xs, acts, gaps, phases, wins = [], [], [], [], 0
     for i in range(args.episodes):
-        expert = ScriptedExpert()
+        expert = POLICIES[args.expert]()
         expert.reset()
         obs, _ = env.reset(seed=args.seed + i, options={"command": commands[i % len(commands)]})
         done = False
@@ -85,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         return {f"p{q}": round(float(np.percentile(v, q)), 4) for q in (50, 90, 100)}
 
     out = {"bench": "scripted expert: hidden state behind its actions", "verb": args.verb,
-           "targets_and_turns_in_the_compared_observation": not args.hide_targets,
+           "expert": args.expert, "targets_and_turns_in_the_compared_observation": not args.hide_targets,
            "episodes": args.episodes, "expert_successes": wins, "steps": len(x),
            "target_minus_tcp_m": pct(g[:, 0]), "target_minus_tcp_yaw_rad": pct(g[:, 1]),
            "phases": dict(Counter(phases).most_common()),

@@ -330,6 +330,10 @@ class PlaceTask(MoveTask):
         grip_yaw = float(rng.uniform(-math.pi / 2, math.pi / 2))  # the gripper is symmetric under a half turn
         pos = np.array([x, y, TABLE_TOP + HOLD_HEIGHT])
         q, err = solve_pose(pos, grip_yaw, q0=self.arm.q(data))
+        for start in POSES:  # a start the iterated IK stalls from (1 layout in about 2000): try the named poses
+            if err <= 1e-3:
+                break
+            q, err = min((q, err), solve_pose(pos, grip_yaw, q0=pose_q(start)), key=lambda t: t[1])
         if err > 1e-3:
             raise RuntimeError(f"place: cannot reach the hold pose above {name} ({err:.4f})")
         width = OBJECT_SPECS[name].grasp_width

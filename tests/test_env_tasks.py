@@ -131,6 +131,24 @@ def test_place_starts_with_object_held(env, name):
     assert task.held(data, name)
 
 
+def test_place_reaches_its_hold_pose_where_the_ik_from_the_start_pose_stalls():
+    """Seed 10020572 (a BC training episode): IK from the arm's start stalls 7 mm short of the hold pose;
+    the reset used to raise and end a 10-minute training run. It now starts IK again from a named pose."""
+    import gymnasium as gym
+
+    import navir_env  # noqa: F401
+
+    from .agents_helpers import SpyClips
+
+    env = gym.make("NavirCell-v0", clip_source=SpyClips())
+    try:
+        env.reset(seed=10020572, options={"command": Command("place", "green_cube", "box")})
+        task = env.unwrapped.task
+        assert task.held(env.unwrapped.data, "green_cube")
+    finally:
+        env.close()
+
+
 def test_place_fails_while_gripper_still_holds_object_inside(env):
     model, data, cell, arm, start = env
     task = start(Command("place", "blue_cube", "bin"), seed=1)
