@@ -47,10 +47,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from scipy.spatial import cKDTree
 
-    from agents.evaluate import episode_commands
+    from agents.evaluate import POLICIES, episode_commands
     from agents.factory import make_env
     from agents.policy_io import policy_vector
-    from agents.evaluate import POLICIES
     from navir_env.obs import GRIPPER_TARGET, OBJECTS_SHAPE, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TCP_POS, TCP_QUAT, TURN
     env = make_env({"snr_db": None}, "oracle")
     commands = episode_commands((args.verb,))
