@@ -8,11 +8,12 @@ its phase, and how far the controller's target (``TARGET_POS``, ``TARGET_YAW`` o
 :mod:`navir_env.obs`) is from the measured TCP (position in metres, yaw in radians). Then, for
 the 20 % of steps whose nearest other step (in the standardised observation) is closest, it
 compares the two steps' expert actions: a large difference between near-identical observations
-is an action the observation cannot determine. ``--hide-targets`` drops the controller's targets
-and the objects' turns from the vectors first, which is what a policy saw before they were in the
-observation. ``--expert reactive`` measures :class:`agents.reactive.ReactiveExpert`, whose actions
-are a function of the observation by construction. Prints JSON: the gaps' percentiles, the disagreement overall, per action dimension and
-per phase.
+is an action the observation cannot determine, or a decision threshold between them.
+``--hide-targets`` drops the controller's targets and the objects' turns from the vectors first,
+which is what a policy saw before they were in the observation. ``--expert reactive`` measures
+:class:`agents.reactive.ReactiveExpert`, whose actions are a function of the observation by
+construction (what disagreement remains is its thresholds). Prints JSON: the gaps' percentiles,
+the disagreement overall, per action dimension and per phase.
 """
 
 from __future__ import annotations
