@@ -109,7 +109,10 @@ class ReactiveExpert(ScriptedExpert):
         yaw = self._grip_yaw(name, lo, hi)
         xy_err = float(np.linalg.norm(v.tcp[:2] - obj[:2]))
         lined_up = abs(v.yaw - yaw) < 2 * cfg.yaw_tol and abs(self._model.yaw - yaw) < cfg.target_yaw_tol
-        if xy_err < cfg.fine_tol and v.tcp[2] < gz + cfg.fine_tol and lined_up:
+        # at the grasp height, or the target is there and the hand close above it (the fingers may rest on a
+        # round object and never get lower)
+        down = v.tcp[2] < gz + cfg.fine_tol or (v.target[2] < gz + 0.002 and v.tcp[2] < gz + 0.012)
+        if xy_err < cfg.fine_tol and down and lined_up:
             self.phase = "close"
             return Waypoint(np.r_[obj[:2], gz], yaw, CLOSED)
         if xy_err < cfg.pos_tol and lined_up:
@@ -170,11 +173,14 @@ class ReactiveExpert(ScriptedExpert):
                 if self._lift(name) > 0.004:
                     return Waypoint(np.r_[v.tcp[:2], gz], self._model.yaw, CLOSED)
                 return Waypoint(self._model.pos.copy(), self._model.yaw, OPEN)
+            # raise and turn relative to the controller's target: a grasp above the grasp height must still
+            # lift the object, and holding the target (not the sagging TCP) keeps the hand from drifting down
+            here = self._model.pos
             if self._lift(name) < cfg.rotate_lift - 0.004:
                 self.phase = "raise"
-                return Waypoint(np.r_[v.tcp[:2], gz + cfg.rotate_lift], self._model.yaw, CLOSED)
+                return Waypoint(np.r_[here[:2], here[2] + 0.25 * self.limits.step_pos], self._model.yaw, CLOSED)
             self.phase = "turn"
-            return Waypoint(np.r_[v.tcp[:2], gz + cfg.rotate_lift], self._model.yaw - self.limits.step_yaw, CLOSED)
+            return Waypoint(here.copy(), self._model.yaw - self.limits.step_yaw, CLOSED)
         need = min(max(cfg.rotate_turn + turned, math.radians(25.0)), math.radians(110.0))
         return self._grasp(name, need)
 
