@@ -276,23 +276,27 @@ def test_shipped_policy_loads_acts_and_has_a_card(name):
         assert a.shape == (5,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1.0)
 
 
-@pytest.mark.skipif("goto" not in SHIPPED, reason="no shipped goto policy")
-def test_shipped_goto_policy_reaches_what_the_recognizer_decoded():
-    """Two seeded episodes, the shipped av recognizer decoding real (synthesised) clips: a correct decode succeeds."""
+@pytest.mark.skipif("navir" not in SHIPPED, reason="no shipped multi-task policy")
+def test_shipped_navir_policy_does_what_the_recognizer_decoded_for_every_verb():
+    """One seeded episode per verb, the shipped av recognizer decoding real (synthesised) clips:
+    every correct decode succeeds."""
     from agents.factory import make_env
 
-    env = make_env({"verbs": ("goto",), "speakers": "seen", "snr_db": None}, "av")
-    policy = policy_io.SB3PolicyFactory("sb3:goto")()
-    goto = [c for c in COMMANDS if c.verb == "goto"]
+    env = make_env({"speakers": "seen", "snr_db": None}, "av")
+    policy = policy_io.SB3PolicyFactory("sb3:navir")()
+    commands = [parse(s) for s in ("put the mouse in the bin", "grab the green cube", "go to home",
+                                   "move the battery into the box", "rotate the blue cube clockwise")]
     correct = 0
-    for i, c in enumerate((goto[0], goto[-1])):
-        obs, info = env.reset(seed=11 + i, options={"command": c})
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy.act(obs))
-            done = terminated or truncated
-        if info["decoded_correct"]:
-            correct += 1
-            assert terminated and info["is_success"], (c, info.get("reason"))
-    assert correct >= 1
-    env.close()
+    try:
+        for i, c in enumerate(commands):
+            obs, info = env.reset(seed=21 + i, options={"command": c})
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(policy.act(obs))
+                done = terminated or truncated
+            if info["decoded_correct"]:
+                correct += 1
+                assert terminated and info["is_success"], (c, info.get("reason"))
+    finally:
+        env.close()
+    assert correct >= 4

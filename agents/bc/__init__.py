@@ -1,10 +1,11 @@
-"""Behaviour cloning (+ DAgger) of the scripted expert into a stable-baselines3 SAC actor, on decoded commands.
+"""Behaviour cloning (+ DAgger) of the expert into a stable-baselines3 SAC actor, on decoded commands.
 
-The issue's faster route to a learned policy when SAC/PPO alone cannot get
-there on this machine (SAC trains at ~14 env steps/s here; the env steps at
-~550/s):
+The faster route to a learned policy when SAC/PPO alone cannot get there on
+this machine (SAC trains at about 60 env steps/s on 2 cores; the env steps at
+about 800/s):
 
-1. **Expert rollouts.** :class:`~agents.scripted.ScriptedExpert` acts in
+1. **Expert rollouts.** :class:`~agents.reactive.ReactiveExpert` (the scripted
+   expert's plans as a feedback law on the observation) acts in
    ``NavirCell-v0`` seen through :class:`~navir_env.wrappers.DecodeCommand`
    (the shipped recognizer decodes each episode's noisy clip, default
    training condition: seen speakers, machinery noise drawn from -15..0 dB).
@@ -12,8 +13,8 @@ there on this machine (SAC trains at ~14 env steps/s here; the env steps at
    one-hot is its only source of the command, so when the recognizer is
    wrong the expert does the wrong thing and the policy learns to follow
    what was *decoded*. Each step stores ``(policy_vector(obs), expert
-   action)``: 94 floats (robot | objects | decoded one-hot, no clip, no
-   ``info``) and 5 floats.
+   action)``: :data:`~agents.policy_io.OBS_SIZE` floats (robot | objects |
+   decoded one-hot | focus; no clip, no ``info``) and 5 floats.
 2. **Supervised fit** of the SAC actor: the deterministic action
    ``tanh(mu(x))`` regresses onto the expert action (mean squared error,
    Adam). Only the actor is trained; the critics stay as initialised
@@ -36,15 +37,12 @@ Episode seeds: training episodes are seeded from ``agents.seeds.TRAIN_SEED0``
 (10_000_000) + ``seed`` up (:func:`episode_seed0`), disjoint from the
 evaluation seeds (``navir eval``'s default 0.., the held-out ``EVAL_SEED0``..).
 
-The expert keeps one piece of state the observation lacks: its model of the
-controller's TCP target (``_TargetModel``, integrated from the actions it
-emits, up to 4 cm ahead of the TCP). Labels computed against it are not a
-function of what the policy sees, and a first version that used them fit the
-data well yet stalled a few cm short of goto targets (27-36 % success). The
-labeler therefore resets that model to the *measured* TCP before every label
-(:class:`ExpertLabeler`), which makes the position labels a function of the
-observation; the yaw target stays integrated and follows the executed action
-(:meth:`ExpertLabeler.executed`), exactly as the env's controller does.
+The labels are a function of the observation (:class:`ExpertLabeler`): the
+observation shows the controller's targets and every object's accumulated turn,
+and the reactive expert keeps no phase, counter or time-out. Cloning the
+generator-based :class:`~agents.scripted.ScriptedExpert`, whose waiting states
+are hidden, stalled (pick up: 1 %); ``docs/baselines/README.md`` has the
+measurements.
 
 The result is an ordinary SB3 ``SAC`` zip (``policy.zip``) that
 :func:`agents.policy_io.load_sb3` and ``navir eval --policy sb3:...`` load like

@@ -4,16 +4,16 @@ Each training env is ``gym.make("NavirCell-v0", reward_type="dense", ...)``
 (the per-task dense shaping of :mod:`navir_env.tasks`, success terminates),
 seen through :class:`~navir_env.wrappers.DecodeCommand` (the recognizer runs
 once per reset on the noisy clip; its one-hot is all the policy hears) and
-flattened by :class:`~agents.policy_io.PolicyObservation` to the (94,) vector
-robot | objects | decoded command. ``modality="oracle"`` swaps in
+flattened by :class:`~agents.policy_io.PolicyObservation` to the
+(:data:`~agents.policy_io.OBS_SIZE`,) vector robot | objects | decoded command | focus. ``modality="oracle"`` swaps in
 :class:`~agents.oracle.OracleCommand` (the true command): a control-side
 reference only, marked so in every log and card.
 
 Why a flat Box (``MlpPolicy``) rather than the Dict + ``MultiInputPolicy``:
 SB3's ``CombinedExtractor`` would only flatten and concatenate the same three
-keys, so the networks are the same; the explicit allow-list guarantees that
+keys (without the derived ``focus`` block); the explicit allow-list guarantees that
 nothing but those keys (no clip, no later addition to the env) reaches a
-replay buffer, the plain ``ReplayBuffer`` stores one 94-float row per
+replay buffer, the plain ``ReplayBuffer`` stores one flat float32 row per
 transition, and the evaluator reuses the same flattening
 (:func:`~agents.policy_io.policy_vector`).
 

@@ -71,7 +71,7 @@ def make_training_env(verbs: Sequence[str], *, modality: str = "av", snr_db=DEFA
                       noise: str = "machinery", speakers: str = "seen", reward_type: str = "dense", seed: int = 0,
                       n_envs: int = 1, vec: str = "auto", recognizer: RecognizerSpec = None,
                       max_episode_steps: int | None = None, env_kwargs: Mapping[str, Any] | None = None):
-    """``n_envs`` seeded training envs in an SB3 VecEnv; observations are (94,) float32 (no clip).
+    """``n_envs`` seeded training envs in an SB3 VecEnv; observations are (OBS_SIZE,) float32 (no clip).
 
     Args:
         verbs: the verbs whose commands are drawn at reset.
