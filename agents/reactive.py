@@ -41,7 +41,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
+from navir_avsr.lang.grammar import OBJECTS, Command
 from navir_env.robot import MAX_OPENING
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 
@@ -64,27 +64,21 @@ class ReactiveExpert(ScriptedExpert):
         self.view = view
         self.turned = dict(view.turn)
         self._model.sync(view)
-        wp = self._waypoint(command)
+        wp = self._make_plan(command)  # the scripted dispatch, onto this class's one-step skills
         return self._model.action(view, wp)
 
     __call__ = act
 
-    # -- one decision per verb ------------------------------------------------------
-    def _waypoint(self, c: Command | None) -> Waypoint:
-        if c is None:
-            return self._stay("no command")
-        if c.verb == "goto" and (c.object is not None or c.location in CONTAINERS + POSES):
-            self.phase = "goto"
-            return Waypoint(self._goto_target(c), self._model.yaw, self._keep_grip())
-        if c.verb == "pick" and c.object is not None:
-            return self._pick(c.object)
-        if c.verb in ("move", "place") and c.object is not None and c.location in CONTAINERS:
-            return self._move(c.object, c.location)
-        if c.verb == "rotate" and c.object is not None:
-            return self._rotate(c.object)
-        return self._stay(f"cannot act on {c}")
+    # -- one decision per verb (the scripted expert's skills, as one step each) ------------------------
+    def _hold(self, why: str) -> Waypoint:  # type: ignore[override]
+        self.phase = f"hold ({why})"
+        return self._here()
 
-    def _pick(self, name: str) -> Waypoint:
+    def _goto(self, c: Command) -> Waypoint:  # type: ignore[override]
+        self.phase = "goto"
+        return Waypoint(self._goto_target(c), self._model.yaw, self._keep_grip())
+
+    def _pick(self, name: str) -> Waypoint:  # type: ignore[override]
         cfg = self.config
         v = self._v
         if self._held(name):
@@ -92,7 +86,7 @@ class ReactiveExpert(ScriptedExpert):
             return Waypoint(np.r_[v.tcp[:2], self._grasp_z(name) + cfg.pick_lift], self._model.yaw, CLOSED)
         return self._grasp(name, 0.0)
 
-    def _grasp(self, name: str, turn: float) -> Waypoint:
+    def _grasp(self, name: str, turn: float = 0.0) -> Waypoint:  # type: ignore[override]
         """One step of approach / descend / close on ``name``, judged from the observation alone."""
         cfg = self.config
         v = self._v
@@ -124,7 +118,7 @@ class ReactiveExpert(ScriptedExpert):
         self.phase = "approach"
         return Waypoint(np.r_[obj[:2], gz + cfg.pregrasp_height], yaw, OPEN)
 
-    def _move(self, name: str, container: str) -> Waypoint:
+    def _move(self, name: str, container: str) -> Waypoint:  # type: ignore[override]
         cfg = self.config
         v = self._v
         spec = CONTAINER_SPECS[container]
@@ -152,7 +146,7 @@ class ReactiveExpert(ScriptedExpert):
         self.phase = "transfer"
         return Waypoint(np.r_[box[:2], max(transit, v.tcp[2])], self._model.yaw, CLOSED)
 
-    def _rotate(self, name: str) -> Waypoint:
+    def _rotate(self, name: str) -> Waypoint:  # type: ignore[override]
         cfg = self.config
         v = self._v
         gz = self._grasp_z(name)
@@ -185,10 +179,6 @@ class ReactiveExpert(ScriptedExpert):
         return self._grasp(name, need)
 
     # -- what the observation shows -----------------------------------------------------
-    def _stay(self, why: str) -> Waypoint:
-        self.phase = f"hold ({why})"
-        return self._here()
-
     def _closing(self) -> bool:
         """The gripper is commanded shut (the controller's opening target, in the observation)."""
         return self._v.gripper_target < 0.5 * MAX_OPENING

@@ -275,6 +275,7 @@ class ScriptedExpert:
 
     # -- plans ------------------------------------------------------------------
     def _make_plan(self, command: Command | None) -> Plan:
+        """The skill for ``command`` (:class:`~agents.reactive.ReactiveExpert` reuses this dispatch)."""
         c = command
         if c is None:
             return self._hold("no command")

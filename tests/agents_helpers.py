@@ -4,6 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from navir_avsr.lang.grammar import Command
+
+#: One command of every verb, with a different object or target each (the experts' end-to-end tests).
+ONE_PER_VERB = (
+    Command("move", "green_cube", "bin"),
+    Command("pick", "battery"),
+    Command("place", "white_ball", "box"),
+    Command("goto", location="up"),
+    Command("rotate", "mouse"),
+)
+
 HEARD = "go home"  # what the fake recognizer always decodes
 
 

@@ -10,17 +10,8 @@ import navir_env  # noqa: F401  (registers NavirCell-v0)
 from agents.oracle import OracleCommand
 from agents.reactive import ReactiveExpert
 from agents.scripted import ScriptedExpert
-from navir_avsr.lang.grammar import Command
 
-from .agents_helpers import SpyClips
-
-ONE_PER_VERB = [
-    Command("move", "green_cube", "bin"),
-    Command("pick", "battery"),
-    Command("place", "white_ball", "box"),
-    Command("goto", location="up"),
-    Command("rotate", "mouse"),
-]
+from .agents_helpers import ONE_PER_VERB, SpyClips
 
 
 @pytest.fixture(scope="module")

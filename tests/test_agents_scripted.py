@@ -13,14 +13,7 @@ from navir_avsr.lang.grammar import Command
 from navir_env.obs import POSE_POS, TCP_POS, object_row
 from navir_env.wrappers import COMMAND_SIZE, DecodeCommand, command_from_one_hot, command_one_hot
 
-# Real operator speech (espeak, cached under the test NAVIR_CACHE); clean, so resets stay quick.
-ONE_PER_VERB = [
-    Command("move", "green_cube", "bin"),
-    Command("pick", "battery"),
-    Command("place", "white_ball", "box"),
-    Command("goto", location="up"),
-    Command("rotate", "mouse"),
-]
+from .agents_helpers import ONE_PER_VERB
 
 
 def _run(env, expert, seed, command, max_steps=300, hook=None):
@@ -53,6 +46,7 @@ class _Recorder(dict):
 
 @pytest.fixture(scope="module")
 def oracle_env():
+    # real operator speech (espeak, cached under the test NAVIR_CACHE); clean, so resets stay quick
     env = OracleCommand(gym.make("NavirCell-v0"))
     yield env
     env.close()
