@@ -18,6 +18,7 @@ out="${1:-runs/bc_navir}"
 navir train-policy --algo bc --verbs move,pick,place,goto,rotate \
     --bc-episodes 2000 --bc-noise 0.2 --bc-augment 2 --dagger-iters 3 --dagger-episodes 1000 \
     --bc-steps 20000 --bc-net 256,256 --bc-max-steps 150 --eval-episodes 100 --out "$out"
+mkdir -p agents/policies
 cp "$out/policy.zip" agents/policies/navir.zip
 cp "$out/policy.json" agents/policies/navir.json
 echo "shipped sb3:navir from $out"
