@@ -141,6 +141,12 @@ def plot(data: dict, path: Path) -> None:
     for verb, rows in sorted(data["bc"].items()):
         ax.plot([n for n, _, _ in rows], [s for _, _, s in rows], marker="o", label=verb)
     ax.set(title="BC", xlabel="demonstrations", ylabel="held-out success", xscale="log", ylim=(-0.02, 1.02))
+    demos = sorted({n for rows in data["bc"].values() for n, _, _ in rows})
+    if demos:
+        from matplotlib.ticker import NullFormatter
+
+        ax.set_xticks(demos, [str(n) for n in demos])
+        ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
