@@ -45,7 +45,7 @@ from navir_avsr.lang.grammar import OBJECTS, Command
 from navir_env.robot import MAX_OPENING
 from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 
-from .scripted import CLOSED, OPEN, ScriptedExpert, View, Waypoint
+from .scripted import CLOSED, OPEN, ScriptedExpert, Waypoint
 
 __all__ = ["ReactiveExpert"]
 
@@ -59,11 +59,7 @@ class ReactiveExpert(ScriptedExpert):
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The action (5,) float32 for one observation (robot, objects, decoded-command one-hot)."""
-        command = self._decode(obs)
-        view = View.from_obs(obs)
-        self.view = view
-        self.turned = dict(view.turn)
-        self._model.sync(view)
+        command, view = self._see(obs)
         wp = self._make_plan(command)  # the scripted dispatch, onto this class's one-step skills
         return self._model.action(view, wp)
 

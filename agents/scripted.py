@@ -238,11 +238,7 @@ class ScriptedExpert:
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The action (5,) float32 for one observation (robot, objects, decoded-command one-hot)."""
-        command = self._decode(obs)
-        view = View.from_obs(obs)
-        self.view = view
-        self.turned = dict(view.turn)
-        self._model.sync(view)
+        command, view = self._see(obs)
         if self._fresh:
             self._fresh = False
             self._plan = self._make_plan(command)
@@ -260,6 +256,15 @@ class ScriptedExpert:
         return self._model.action(view, wp)
 
     __call__ = act
+
+    def _see(self, obs: Mapping[str, np.ndarray]) -> tuple[Command | None, View]:
+        """Read one observation: the decoded command, and the view, turns and controller target it shows."""
+        command = self._decode(obs)
+        view = View.from_obs(obs)
+        self.view = view
+        self.turned = dict(view.turn)
+        self._model.sync(view)
+        return command, view
 
     # -- decoding ---------------------------------------------------------------
     @staticmethod
