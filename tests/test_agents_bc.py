@@ -300,3 +300,43 @@ def test_shipped_navir_policy_does_what_the_recognizer_decoded_for_every_verb():
     finally:
         env.close()
     assert correct >= 4
+
+
+def test_a_cut_bc_run_resumes_to_the_same_data_and_policy(tmp_path, monkeypatch):
+    """Killed during DAgger iteration 2, a run keeps iteration 1's checkpoint; --resume ends where an
+    uninterrupted run ends (same data, same weights). Resuming with other settings, or a cut folder
+    without --resume, is refused before any work."""
+    import torch
+
+    kw = dict(modality="oracle", eval_episodes=0, seed=2, env_kwargs={"clip_source": SpyClips()},
+              augment=1, **{**TINY, "dagger_iters": 2})
+    bc.train_bc(["goto", "pick"], tmp_path / "whole", **kw)
+    real, calls = bc.trainer.collect, []
+
+    def killed_in_iteration_2(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(bc.trainer, "collect", killed_in_iteration_2)
+    cut = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        bc.train_bc(["goto", "pick"], cut, **kw)
+    monkeypatch.setattr(bc.trainer, "collect", real)
+    assert bc.has_checkpoint(cut) and not (cut / "policy.zip").exists()
+    with pytest.raises(ValueError, match="--resume"):
+        bc.train_bc(["goto", "pick"], cut, **kw)
+    with pytest.raises(ValueError, match=r"other settings \(seed\)"):
+        bc.train_bc(["goto", "pick"], cut, resume=True, **{**kw, "seed": 3})
+    with pytest.raises(ValueError, match="no cut BC run"):
+        bc.train_bc(["goto", "pick"], tmp_path / "empty", resume=True, **kw)
+    card = bc.train_bc(["goto", "pick"], cut, resume=True, **kw)
+    assert [r["iteration"] for r in card["iterations"]] == [0, 1, 2] and not bc.has_checkpoint(cut)
+    with np.load(tmp_path / "whole" / "dataset.npz") as a, np.load(cut / "dataset.npz") as b:
+        for key in ("obs", "act", "iteration", "episode"):
+            assert np.array_equal(a[key], b[key]), key
+    wa, wb = (load_sb3(p / "policy.zip")[0].actor.state_dict() for p in (tmp_path / "whole", cut))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    events = [json.loads(line)["event"] for line in (cut / "log.jsonl").read_text().splitlines()]
+    assert events.count("resume") == 1 and events.count("iteration") == 3

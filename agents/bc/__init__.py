@@ -51,18 +51,21 @@ any trained SAC policy, with a ``policy.json`` card in the sb3 card format
 and the optimisers are never stepped, so the zip is a few hundred KB.
 
 A run folder ``out_dir`` holds ``dataset.npz`` (obs, act, iteration, episode),
-``log.jsonl`` (one line per iteration), ``policy.zip`` and ``policy.json``.
+``log.jsonl`` (one line per iteration), ``policy.zip`` and ``policy.json``; while the run is
+going, ``checkpoint/`` holds the state after the last finished iteration, which ``resume=True``
+(``navir train-policy --algo bc --resume``) continues (:mod:`.checkpoint`).
 
 Modules, one job each: :mod:`.labeler` (the expert as a labeler),
 :mod:`.rollouts` (labelled rollouts), :mod:`.augment` (relabelled copies),
-:mod:`.fit` (the SAC actor's supervised fit), :mod:`.settings` (settings, seeds,
-checks), :mod:`.card` (``policy.json``), :mod:`.trainer` (``train_bc``); the
+:mod:`.fit` (the SAC actor's supervised fit), :mod:`.checkpoint` (resuming a cut run),
+:mod:`.settings` (settings, seeds, checks), :mod:`.card` (``policy.json``), :mod:`.trainer` (``train_bc``); the
 public names are re-exported here.
 """
 
 from __future__ import annotations
 
 from .augment import DISTRACTOR_CLEARANCE, augment_distractors, augment_goto, goto_position_labels
+from .checkpoint import has_checkpoint
 from .fit import IGNORED_INPUTS, QF_ARCH, SPREAD_FLOOR, deterministic_actor, fit_actor, new_model
 from .labeler import ExpertLabeler
 from .rollouts import collect
@@ -71,4 +74,4 @@ from .trainer import train_bc
 
 __all__ = ["BCSettings", "ExpertLabeler", "SEED_STRIDE", "episode_seed0", "collect", "augment_goto",
            "augment_distractors", "goto_position_labels", "DISTRACTOR_CLEARANCE", "fit_actor", "new_model",
-           "deterministic_actor", "IGNORED_INPUTS", "SPREAD_FLOOR", "QF_ARCH", "check_bc", "train_bc"]
+           "deterministic_actor", "IGNORED_INPUTS", "SPREAD_FLOOR", "QF_ARCH", "check_bc", "train_bc", "has_checkpoint"]

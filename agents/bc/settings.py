@@ -13,6 +13,7 @@ from navir_avsr.lang.grammar import check_verbs
 from ..factory import check_modality
 from ..sb3.config import TRAIN_MODALITIES
 from ..seeds import training_seed
+from .checkpoint import check_same_settings, has_checkpoint
 
 __all__ = ["SEED_STRIDE", "episode_seed0", "BCSettings", "check_bc"]
 
@@ -59,11 +60,13 @@ def check_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
              dagger_iters: int = 4, dagger_episodes: int = 200, beta: float = 0.0, steps: int = 4000,
              net_arch: Sequence[int] = (256, 256), batch_size: int = 256, lr: float = 1e-3,
              eval_episodes: int = 100, snr_db=(-15.0, 0.0), noise: str = "machinery", speakers: str = "seen",
-             seed: int = 0, max_steps: int | None = None, action_noise: float = 0.3, augment: int = 0) -> BCSettings:
+             seed: int = 0, max_steps: int | None = None, action_noise: float = 0.3, augment: int = 0,
+             resume: bool = False) -> BCSettings:
     """Every check :func:`agents.bc.train_bc` makes before doing any work; returns the settings.
 
     Raises:
-        ValueError: bad verbs, modality, counts, or an occupied ``out_dir``.
+        ValueError: bad verbs, modality, counts, an occupied ``out_dir``, or ``resume`` without a cut run
+            there (and a cut run there without ``resume``).
     """
     check_modality(modality, TRAIN_MODALITIES)
     check_verbs(verbs)
@@ -90,6 +93,13 @@ def check_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
         raise ValueError(f"{out} is a file; the output of a training run is a folder")
     if (out / "policy.zip").exists() or (out / "dataset.npz").exists():
         raise ValueError(f"{out} already holds a BC run; choose another output folder")
-    return BCSettings(tuple(verbs), modality, snr_db, noise, speakers, int(seed), episodes, dagger_iters,
-                      dagger_episodes, float(beta), steps, tuple(int(h) for h in net_arch), batch_size, float(lr),
-                      max_steps, float(action_noise), int(augment))
+    if resume and not has_checkpoint(out):
+        raise ValueError(f"{out} holds no cut BC run to resume; leave out --resume to start one there")
+    if not resume and has_checkpoint(out):
+        raise ValueError(f"{out} holds a cut BC run; --resume continues it with the same settings")
+    settings = BCSettings(tuple(verbs), modality, snr_db, noise, speakers, int(seed), episodes, dagger_iters,
+                          dagger_episodes, float(beta), steps, tuple(int(h) for h in net_arch), batch_size, float(lr),
+                          max_steps, float(action_noise), int(augment))
+    if resume:
+        check_same_settings(out, settings.to_json())
+    return settings

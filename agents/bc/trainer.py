@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -18,6 +19,7 @@ from ..sb3.envs import training_env_kwargs
 from ..seeds import EVAL_SEED0
 from .augment import augment_distractors, augment_goto
 from .card import card
+from .checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 from .fit import deterministic_actor, fit_actor, new_model
 from .rollouts import collect
 from .settings import check_bc, episode_seed0
@@ -32,7 +34,7 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
              snr_db=(-15.0, 0.0), noise: str = "machinery", speakers: str = "seen", seed: int = 0,
              max_steps: int | None = None, action_noise: float = 0.3, augment: int = 0, recognizer=None,
              env_kwargs: Mapping[str, Any] | None = None,
-             progress: bool = True, torch_threads: int = 1, command: str | None = None) -> dict:
+             progress: bool = True, torch_threads: int = 1, command: str | None = None, resume: bool = False) -> dict:
     """Behaviour-clone the scripted expert (+ DAgger) into a SAC actor; returns the card.
 
     Args:
@@ -53,6 +55,9 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
             sample's other objects (:func:`agents.bc.augment_distractors`); they join the fit, not ``dataset.npz``.
         progress: print one line per iteration to stderr.
         command: the command line for the card (default ``sys.argv``).
+        resume: continue the cut run in ``out_dir`` after its last finished iteration (same settings);
+            each finished iteration is checkpointed in ``out_dir/checkpoint/`` (:mod:`agents.bc.checkpoint`),
+            and a resumed run ends with the same data and policy as an uninterrupted one.
     """
     import torch
 
@@ -63,7 +68,7 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
                         dagger_episodes=dagger_episodes, beta=beta, steps=steps, net_arch=net_arch,
                         batch_size=batch_size, lr=lr, eval_episodes=eval_episodes, snr_db=snr_db, noise=noise,
                         speakers=speakers, seed=seed, max_steps=max_steps, action_noise=action_noise,
-                        augment=augment)
+                        augment=augment, resume=resume)
     if recognizer is None:
         check_model(modality)
     torch.set_num_threads(torch_threads)
@@ -77,13 +82,19 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
     commands = ev.episode_commands(verbs)
     rng = np.random.default_rng(seed)
     model = new_model(settings.net_arch, seed)
-    log.write("start", settings=settings.to_json())
     t0 = time.perf_counter()
     data: dict[str, list] = {"obs": [], "act": [], "iteration": [], "episode": [], "aug_obs": [], "aug_act": []}
-    iterations = []
-    collect_s = fit_s = 0.0
+    iterations: list[dict] = []
+    collect_s = fit_s = earlier_wall = 0.0
+    if resume:
+        state = load_checkpoint(out, settings, model, rng)
+        data, iterations = state["data"], state["iterations"]
+        collect_s, fit_s, earlier_wall = (state["timings"][k] for k in ("collect_s", "fit_s", "wall_s"))
+        log.write("resume", after_iteration=len(iterations) - 1)
+    else:
+        log.write("start", settings=settings.to_json())
     try:
-        for it in range(dagger_iters + 1):
+        for it in range(len(iterations), dagger_iters + 1):
             n = episodes if it == 0 else dagger_episodes
             t = time.perf_counter()
             # iteration 0: the expert acts throughout; then the learner (expert with probability beta)
@@ -122,6 +133,9 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
                    "fit_s": round(f_s, 3), **fit}
             iterations.append(row)
             log.write("iteration", **row)
+            save_checkpoint(out, settings, data, iterations, {"collect_s": collect_s, "fit_s": fit_s,
+                                                              "wall_s": earlier_wall + time.perf_counter() - t0},
+                            rng, model)
             if progress:
                 print(f"bc iteration {it}: {row['actor']}, {n} episodes, success {row['rollout_success_rate']:.3f}, "
                       f"dataset {row['dataset']}, mse {fit['train_mse']:.4f}, collect {c_s:.1f} s, fit {f_s:.1f} s",
@@ -131,7 +145,8 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
     np.savez_compressed(out / "dataset.npz", obs=np.concatenate(data["obs"]), act=np.concatenate(data["act"]),
                         iteration=np.concatenate(data["iteration"]), episode=np.concatenate(data["episode"]))
     model.save(out / "policy.zip")
-    train_wall = time.perf_counter() - t0
+    shutil.rmtree(out / CHECKPOINT_DIR, ignore_errors=True)  # dataset.npz and policy.zip hold it all now
+    train_wall = earlier_wall + time.perf_counter() - t0
 
     final = None
     if eval_episodes:

@@ -57,7 +57,8 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--speakers", default="seen", choices=("seen", "unseen"),
                    help="training speaker pool (default seen: the recognizer's training speakers)")
     t.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<verbs>_<modality>)")
-    t.add_argument("--resume", action="store_true", help="continue the newest checkpoint in --out")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the newest checkpoint in --out (bc: after its last finished DAgger iteration)")
     t.add_argument("--seed", type=count, default=0,
                    help="seed of the networks and of the training episodes; training episodes are seeded from "
                         "10000000 + SEED up (agents.sb3.TRAIN_SEED0), never from an evaluation seed (default 0)")
@@ -113,8 +114,6 @@ def _check(args: argparse.Namespace):
     if args.algo != "bc" and args.timesteps is None:
         raise UserError(f"--algo {args.algo} needs --timesteps")
     if args.algo == "bc":
-        if args.resume:
-            raise UserError("--algo bc runs do not resume (they take minutes); start a new --out")
         if args.envs != 1:
             raise UserError("--algo bc collects in one process; leave --envs at 1")
         if not 0.0 <= args.bc_noise <= 2.0:
@@ -187,13 +186,18 @@ def _cmd_bc(args: argparse.Namespace, verbs, snr, eval_snr, out: Path) -> int:
                   dagger_episodes=args.dagger_episodes, beta=args.dagger_beta, steps=args.bc_steps,
                   net_arch=args.bc_net_arch, eval_episodes=args.eval_episodes, snr_db=snr, noise=args.noise,
                   speakers=args.speakers, seed=args.seed, max_steps=args.bc_max_steps,
-                  action_noise=args.bc_noise, augment=args.bc_augment)
+                  action_noise=args.bc_noise, augment=args.bc_augment, resume=args.resume)
     try:
         bc.check_bc(verbs, out, **common)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    card = bc.train_bc(verbs, out, eval_snr_db=eval_snr, progress=not args.no_progress,
-                       command=_command_line(args, out), **common)
+    try:
+        card = bc.train_bc(verbs, out, eval_snr_db=eval_snr, progress=not args.no_progress,
+                           command=_command_line(args, out), **common)
+    except KeyboardInterrupt:
+        print(f"navir train-policy: interrupted; the last finished iteration is in {out / 'checkpoint'}; "
+              f"continue with the same command and --resume", file=sys.stderr)
+        return 130
     _print_card(card, out, args.json, "labelled steps")
     return 0
 
