@@ -60,7 +60,7 @@ import numpy as np
 from gymnasium import spaces
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS
-from navir_env.obs import OBJECTS_SHAPE, POSE_POS, POSE_QUAT, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TURN
+from navir_env.obs import OBJECTS_SHAPE, POSE_POS, POSE_QUAT, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TURN, field_slices
 from navir_env.tasks import twists_about_z
 from navir_env.wrappers import COMMAND_LOCATION, COMMAND_OBJECT, COMMAND_SIZE
 
@@ -100,6 +100,7 @@ FOCUS_FIELDS: tuple[tuple[str, int], ...] = (
     ("object_offset", 3), ("object_heading", 2 * len(HEADING_HARMONICS)), ("object_turn", 1), ("object_named", 1),
     ("container_offset", 3), ("container_named", 1))
 FOCUS_SIZE = sum(size for _, size in FOCUS_FIELDS)
+_FOCUS = field_slices(FOCUS_FIELDS)
 OBS_SIZE = RAW_SIZE + FOCUS_SIZE
 ACTION_SIZE = 5  # control="ee": dx, dy, dz, dyaw, gripper
 ALGOS = ("sac", "ppo")
@@ -125,11 +126,7 @@ def focus_features(robot: np.ndarray, objects: np.ndarray, command: np.ndarray) 
     rows = np.arange(n)
     target = robot[:, TARGET_POS]
     out = np.zeros((n, FOCUS_SIZE))
-    at = {}
-    start = 0
-    for name, size in FOCUS_FIELDS:
-        at[name] = slice(start, start + size)
-        start += size
+    at = _FOCUS
     obj_hot = command[:, COMMAND_OBJECT][:, :len(OBJECTS)]
     named = obj_hot.max(axis=1) > 0.5
     obj = objects[rows, obj_hot.argmax(axis=1)]  # object rows come first in obs["objects"]

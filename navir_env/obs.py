@@ -59,6 +59,7 @@ if TYPE_CHECKING:  # annotations only: the layout itself needs no simulator
 
 __all__ = [
     "ROBOT_FIELDS",
+    "field_slices",
     "ROBOT_SIZE",
     "JOINT_POS",
     "JOINT_VEL",
@@ -86,7 +87,8 @@ ROBOT_FIELDS: tuple[tuple[str, int], ...] = (
     ("target_pos", 3), ("target_yaw", 1), ("gripper_target", 1))
 
 
-def _blocks(fields: tuple[tuple[str, int], ...]) -> dict[str, slice]:
+def field_slices(fields: tuple[tuple[str, int], ...]) -> dict[str, slice]:
+    """The slice of each ``(name, size)`` field of a flat vector laid out in that order."""
     out, start = {}, 0
     for name, size in fields:
         out[name] = slice(start, start + size)
@@ -94,7 +96,7 @@ def _blocks(fields: tuple[tuple[str, int], ...]) -> dict[str, slice]:
     return out
 
 
-_ROBOT = _blocks(ROBOT_FIELDS)
+_ROBOT = field_slices(ROBOT_FIELDS)
 ROBOT_SIZE: int = sum(size for _, size in ROBOT_FIELDS)
 JOINT_POS: slice = _ROBOT["joint_pos"]
 JOINT_VEL: slice = _ROBOT["joint_vel"]
