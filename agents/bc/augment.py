@@ -6,8 +6,9 @@ import numpy as np
 
 from navir_env.obs import OBJECTS_SHAPE, POSE_POS, TARGET_POS, TCP_POS
 from navir_env.robot import EELimits
+from navir_env.wrappers import COMMAND_LOCATION, COMMAND_OBJECT, COMMAND_VERB
 
-from ..policy_io import OBS_LAYOUT, refresh_focus
+from ..policy_io import COMMAND_SLICE, OBS_LAYOUT, refresh_focus
 
 __all__ = ["augment_goto", "augment_distractors", "goto_position_labels", "DISTRACTOR_CLEARANCE"]
 
@@ -20,6 +21,11 @@ _ROWS = OBJECTS_SHAPE[0]
 def _objects(x: np.ndarray) -> np.ndarray:
     """The objects block of policy vectors ``x`` (N, ...) as (N, *OBJECTS_SHAPE)."""
     return x[:, _ROBOT:_ROBOT + _OBJECTS].reshape((-1,) + OBJECTS_SHAPE)
+
+
+def _one_hot(x: np.ndarray, block: slice) -> np.ndarray:
+    """One one-hot (``COMMAND_VERB``, ``COMMAND_OBJECT`` or ``COMMAND_LOCATION``) of policy vectors ``x``."""
+    return x[:, COMMAND_SLICE][:, block]
 
 
 def augment_goto(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.random.Generator,
@@ -57,7 +63,7 @@ def _decoded_verb(obs: np.ndarray, verb: str) -> np.ndarray:
     """Rows of policy vectors whose decoded verb is ``verb`` (verb one-hot, first block of the command)."""
     from navir_avsr.lang.grammar import VERBS
 
-    return obs[:, _ROBOT + _OBJECTS + VERBS.index(verb)] > 0.5
+    return _one_hot(obs, COMMAND_VERB)[:, VERBS.index(verb)] > 0.5
 
 
 #: A copy whose swapped-in object lies this close (horizontally) to the hand or the named object is not made.
@@ -79,16 +85,15 @@ def augment_distractors(obs: np.ndarray, act: np.ndarray, copies: int, rng: np.r
     Returns:
         ``(obs, act)`` of the new samples only.
     """
-    from navir_avsr.lang.grammar import OBJECTS, VERBS
+    from navir_avsr.lang.grammar import OBJECTS
 
-    c0 = _ROBOT + _OBJECTS + len(VERBS)
-    rows = np.flatnonzero(_decoded_verb(obs, verb) & (obs[:, c0:c0 + len(OBJECTS) + 1].argmax(axis=1) < len(OBJECTS)))
+    rows = np.flatnonzero(_decoded_verb(obs, verb) & (_one_hot(obs, COMMAND_OBJECT).argmax(axis=1) < len(OBJECTS)))
     if copies < 1 or rows.size == 0:
         return obs[:0], act[:0]
     pool = obs if donors is None else donors
     src = np.repeat(rows, copies)
     x = obs[src].copy()
-    named = x[:, c0:c0 + len(OBJECTS)].argmax(axis=1)
+    named = _one_hot(x, COMMAND_OBJECT).argmax(axis=1)
     block = _objects(x)
     donor = _objects(pool[rng.integers(0, len(pool), src.size)])
     keep = np.zeros((len(x), _ROWS), bool)
@@ -111,14 +116,14 @@ def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.nda
     ``target`` the controller's TCP target in the vector (``TARGET_POS``) and the goal that of
     ``ScriptedExpert._goto`` (object + clearance, container rim + clearance, or the named pose's TCP).
     """
-    from navir_avsr.lang.grammar import CONTAINERS, LOCATIONS, OBJECTS, VERBS
+    from navir_avsr.lang.grammar import CONTAINERS, LOCATIONS, OBJECTS
     from navir_env.robot import pose_tcp
     from navir_env.scene import CONTAINER_SPECS
     from navir_env.tasks import GOTO_CLEARANCE
 
-    n_obj, c0 = len(OBJECTS), _ROBOT + _OBJECTS + len(VERBS)
-    obj = x[:, c0:c0 + n_obj + 1].argmax(axis=1)
-    loc = x[:, c0 + n_obj + 1:c0 + n_obj + 1 + len(LOCATIONS) + 1].argmax(axis=1)
+    n_obj = len(OBJECTS)
+    obj = _one_hot(x, COMMAND_OBJECT).argmax(axis=1)
+    loc = _one_hot(x, COMMAND_LOCATION).argmax(axis=1)
     poses = _objects(x).astype(np.float64)
     target = np.full((len(x), 3), np.nan)
     is_obj = obj < n_obj
