@@ -47,7 +47,10 @@ def check_same_settings(out: str | os.PathLike, settings: dict) -> None:
     Raises:
         ValueError: no checkpoint, or the names of the settings that differ.
     """
-    saved = _state(out)["settings"]
+    _same_settings(out, _state(out)["settings"], settings)
+
+
+def _same_settings(out: str | os.PathLike, saved: dict, settings: dict) -> None:
     mine = json.loads(json.dumps(settings, default=str))
     if saved != mine:
         differ = sorted(k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k))
@@ -94,8 +97,8 @@ def load_checkpoint(out: str | os.PathLike, settings: BCSettings, model, rng: np
         ValueError: no checkpoint, or one of a run with other settings.
     """
     folder = Path(out) / CHECKPOINT_DIR
-    check_same_settings(out, settings.to_json())
     state = _state(out)
+    _same_settings(out, state["settings"], settings.to_json())
     k = state["iteration"]
     with np.load(folder / f"data_{k}.npz") as z:
         data = {}
