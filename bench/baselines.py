@@ -18,6 +18,7 @@ and ``curves.json`` (the plotted numbers) into ``--out``.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from collections.abc import Sequence
@@ -36,17 +37,15 @@ def run_rl(runs: Path, algos: Sequence[str], verbs: Sequence[str], seeds: Sequen
            eval_freq: int, eval_episodes: int) -> None:
     from agents import sb3
 
-    for algo in algos:
-        for verb in verbs:
-            for seed in seeds:
-                out = runs / RL_DIR / f"{algo}_{verb}_s{seed}"
-                if (out / "policy.json").is_file():
-                    continue
-                print(f"{algo} {verb} seed {seed} -> {out}", file=sys.stderr, flush=True)
-                sb3.train(algo, [verb], timesteps, 1, out, resume=out.is_dir() and any(out.iterdir()),
-                          eval_freq=eval_freq, eval_episodes=eval_episodes, seed=seed, progress=False,
-                          command=f"python bench/baselines.py rl --algos {algo} --verbs {verb} --seeds {seed} "
-                                  f"--timesteps {timesteps} --eval-freq {eval_freq} --eval-episodes {eval_episodes}")
+    for algo, verb, seed in itertools.product(algos, verbs, seeds):
+        out = runs / RL_DIR / f"{algo}_{verb}_s{seed}"
+        if (out / "policy.json").is_file():
+            continue
+        print(f"{algo} {verb} seed {seed} -> {out}", file=sys.stderr, flush=True)
+        sb3.train(algo, [verb], timesteps, 1, out, resume=out.is_dir() and any(out.iterdir()),
+                  eval_freq=eval_freq, eval_episodes=eval_episodes, seed=seed, progress=False,
+                  command=f"python bench/baselines.py rl --algos {algo} --verbs {verb} --seeds {seed} "
+                          f"--timesteps {timesteps} --eval-freq {eval_freq} --eval-episodes {eval_episodes}")
 
 
 def run_bc(runs: Path, verbs: Sequence[str], demos: Sequence[int], seeds: Sequence[int], eval_episodes: int,
@@ -55,19 +54,17 @@ def run_bc(runs: Path, verbs: Sequence[str], demos: Sequence[int], seeds: Sequen
 
     from agents import bc
 
-    for verb in verbs:
-        for n in demos:
-            for seed in seeds:
-                out = runs / BC_DIR / f"{verb}_n{n}_s{seed}"
-                if (out / "policy.json").is_file():
-                    continue
-                if out.exists():
-                    shutil.rmtree(out)  # a BC run has no checkpoints: a cut one starts again
-                print(f"bc {verb} {n} demos seed {seed} -> {out}", file=sys.stderr, flush=True)
-                bc.train_bc([verb], out, episodes=n, dagger_iters=0, steps=steps, augment=2, action_noise=0.2,
-                            eval_episodes=eval_episodes, seed=seed, progress=False,
-                            command=f"python bench/baselines.py bc --verbs {verb} --demos {n} --seeds {seed} "
-                                    f"--eval-episodes {eval_episodes} --steps {steps}")
+    for verb, n, seed in itertools.product(verbs, demos, seeds):
+        out = runs / BC_DIR / f"{verb}_n{n}_s{seed}"
+        if (out / "policy.json").is_file():
+            continue
+        if out.exists():
+            shutil.rmtree(out)  # a cut run (one short iteration, no DAgger) starts again
+        print(f"bc {verb} {n} demos seed {seed} -> {out}", file=sys.stderr, flush=True)
+        bc.train_bc([verb], out, episodes=n, dagger_iters=0, steps=steps, augment=2, action_noise=0.2,
+                    eval_episodes=eval_episodes, seed=seed, progress=False,
+                    command=f"python bench/baselines.py bc --verbs {verb} --demos {n} --seeds {seed} "
+                            f"--eval-episodes {eval_episodes} --steps {steps}")
 
 
 def _events(log: Path, event: str) -> list[dict]:
