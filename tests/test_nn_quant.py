@@ -5,8 +5,13 @@ Tolerance of the integer vs fake-quant agreement: both compute the same
 (``z/step - 1/2`` from a float convolution) and the integer path in exact
 integers and float64 (``(acc - threshold)/act_step``).  When that number lies
 within float32 rounding (~1e-6 relative) of an integer, the two may land one
-step apart.  So per layer (same integer input to both) we allow at most 0.5 %
-of activations to differ, and by one step only; end to end, where such flips
+step apart.  The integer path also uses the engine's parameters
+(``engine_params``: threshold rounded down to an integer, step rounded to a
+multiple of 1/16), which moves the k-th level's boundary by up to k/32
+accumulator units; with the random model's small steps (single digits in
+``conv_1``) that flips about 0.7 % of that layer's activations.  So per layer
+(same integer input to both) we allow at most 1 % of activations to differ,
+and by one step only; end to end, where such flips
 propagate, the logits must agree in argmax on at least 95 % of windows and
 differ by at most 5 % of their range.
 """
@@ -156,7 +161,7 @@ def test_integer_path_agrees_layer_by_layer(qmodel):
         ref = np.rint(out.numpy() / layer.out_unit)
         diff = np.abs(y.astype(np.int64) - ref)
         assert diff.max() <= 1, layer.name
-        assert (diff > 0).mean() <= 0.005, (layer.name, (diff > 0).mean())
+        assert (diff > 0).mean() <= 0.01, (layer.name, (diff > 0).mean())
         assert 0 < np.count_nonzero(y) < y.size, f"{layer.name}: degenerate activations make a weak test"
         checked += 1
     assert checked == len(imodel.layers()) - 1

@@ -3,7 +3,9 @@
 Every layer takes integer inputs (uint8 for an input layer, 4-bit
 activations otherwise) and integer weights, forms the integer accumulator
 ``acc = sum(w * x)`` and fires ``clip(ceil((acc - threshold) / act_step), 0,
-2**a_bits - 1)``; the last layer of the head outputs ``acc*scale + bias``
+2**a_bits - 1)`` with the threshold and step the engine holds
+(:func:`engine_params`: an integer threshold, a step on a grid of 1/16),
+in integer arithmetic; the last layer of the head outputs ``acc*scale + bias``
 (the logits).  Accumulators are computed with float64 matrix products over
 integer-valued arrays, which is exact: every partial sum is an integer far
 below 2**53 (at most ~3e7 here), so BLAS gives the same integer as int64
@@ -27,9 +29,13 @@ import torch
 
 from .quant import IntLayer, export_blocks, is_quantized
 
-__all__ = ["run_layer", "run_layers", "IntegerNavir", "accumulate"]
+__all__ = ["run_layer", "run_layers", "IntegerNavir", "accumulate", "engine_params", "ACT_STEP_FRACTION_BITS"]
 
 _EXACT_LIMIT = 2.0**52
+
+#: The Akida engine keeps ``act_step`` in fixed point with this many fractional
+#: bits, rounding a finer value down (docs/reference.md section 4).
+ACT_STEP_FRACTION_BITS = 4
 
 
 def _same_pad(x: np.ndarray, k: int, s: int) -> np.ndarray:
@@ -87,15 +93,37 @@ def accumulate(layer: IntLayer, x: np.ndarray) -> tuple[np.ndarray, int]:
     raise ValueError(f"unknown layer kind {layer.kind!r}")
 
 
+def engine_params(layer: IntLayer, pool: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The ``threshold`` and ``act_step`` the chip holds for ``layer`` after a sum pool of ``pool`` positions.
+
+    Returns ``(threshold, step_units)``: int64 arrays per output channel, the
+    threshold an integer and the step ``step_units / 2**ACT_STEP_FRACTION_BITS``.
+    The engine takes an int32 threshold and rounds ``act_step`` down to that grid;
+    here the exported float threshold is rounded down, which keeps exactly which
+    accumulators fire (``acc > t`` and ``acc > floor(t)`` agree on integers), and
+    the step is rounded to the nearest grid point (at least one).
+    """
+    if layer.threshold is None or layer.act_step is None:
+        raise ValueError(f"{layer.name}: a layer without an activation has no threshold")
+    unit = 2**ACT_STEP_FRACTION_BITS
+    threshold = np.floor(np.asarray(layer.threshold, np.float64) * pool).astype(np.int64)
+    step_units = np.maximum(np.rint(np.asarray(layer.act_step, np.float64) * pool * unit), 1).astype(np.int64)
+    return threshold, step_units
+
+
 def run_layer(layer: IntLayer, x: np.ndarray) -> np.ndarray:
-    """One layer: int activations (int16) or, for the logits layer, float64 logits."""
+    """One layer: int activations (int16) or, for the logits layer, float64 logits.
+
+    Activations are ``ceil((acc - threshold) / act_step)`` clipped to ``[0, 2**a_bits - 1]``
+    with the engine's parameters (:func:`engine_params`), computed in int64.
+    """
     acc, hw = accumulate(layer, x)
     shape = (1, -1) + (1,) * (acc.ndim - 2)
     if layer.a_bits == 0:
         return acc * layer.out_scale.reshape(shape) + layer.out_bias.reshape(shape)
-    th = (layer.threshold * hw).reshape(shape)
-    step = (layer.act_step * hw).reshape(shape)
-    y = np.ceil((acc - th) / step)
+    threshold, step_units = engine_params(layer, hw)
+    num = (acc.astype(np.int64) - threshold.reshape(shape)) << ACT_STEP_FRACTION_BITS
+    y = -((-num) // step_units.reshape(shape))  # ceil division, exact on integers
     return np.clip(y, 0, 2**layer.a_bits - 1).astype(np.int16)
 
 
