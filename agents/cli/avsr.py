@@ -15,6 +15,7 @@ from pathlib import Path
 
 from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 from navir_avsr.model.features import SPEC_NORMS
+from navir_avsr.model.shipped import BACKENDS
 from navir_avsr.training.ship import CARD_CONDITIONS
 
 from .args import (
@@ -36,11 +37,12 @@ __all__ = ["add_commands", "main"]
 
 
 def _load(model: str, threads: int | None = None, backend: str = "torch"):
+    from navir_avsr.model.nn.akida_engine import AkidaUnavailable
     from navir_avsr.model.recognizer import ModelFileError, Recognizer
 
     try:
         return Recognizer.load(model, threads=threads, backend=backend)
-    except ModelFileError as exc:
+    except (ModelFileError, AkidaUnavailable) as exc:
         raise UserError(str(exc)) from exc
 
 
@@ -59,6 +61,9 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--range-lr", type=float, default=0.0, metavar="LR",
                    help="with --qat: learn the activation ranges at this learning rate (default 0: keep the "
                         "calibrated ones)")
+    t.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
+                   help="quantized runs (--qat, or --continue-from a QAT model): add LAMBDA x the mean activation "
+                        "level (share of its range) to the loss, to lower the firing rate (default 0: off)")
     t.add_argument("--continue-from", default=None, metavar="MODEL",
                    help="continue training one whole model file as it is (float or QAT; a shipped name or a .pt), "
                         "e.g. a longer float run after a first one")
@@ -123,8 +128,9 @@ def add_commands(sub: SubCommands) -> None:
     e.add_argument("--count", type=positive_int, default=None, help="clips (seeded sample; default all)")
     e.add_argument("--seed", type=int, default=0, help="clip sample and noise draws")
     e.add_argument("--threads", type=positive_int, default=None)
-    e.add_argument("--backend", choices=("torch", "integer"), default="torch",
-                   help="torch (fake-quant forward) or integer (the exported Akida arithmetic; QAT models)")
+    e.add_argument("--backend", choices=BACKENDS, default="torch",
+                   help="torch (fake-quant forward), integer (the exported Akida arithmetic; QAT models) or akida "
+                        "(the same layers on BrainChip's engine; needs the akida extra)")
     e.add_argument("--json", action="store_true", help="print the full JSON (default: the same, indented)")
     e.add_argument("--no-progress", action="store_true")
     add_corpus_args(e, other_corpora=True)
@@ -154,7 +160,7 @@ def add_commands(sub: SubCommands) -> None:
                    help="shipped name or .pt path (default: av with both files, else audio/video)")
     g.add_argument("--json", action="store_true", help="print JSON")
     g.add_argument("--threads", type=positive_int, default=None)
-    g.add_argument("--backend", choices=("torch", "integer"), default="torch")
+    g.add_argument("--backend", choices=BACKENDS, default="torch")
     g.set_defaults(func=_cmd_recognize)
 
     n = asub.add_parser("energy", help="parameters, MACs, firing rate, E_ANN and E_SNN beside the paper's (Markdown)")
@@ -167,6 +173,7 @@ def add_commands(sub: SubCommands) -> None:
 
     _add_finetune(asub)
     _add_ship(asub)
+    _add_export_akida(asub)
 
 
 def _add_finetune(asub: SubCommands) -> None:
@@ -215,6 +222,17 @@ def _add_ship(asub: SubCommands) -> None:
     s.set_defaults(func=_cmd_ship)
 
 
+def _add_export_akida(asub: SubCommands) -> None:
+    """Register ``export-akida``: the model's parts as Akida v1 models, and how they map onto an AKD1000."""
+    x = asub.add_parser("export-akida", help="write a QAT model's parts as Akida v1 models (.fbz) and print how "
+                                             "they map onto an AKD1000 (needs the akida extra)")
+    x.add_argument("--model", default="av", help="shipped name (av, audio, video) or a QAT .pt path (default av)")
+    x.add_argument("--out", type=Path, required=True,
+                   help="folder for <part>.fbz (image, video, spec, head) and mapping.json")
+    x.add_argument("--json", action="store_true", help="print the mapping as JSON instead of a table")
+    x.set_defaults(func=_cmd_export_akida)
+
+
 # --- handlers -------------------------------------------------------------------------
 
 def _cmd_train(args) -> int:
@@ -244,6 +262,7 @@ def _cmd_train(args) -> int:
                           video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
+                          sparsity=args.sparsity,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=corpus_of(args, needs_video=args.modality != "audio"))
@@ -402,6 +421,37 @@ def _cmd_energy(args) -> int:
     else:
         print(f"Per sentence = a {args.seconds:g} s clip; firing rate on {len(items)} unseen-speaker clips (clean).\n")
         print(energy_table(rows))
+    return 0
+
+
+def _cmd_export_akida(args) -> int:
+    from navir_avsr.model.nn.akida_engine import (
+        AkidaUnavailable,
+        EngineExportError,
+        export_model,
+        map_part,
+        mapping_table,
+    )
+    from navir_avsr.model.nn.check import AkidaIncompatible
+
+    rec = _load(args.model)
+    try:
+        parts = export_model(rec.model, rec.features)
+    except (AkidaIncompatible, EngineExportError, AkidaUnavailable) as exc:
+        raise UserError(f"{rec.name}: {exc}") from exc
+    paths = parts.save(args.out)
+    mappings = [map_part(parts.models[p], p) for p in parts.models]
+    report = {"model": rec.info(), "akida": parts.meta.get("akida"), "files": {p: str(v) for p, v in paths.items()},
+              "parts": [m.to_dict() for m in mappings]}
+    from navir_avsr.media.atomic import atomic_write
+
+    text = json.dumps(report, indent=2) + "\n"
+    atomic_write(Path(args.out) / "mapping.json", lambda tmp: tmp.write_text(text))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"{rec.name} ({rec.modality}) -> {args.out}: {', '.join(p.name for p in paths.values())}\n")
+        print(mapping_table(mappings))
     return 0
 
 

@@ -36,10 +36,10 @@ from navir_avsr.lang.grammar import NAVIR, Command, Grammar
 from navir_avsr.media.spec import FPS, MAX_CLIP_SECONDS, SAMPLE_RATE
 
 from .modelio import ModelFileError
-from .shipped import SHIPPED, models_dir, shipped_models
+from .shipped import BACKENDS, SHIPPED, models_dir, shipped_models
 
 __all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "SHIPPED", "models_dir", "model_path",
-           "MAX_RECOGNIZE_SECONDS"]
+           "MAX_RECOGNIZE_SECONDS", "BACKENDS"]
 
 #: Longest input :meth:`Recognizer.recognize` decodes, in seconds (each stream; four times the longest
 #: command clip, :data:`~navir_avsr.media.spec.MAX_CLIP_SECONDS`). Anything longer is a recording
@@ -139,15 +139,19 @@ class Recognizer:
 
         self.decoder = BeamDecoder(self.grammar, beam=self.beam)
         self._integer = None
-        if self.backend == "integer":
+        if self.backend in ("integer", "akida"):
             from .nn.integer import IntegerNavir
             from .nn.quant import is_quantized
 
             if not is_quantized(self.model):
-                raise ModelFileError(f"{self.name}: the integer backend needs a QAT model; this one is float")
+                raise ModelFileError(f"{self.name}: the {self.backend} backend needs a QAT model; this one is float")
             self._integer = IntegerNavir.from_model(self.model)
+            if self.backend == "akida":
+                from .nn.akida_engine import EngineNavir, build_parts
+
+                self._integer = EngineNavir(build_parts(self._integer, self.features))
         elif self.backend != "torch":
-            raise ValueError(f"backend must be 'torch' or 'integer', got {self.backend!r}")
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.model.vocab_size != len(self.decoder.vocab):
             raise ModelFileError(f"{self.name}: model emits {self.model.vocab_size} logits, the {self.grammar.name} "
                                  f"vocabulary needs {len(self.decoder.vocab)}")
@@ -162,9 +166,11 @@ class Recognizer:
         or GRID for a model trained on ``--corpus grid:ROOT``).
 
         Args:
-            backend: ``torch`` (fake-quantized forward for QAT models) or ``integer``
+            backend: ``torch`` (fake-quantized forward for QAT models), ``integer``
                 (the exported integer layers of :mod:`navir_avsr.model.nn.integer`, the
-                Akida arithmetic; QAT models only, slower).
+                Akida arithmetic; QAT models only, slower) or ``akida`` (the same layers on
+                BrainChip's engine, software backend, :mod:`navir_avsr.model.nn.akida_engine`;
+                needs the ``akida`` extra).
             threads: torch threads to use (None leaves torch's setting alone).
 
         Raises:

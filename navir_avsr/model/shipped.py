@@ -1,17 +1,22 @@
-"""Where the shipped recognizers live, without importing torch.
+"""Where the shipped recognizers live, and the backends that run them, without importing torch.
 
-Command lines and the policy tools check for a shipped model before they pay
-torch's import time, so these names sit apart from :mod:`.recognizer`.
+Command lines and the policy tools check for a shipped model (or a backend
+name) before they pay torch's import time, so these names sit apart from
+:mod:`.recognizer`.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["SHIPPED", "models_dir", "shipped_file", "shipped_models"]
+__all__ = ["SHIPPED", "BACKENDS", "models_dir", "shipped_file", "shipped_models"]
 
 #: Names of the models shipped inside the package (``navir_avsr/models/<name>.pt`` + ``.json`` card).
 SHIPPED: tuple[str, ...] = ("av", "audio", "video")
+
+#: What runs a recognizer's network (:meth:`navir_avsr.model.recognizer.Recognizer.load`): torch
+#: (fake quantization), navir's integer path, or BrainChip's engine (the ``akida`` extra).
+BACKENDS: tuple[str, ...] = ("torch", "integer", "akida")
 
 
 def models_dir() -> Path:
