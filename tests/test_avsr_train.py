@@ -257,3 +257,61 @@ def test_range_gradient_is_lsq():
     q = torch.tensor([0.52, 1.48])
     inside = float((q.round() - q).sum()) / 3
     assert float(a.grad) == pytest.approx(inside + 1.0)
+
+
+def test_sparsity_penalty_lowers_the_firing_rate(run, tmp_path):
+    """Same QAT start, same batches: the run with the activity penalty ends with fewer non-zero activations."""
+    from navir_avsr.model.nn.quant import firing_rates
+
+    root, corpus, _, _ = run
+    init = str(root / "run" / "last.pt")
+    rates = {}
+    for lam in (0.0, 50.0):
+        torch.manual_seed(0)
+        t = Trainer(_cfg(tmp_path / f"s{lam:g}", qat=True, init=init, epochs=8, sparsity=lam), corpus=corpus,
+                    progress=False)
+        list(t.steps())
+        batch = t._batch(t.train_items[:4], np.random.default_rng(0))[0]
+        rates[lam] = firing_rates(t.model, [batch])["mean"]
+    assert rates[50.0] < 0.75 * rates[0.0], rates
+    rows = [json.loads(line) for line in (tmp_path / "s50" / "log.jsonl").read_text().splitlines()]
+    logged = [r for r in rows if "firing_rate" in r]
+    assert logged and all(0.0 <= r["firing_rate"] <= 1.0 and r["activity"] >= 0.0 for r in logged)
+    control = (tmp_path / "s0" / "log.jsonl").read_text().splitlines()
+    assert not any("firing_rate" in json.loads(line) for line in control)
+
+
+def test_sparsity_needs_a_quantized_run(run, tmp_path):
+    root, corpus, _, _ = run
+    with pytest.raises(ValueError, match="quantized"):
+        Trainer(_cfg(tmp_path / "f", sparsity=1.0), corpus=corpus, progress=False)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="sparsity"):
+            TrainConfig(sparsity=bad)
+
+
+def test_activity_meter_counts_every_quantized_activation():
+    from navir_avsr.model.nn import NavirAVSR
+    from navir_avsr.model.nn.quant import ActivityMeter, firing_rates, prepare_qat, qat_blocks
+
+    torch.manual_seed(0)
+    m = NavirAVSR(40, "audio")
+    spec = torch.randint(0, 256, (3, 1, 112, 60)).float()
+    with pytest.raises(ValueError, match="quantize"):
+        ActivityMeter(m)
+    prepare_qat(m, [{"spec": spec}])
+    meter = ActivityMeter(m)
+    with meter:
+        m(spec=spec)
+    assert meter.rate() == pytest.approx(firing_rates(m, [{"spec": spec}])["mean"])
+    p = meter.penalty()
+    assert p.requires_grad and 0.0 < float(p.detach()) < 1.0
+    p.backward()
+    w = m.spec_encoder.backbone.blocks.conv_0.conv.weight
+    assert w.grad is not None and w.grad.abs().sum() > 0
+    n_acts = sum(1 for _, b in qat_blocks(m) if b.act != "none")
+    assert len(meter.blocks) == n_acts
+    m(spec=spec)  # outside the context: nothing more is counted
+    assert meter.rate() == pytest.approx(firing_rates(m, [{"spec": spec}])["mean"])
+    meter.reset()
+    assert float(meter.penalty()) == 0.0 and meter.rate() == 0.0

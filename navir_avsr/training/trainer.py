@@ -61,7 +61,7 @@ import torch
 import torch.nn.functional as F
 
 from navir_avsr.model.nn.navir import model_inputs
-from navir_avsr.model.nn.quant import RANGE_FLOOR, range_parameters
+from navir_avsr.model.nn.quant import RANGE_FLOOR, ActivityMeter, range_parameters
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 
@@ -117,6 +117,10 @@ class TrainConfig:
             ranges, which then train with the weights (LSQ-style gradient through the
             quantizer; same warm-up and decay as ``lr``, no weight decay, its own
             gradient clipping).  0: the ranges stay as calibrated.
+        sparsity: quantized runs only: weight of the activity penalty added to the CTC
+            loss, ``sparsity * mean(a / act_max)`` over every quantized activation of the
+            batch (:class:`navir_avsr.model.nn.quant.ActivityMeter`), which lowers the
+            firing rate and with it the chip's energy.  0: no penalty.
     """
 
     modality: str = "av"
@@ -164,6 +168,7 @@ class TrainConfig:
     protocol: str = "unseen"
     finetune: str | None = None
     range_lr: float = 0.0
+    sparsity: float = 0.0
 
     def __post_init__(self) -> None:
         if self.modality not in ("audio", "video", "av"):
@@ -174,6 +179,8 @@ class TrainConfig:
             raise ValueError("QAT fine-tunes a float model: give init=<float checkpoint>")
         if self.range_lr < 0:
             raise ValueError(f"range_lr must be >= 0, got {self.range_lr}")
+        if not (self.sparsity >= 0 and math.isfinite(self.sparsity)):
+            raise ValueError(f"sparsity must be a finite number >= 0, got {self.sparsity}")
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
         for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
@@ -357,6 +364,9 @@ class Trainer:
             self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
             for path in cfg.init_encoders:
                 self._log(event="init_encoders", path=path, parts=load_encoders(self.model, path))
+        if cfg.sparsity and not self.quant:
+            raise ValueError("sparsity penalises quantized activations: use it with qat, a finetune of a QAT "
+                             "model, or a resumed quantized run")
         self.model.train()
         self.opt = self._optimizer()
         if resumed is not None:
@@ -481,6 +491,8 @@ class Trainer:
         bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {cfg.modality}{' qat' if cfg.qat else ''}",
                    unit="step", disable=not self.progress)
         t_last, n_last, losses = time.perf_counter(), 0, []
+        penalties, rates = [], []
+        meter = ActivityMeter(self.model) if cfg.sparsity else None
         t0 = time.perf_counter()
         try:
             while self.step < self.total_steps:
@@ -494,7 +506,16 @@ class Trainer:
                 scale = _lr_scale(self.step, self.total_steps, cfg)
                 for g in self.opt.param_groups:
                     g["lr"] = g["base_lr"] * scale
-                loss = ctc_batch_loss(self.model(**x), counts, targets)
+                if meter is None:
+                    loss = ctc_batch_loss(self.model(**x), counts, targets)
+                else:
+                    meter.reset()
+                    with meter:
+                        logits = self.model(**x)
+                    penalty = meter.penalty()
+                    loss = ctc_batch_loss(logits, counts, targets) + cfg.sparsity * penalty
+                    penalties.append(float(penalty.detach()))
+                    rates.append(meter.rate())
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 # Apart: a range's gradient sums over every activation of its layer and
@@ -515,10 +536,13 @@ class Trainer:
                 bar.set_postfix(loss=f"{lv:.3f}")
                 if self.step % cfg.log_every == 0:
                     dt = time.perf_counter() - t_last
+                    extra = ({"activity": float(np.mean(penalties)), "firing_rate": float(np.mean(rates))}
+                             if penalties else {})
                     self._log(step=self.step, epoch=epoch, loss=float(np.mean(losses)),
                               lr=self.opt.param_groups[0]["lr"], clips_per_s=round(n_last / max(dt, 1e-9), 3),
-                              elapsed_s=round(time.perf_counter() - t0, 1))
+                              elapsed_s=round(time.perf_counter() - t0, 1), **extra)
                     t_last, n_last, losses = time.perf_counter(), 0, []
+                    penalties, rates = [], []
                 epoch_end = self.step % self.per_epoch == 0
                 if epoch_end:
                     self.epoch = epoch + 1

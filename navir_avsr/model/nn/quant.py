@@ -44,6 +44,7 @@ __all__ = [
     "module_scheme",
     "export_blocks",
     "firing_rates",
+    "ActivityMeter",
     "qat_blocks",
     "range_parameters",
     "RANGE_FLOOR",
@@ -279,3 +280,60 @@ def firing_rates(model: nn.Module, batches: Iterable[Mapping[str, torch.Tensor] 
     total = sum(n for _, n in counts.values())
     rates["mean"] = sum(nz for nz, _ in counts.values()) / max(total, 1)
     return rates
+
+
+class ActivityMeter:
+    """Differentiable activity of a quantized model's activations, for a sparsity penalty.
+
+    While active (a context manager), every quantized block with an activation
+    adds its output to two running sums over the forward passes since the last
+    :meth:`reset`:
+
+    * :meth:`penalty`: the mean activation level as a share of its range,
+      ``sum(a / act_max) / count`` over every activation of every layer (count
+      weighted, like the ``mean`` firing rate).  Through the quantizer's
+      straight-through gradient it pushes pre-activations down, and an
+      activation whose pre-activation falls below half a step stops firing.
+    * :meth:`rate`: the fraction of non-zero activations (no gradient), the
+      firing rate of those passes.
+
+    The level share ``a / act_max`` uses a detached ``act_max``, so the penalty
+    does not shrink learned ranges directly.
+    """
+
+    def __init__(self, model: nn.Module):
+        if not is_quantized(model):
+            raise ValueError("a sparsity penalty acts on quantized activations; quantize the model first (QAT)")
+        self.blocks = [(n, b) for n, b in qat_blocks(model) if b.act != "none"]
+        self._hooks: list = []
+        self.reset()
+
+    def reset(self) -> None:
+        self._level = None
+        self._nonzero = 0
+        self._count = 0
+
+    def _hook(self, block, _inp, out) -> None:
+        share = (out / block.act_max.detach()).sum()
+        self._level = share if self._level is None else self._level + share
+        self._nonzero += int(torch.count_nonzero(out.detach()))
+        self._count += out.numel()
+
+    def __enter__(self) -> ActivityMeter:
+        self._hooks = [b.register_forward_hook(self._hook) for _, b in self.blocks]
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for h in self._hooks:
+            h.remove()
+        self._hooks = []
+
+    def penalty(self) -> torch.Tensor:
+        """Mean level share over the activations seen since :meth:`reset` (0 if none)."""
+        if self._level is None:
+            return torch.zeros(())
+        return self._level / self._count
+
+    def rate(self) -> float:
+        """Firing rate over the activations seen since :meth:`reset`."""
+        return self._nonzero / max(self._count, 1)
