@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
+from navir_avsr.media.spec import FPS, SAMPLE_RATE
 from navir_avsr.model.features import SPEC_NORMS
 from navir_avsr.model.shipped import BACKENDS
 from navir_avsr.training.ship import CARD_CONDITIONS
@@ -391,12 +391,9 @@ def _cmd_recognize(args) -> int:
 
 
 def _cmd_energy(args) -> int:
-    import numpy as np
-
-    from navir_avsr.model.features import extract
     from navir_avsr.model.nn.navir import model_inputs
     from navir_avsr.model.recognizer import shipped_models
-    from navir_avsr.training.energy import energy_table, estimate
+    from navir_avsr.training.energy import energy_table, estimate, sentence_features
     from navir_avsr.training.evaluate import sample_items
 
     names = args.model or shipped_models()
@@ -410,10 +407,7 @@ def _cmd_energy(args) -> int:
         m = rec.model
         clips = [corpus.load(it) for it in items]
         batches = [model_inputs(m, [rec.features_of(c.audio, c.sample_rate, c.frames)])[0] for c in clips]
-        rng = np.random.default_rng(0)
-        n_frames = int(round(args.seconds * rec.features.fps))
-        feats = extract((0.1 * rng.standard_normal(int(args.seconds * SAMPLE_RATE))).astype(np.float32), SAMPLE_RATE,
-                        rng.integers(0, 256, (n_frames, *LIP_SHAPE), dtype=np.uint8), rec.features)
+        feats = sentence_features(rec.features, args.seconds)
         rows.append(estimate(m, feats, name=f"{rec.name} ({rec.modality}{', QAT' if rec.quantized else ''})",
                              rate_batches=batches))
     if args.json:

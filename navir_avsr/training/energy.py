@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import torch
 
 __all__ = ["E_MAC_ANN_PJ", "E_AC_SNN_PJ", "PAPER", "block_macs", "count_macs", "EnergyEstimate", "estimate",
-           "energy_table"]
+           "energy_table", "sentence_features"]
 
 E_MAC_ANN_PJ = 3.7
 E_AC_SNN_PJ = 0.9
@@ -112,6 +112,22 @@ class EnergyEstimate:
                 "gflops_per_sentence": 2 * self.macs_per_sentence / 1e9, "firing_rate": self.firing_rate,
                 "e_ann_mj": self.e_ann_j * 1e3, "e_snn_uj": None if self.e_snn_j is None else self.e_snn_j * 1e6,
                 "ratio": None if not self.e_snn_j else self.e_ann_j / self.e_snn_j, "parts": self.parts}
+
+
+def sentence_features(features, seconds: float = 3.0):
+    """The windows of a ``seconds``-long sentence under a feature config, for counting MACs.
+
+    Seeded noise audio and random lip frames: only the window count and shapes matter.
+    """
+    import numpy as np
+
+    from navir_avsr.media.spec import LIP_SHAPE, SAMPLE_RATE
+    from navir_avsr.model.features import extract
+
+    rng = np.random.default_rng(0)
+    n_frames = int(round(seconds * features.fps))
+    return extract((0.1 * rng.standard_normal(int(seconds * SAMPLE_RATE))).astype(np.float32), SAMPLE_RATE,
+                   rng.integers(0, 256, (n_frames, *LIP_SHAPE), dtype=np.uint8), features)
 
 
 def estimate(model, feats, *, name: str = "model", rate_batches=None) -> EnergyEstimate:
