@@ -54,7 +54,6 @@ __all__ = [
     "export_model",
     "check_layers",
     "build_parts",
-    "part_input_shapes",
     "to_engine_layout",
     "from_engine_layout",
     "EngineNavir",
@@ -107,15 +106,18 @@ def from_engine_layout(y: np.ndarray, dense: bool) -> np.ndarray:
     return y.transpose(0, 3, 1, 2)
 
 
-def part_input_shapes(features) -> dict[str, tuple[int, int, int]]:
-    """Each part's torch input shape (C, H, W) per sample, from a feature config.
-
-    ``head`` reads the concatenated embeddings and gets its width from the model;
-    it is filled in by :func:`build_parts`.
-    """
-    h, w = features.frame_size
-    return {"image": (1, h, w), "video": (0, features.video_window, 1), "spec": (1, features.n_mels,
-                                                                                 features.audio_window)}
+def _part_inputs(layers: Mapping[str, list[IntLayer]], features) -> dict[str, tuple[tuple[int, int, int], int]]:
+    """Each part's torch input shape (C, H, W) per sample and input bits, from the layers and a feature config."""
+    out = {}
+    if "image" in layers:
+        out["image"] = ((1, *features.frame_size), 8)
+        emb = layers["image"][-1]
+        out["video"] = ((emb.weights[0].shape[0], features.video_window, 1), emb.a_bits)
+    if "spec" in layers:
+        out["spec"] = ((1, features.n_mels, features.audio_window), 8)
+    ends = [layers[p][-1] for p in ("video", "spec") if p in layers]
+    out["head"] = ((sum(e.weights[0].shape[0] for e in ends), 1, 1), max(e.a_bits for e in ends))
+    return {p: out[p] for p in layers}
 
 
 @dataclass
@@ -125,13 +127,13 @@ class AkidaParts:
     Attributes:
         models: part name -> ``akida.Model`` (parts the modality lacks are absent).
         layers: part name -> the :class:`IntLayer` list, in order.
-        input_shapes: part name -> torch input shape (C, H, W) per sample.
+        inputs: part name -> (torch input shape (C, H, W) per sample, input bits).
         modality: the recognizer's modality.
     """
 
     models: dict[str, object]
     layers: dict[str, list[IntLayer]]
-    input_shapes: dict[str, tuple[int, int, int]]
+    inputs: dict[str, tuple[tuple[int, int, int], int]]
     modality: str
     meta: dict = field(default_factory=dict)
 
@@ -186,7 +188,7 @@ def _check_layer(layer: IntLayer, first: bool) -> None:
         raise EngineExportError(f"layer {layer.name!r}: {layer.a_bits}-bit activations (1, 2 or 4)")
 
 
-def _engine_layer(akida, layer: IntLayer, in_shape: tuple[int, int, int], first: bool, in_bits: int):
+def _engine_layer(akida, layer: IntLayer, in_shape: tuple[int, int, int], first: bool):
     """One engine layer (not yet in a model) and the variables to set once it is."""
     _check_layer(layer, first)
     c, h, w = in_shape
@@ -232,19 +234,18 @@ def _engine_layer(akida, layer: IntLayer, in_shape: tuple[int, int, int], first:
     variables = {k: np.ascontiguousarray(v.astype(np.float32 if k == "act_step" else
                                                   (np.int32 if k == "threshold" else np.int8)))
                  for k, v in variables.items()}
-    del in_bits  # the engine infers each layer's input width from the layer before
     return engine, variables
 
 
 def _model(akida, layers: list[IntLayer], in_shape: tuple[int, int, int], in_bits: int, first: bool):
-    """An ``akida.Model`` of ``layers`` reading (C, H, W) inputs of ``in_bits`` bits."""
+    """An ``akida.Model`` of ``layers`` reading (C, H, W) inputs of ``in_bits`` bits (``first``: raw uint8)."""
     model = akida.Model()
     c, h, w = in_shape
     if not (first and layers[0].is_input_layer):
         model.add(akida.InputData(input_shape=(h, w, c), input_bits=in_bits, name=f"{layers[0].name}.input"))
     shape = in_shape
     for i, layer in enumerate(layers):
-        engine, variables = _engine_layer(akida, layer, shape, first and i == 0, in_bits)
+        engine, variables = _engine_layer(akida, layer, shape, first and i == 0)
         model.add(engine)
         added = model.layers[-1]
         for k, v in variables.items():
@@ -282,22 +283,10 @@ def build_parts(imodel: IntegerNavir, features) -> AkidaParts:
     """
     check_layers(imodel)
     akida = require_akida()
-    shapes = part_input_shapes(features)
-    layers: dict[str, list[IntLayer]] = {}
-    for part in PARTS:
-        chain = getattr(imodel, part)
-        if chain:
-            layers[part] = chain
-    if "video" in layers:
-        shapes["video"] = (layers["image"][-1].weights[0].shape[0], features.video_window, 1)
-    head_in = sum(layers[p][-1].weights[0].shape[0] for p in ("video", "spec") if p in layers)
-    shapes["head"] = (head_in, 1, 1)
-    models = {}
-    for part, chain in layers.items():
-        first = part in ("image", "spec")
-        models[part] = _model(akida, chain, shapes[part], 8 if first else 4, first)
-    return AkidaParts(models, layers, {p: shapes[p] for p in layers}, imodel.modality,
-                      meta={"akida": getattr(akida, "__version__", "?")})
+    layers = {part: getattr(imodel, part) for part in PARTS if getattr(imodel, part)}
+    inputs = _part_inputs(layers, features)
+    models = {part: _model(akida, chain, *inputs[part], part in ("image", "spec")) for part, chain in layers.items()}
+    return AkidaParts(models, layers, inputs, imodel.modality, meta={"akida": getattr(akida, "__version__", "?")})
 
 
 # --- running and agreement ------------------------------------------------------------------
@@ -385,13 +374,13 @@ def single_layer_models(parts: AkidaParts) -> dict[str, object]:
     akida = require_akida()
     out = {}
     for part, chain in parts.layers.items():
-        shape = parts.input_shapes[part]
+        shape, bits = parts.inputs[part]
         for i, layer in enumerate(chain):
             first = i == 0 and part in ("image", "spec")
-            model = _model(akida, [layer], shape, 8 if first else 4, first)
+            model = _model(akida, [layer], shape, bits, first)
             model.map(None)
             out[layer.name] = model
-            shape = _shape_after(layer, shape)
+            shape, bits = _shape_after(layer, shape), layer.a_bits
     return out
 
 
