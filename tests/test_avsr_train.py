@@ -276,7 +276,7 @@ def test_sparsity_penalty_lowers_the_firing_rate(run, tmp_path):
     assert rates[50.0] < 0.75 * rates[0.0], rates
     rows = [json.loads(line) for line in (tmp_path / "s50" / "log.jsonl").read_text().splitlines()]
     logged = [r for r in rows if "firing_rate" in r]
-    assert logged and all(0.0 <= r["firing_rate"] <= 1.0 and r["activity"] >= 0.0 for r in logged)
+    assert logged and all(0.0 <= r["firing_rate"] <= 1.0 for r in logged)
     control = (tmp_path / "s0" / "log.jsonl").read_text().splitlines()
     assert not any("firing_rate" in json.loads(line) for line in control)
 
@@ -305,7 +305,7 @@ def test_activity_meter_counts_every_quantized_activation():
         m(spec=spec)
     assert meter.rate() == pytest.approx(firing_rates(m, [{"spec": spec}])["mean"])
     p = meter.penalty()
-    assert p.requires_grad and 0.0 < float(p.detach()) < 1.0
+    assert p.requires_grad and float(p.detach()) == pytest.approx(meter.rate())  # the rate itself
     p.backward()
     w = m.spec_encoder.backbone.blocks.conv_0.conv.weight
     assert w.grad is not None and w.grad.abs().sum() > 0

@@ -62,8 +62,8 @@ def add_commands(sub: SubCommands) -> None:
                    help="with --qat: learn the activation ranges at this learning rate (default 0: keep the "
                         "calibrated ones)")
     t.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
-                   help="quantized runs (--qat, or --continue-from a QAT model): add LAMBDA x the mean activation "
-                        "level (share of its range) to the loss, to lower the firing rate (default 0: off)")
+                   help="quantized runs (--qat, or --continue-from a QAT model): add LAMBDA x the firing rate "
+                        "(straight-through at the threshold) to the loss, to make activations sparser (default 0: off)")
     t.add_argument("--continue-from", default=None, metavar="MODEL",
                    help="continue training one whole model file as it is (float or QAT; a shipped name or a .pt), "
                         "e.g. a longer float run after a first one")

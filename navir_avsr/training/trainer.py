@@ -117,10 +117,11 @@ class TrainConfig:
             ranges, which then train with the weights (LSQ-style gradient through the
             quantizer; same warm-up and decay as ``lr``, no weight decay, its own
             gradient clipping).  0: the ranges stay as calibrated.
-        sparsity: quantized runs only: weight of the activity penalty added to the CTC
-            loss, ``sparsity * mean(a / act_max)`` over every quantized activation of the
-            batch (:class:`navir_avsr.model.nn.quant.ActivityMeter`), which lowers the
-            firing rate and with it the chip's energy.  0: no penalty.
+        sparsity: quantized runs only: weight of the sparsity penalty added to the CTC
+            loss, ``sparsity * firing rate`` of the batch's quantized activations, with a
+            straight-through gradient at the firing threshold
+            (:class:`navir_avsr.model.nn.quant.ActivityMeter`); a lower firing rate is a
+            lower energy on the chip.  0: no penalty.
     """
 
     modality: str = "av"
@@ -491,7 +492,7 @@ class Trainer:
         bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {cfg.modality}{' qat' if cfg.qat else ''}",
                    unit="step", disable=not self.progress)
         t_last, n_last, losses = time.perf_counter(), 0, []
-        penalties, rates = [], []
+        rates = []
         meter = ActivityMeter(self.model) if cfg.sparsity else None
         t0 = time.perf_counter()
         try:
@@ -514,7 +515,6 @@ class Trainer:
                         logits = self.model(**x)
                     penalty = meter.penalty()
                     loss = ctc_batch_loss(logits, counts, targets) + cfg.sparsity * penalty
-                    penalties.append(float(penalty.detach()))
                     rates.append(meter.rate())
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -536,13 +536,12 @@ class Trainer:
                 bar.set_postfix(loss=f"{lv:.3f}")
                 if self.step % cfg.log_every == 0:
                     dt = time.perf_counter() - t_last
-                    extra = ({"activity": float(np.mean(penalties)), "firing_rate": float(np.mean(rates))}
-                             if penalties else {})
+                    extra = {"firing_rate": float(np.mean(rates))} if rates else {}
                     self._log(step=self.step, epoch=epoch, loss=float(np.mean(losses)),
                               lr=self.opt.param_groups[0]["lr"], clips_per_s=round(n_last / max(dt, 1e-9), 3),
                               elapsed_s=round(time.perf_counter() - t0, 1), **extra)
                     t_last, n_last, losses = time.perf_counter(), 0, []
-                    penalties, rates = [], []
+                    rates = []
                 epoch_end = self.step % self.per_epoch == 0
                 if epoch_end:
                     self.epoch = epoch + 1

@@ -283,22 +283,20 @@ def firing_rates(model: nn.Module, batches: Iterable[Mapping[str, torch.Tensor] 
 
 
 class ActivityMeter:
-    """Differentiable activity of a quantized model's activations, for a sparsity penalty.
+    """The firing rate of a quantized model's activations, differentiable, for a sparsity penalty.
 
     While active (a context manager), every quantized block with an activation
-    adds its output to two running sums over the forward passes since the last
-    :meth:`reset`:
+    adds its output to running sums over the forward passes since the last
+    :meth:`reset`.  :meth:`penalty` is the firing rate itself, written as
+    ``mean(min(a / step, 1))`` over every activation of every layer (count
+    weighted, like the ``mean`` of :func:`firing_rates`): an activation is 0 or
+    a whole number of steps, so its value is exactly "fires or not".  Its
+    gradient reaches the pre-activation only through the quantizer's
+    straight-through estimate at levels 0 and 1, so it pushes down activations
+    near the firing threshold and leaves strong ones, which carry the signal,
+    alone.  :meth:`rate` is the same figure as a float, without the graph.
 
-    * :meth:`penalty`: the mean activation level as a share of its range,
-      ``sum(a / act_max) / count`` over every activation of every layer (count
-      weighted, like the ``mean`` firing rate).  Through the quantizer's
-      straight-through gradient it pushes pre-activations down, and an
-      activation whose pre-activation falls below half a step stops firing.
-    * :meth:`rate`: the fraction of non-zero activations (no gradient), the
-      firing rate of those passes.
-
-    The level share ``a / act_max`` uses a detached ``act_max``, so the penalty
-    does not shrink learned ranges directly.
+    The step is detached, so the penalty does not move learned ranges directly.
     """
 
     def __init__(self, model: nn.Module):
@@ -309,13 +307,14 @@ class ActivityMeter:
         self.reset()
 
     def reset(self) -> None:
-        self._level = None
+        self._fired = None
         self._nonzero = 0
         self._count = 0
 
     def _hook(self, block, _inp, out) -> None:
-        share = (out / block.act_max.detach()).sum()
-        self._level = share if self._level is None else self._level + share
+        step = block.act_max.detach() / (2**block.qconfig.a_bits - 1)
+        fired = (out / step).clamp(max=1.0).sum()
+        self._fired = fired if self._fired is None else self._fired + fired
         self._nonzero += int(torch.count_nonzero(out.detach()))
         self._count += out.numel()
 
@@ -329,11 +328,11 @@ class ActivityMeter:
         self._hooks = []
 
     def penalty(self) -> torch.Tensor:
-        """Mean level share over the activations seen since :meth:`reset` (0 if none)."""
-        if self._level is None:
+        """The firing rate over the activations seen since :meth:`reset`, as a tensor with a gradient (0 if none)."""
+        if self._fired is None:
             return torch.zeros(())
-        return self._level / self._count
+        return self._fired / self._count
 
     def rate(self) -> float:
-        """Firing rate over the activations seen since :meth:`reset`."""
+        """The same firing rate as a float."""
         return self._nonzero / max(self._count, 1)
