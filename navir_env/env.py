@@ -1,9 +1,12 @@
 """``NavirCellEnv``: the xArm 6 cell as a Gymnasium environment, registered as ``NavirCell-v0`` (see :mod:`navir_env`).
 
 Each reset draws a command (or takes ``options={"command": ...}`` /
-``options={"sentence": ...}``), picks one of its phrasings, lays the cell out,
-sets up the verb's task and asks a *clip source* for the spoken clip of the
-sentence. The clip goes into ``obs["command"]``; the true command only reaches
+``options={"sentence": ...}``), picks one of its phrasings, lays the cell out
+(a seeded draw, or ``options={"layout": ...}``: a :class:`~navir_env.scene.Layout`
+or its :meth:`~navir_env.scene.Layout.to_dict` mapping, checked by
+:func:`~navir_env.scene.check_layout`, that puts every object and container where
+a real cell has them), sets up the verb's task and asks a *clip source* for the
+spoken clip of the sentence. The clip goes into ``obs["command"]``; the true command only reaches
 ``info`` and the task's success check.
 
 The spoken clip comes from an :class:`~navir_env.operator.Operator` built from
@@ -61,7 +64,7 @@ from .obs import OBJECT_NAMES, OBJECTS_SHAPE, ROBOT_SIZE, objects_array, robot_v
 from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
 from .rendering import Renderers
 from .robot import MAX_OPENING, Arm, EEController, EELimits
-from .scene import CAMERAS, Cell, build_model, sample_layout
+from .scene import CAMERAS, Cell, Layout, build_model, check_layout, sample_layout
 from .tasks import Task, make_task
 
 __all__ = ["NavirCellEnv", "ClipSource"]
@@ -237,14 +240,18 @@ class NavirCellEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"command", "sentence"}
+        unknown = set(options) - {"command", "sentence", "layout"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; expected 'command' or 'sentence'")
+            raise ValueError(f"unknown reset options {sorted(unknown)}; expected 'command', 'sentence' or 'layout'")
+        given = self._given_layout(options["layout"]) if "layout" in options else None
         rng = self.np_random
         command, sentence = self._choose_command(options, rng)
         # The clip gets its own stream so changing the speech layer never shifts layouts.
         clip_rng = np.random.default_rng(int(rng.integers(2**63)))
+        # Drawn even when a layout is given, so the rest of the episode (start pose, clip) is the seed's.
         layout = sample_layout(rng)
+        if given is not None:
+            layout = given
         self.task = make_task(command, self.cell, self.arm)
         self.task.setup(self.data, rng, layout)
         self.controller.reset(self.data)
@@ -284,6 +291,12 @@ class NavirCellEnv(gym.Env):
         return self._obs(), float(reward), terminated, False, self._info(outcome)
 
     # -- pieces ------------------------------------------------------------------
+    @staticmethod
+    def _given_layout(value: Any) -> Layout:
+        layout = value if isinstance(value, Layout) else Layout.from_dict(value)
+        check_layout(layout)  # ValueError naming the missing, unknown, off-table or overlapping entry
+        return layout
+
     def _choose_command(self, options: dict, rng: np.random.Generator) -> tuple[Command, str]:
         if "sentence" in options and "command" in options:
             raise ValueError("give either options['sentence'] or options['command'], not both")

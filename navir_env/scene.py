@@ -17,8 +17,10 @@ region the arm reaches with the gripper pointing down.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -32,7 +34,10 @@ __all__ = [
     "OBJECT_SPECS",
     "CONTAINER_SPECS",
     "CAMERAS",
+    "TABLE_CENTRE",
+    "TABLE_HALF",
     "Layout",
+    "check_layout",
     "asset_path",
     "build_spec",
     "build_model",
@@ -41,6 +46,8 @@ __all__ = [
 ]
 
 TABLE_TOP = 0.0  # the table surface is the world plane z = 0; the robot base stands on it
+TABLE_CENTRE: tuple[float, float] = (0.35, 0.0)  # (x, y) of the table top's centre (m)
+TABLE_HALF: tuple[float, float] = (0.6, 0.75)  # half-extents (x, y) of the table top (m)
 GEOM = mujoco.mjtGeom
 CAMERAS: tuple[str, ...] = ("front", "overhead", "wrist")
 
@@ -218,7 +225,7 @@ def build_spec(shadows: bool = False) -> mujoco.MjSpec:
     world = spec.worldbody
     world.add_geom(name="floor", type=GEOM.mjGEOM_PLANE, size=[3, 3, 0.05], pos=[0, 0, -0.75],
                    material="floor", contype=_CONTYPE, conaffinity=_CONAFFINITY)
-    world.add_geom(name="table", type=GEOM.mjGEOM_BOX, size=[0.6, 0.75, 0.02], pos=[0.35, 0, TABLE_TOP - 0.02],
+    world.add_geom(name="table", type=GEOM.mjGEOM_BOX, size=[*TABLE_HALF, 0.02], pos=[*TABLE_CENTRE, TABLE_TOP - 0.02],
                    material="table", contype=_CONTYPE, conaffinity=_CONAFFINITY, condim=3,
                    friction=[0.7, 0.01, 0.001])
     for i, (x, y) in enumerate([(-0.2, -0.7), (-0.2, 0.7), (0.9, -0.7), (0.9, 0.7)]):
@@ -265,6 +272,84 @@ class Layout:
 
     objects: dict[str, tuple[float, float, float]]
     containers: dict[str, tuple[float, float]]
+
+    def to_dict(self) -> dict[str, dict[str, list[float]]]:
+        """JSON-ready: ``{"objects": {name: [x, y, yaw]}, "containers": {name: [x, y]}}``."""
+        return {"objects": {n: [float(v) for v in p] for n, p in self.objects.items()},
+                "containers": {n: [float(v) for v in p] for n, p in self.containers.items()}}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Layout:
+        """The layout a :meth:`to_dict` mapping describes (numbers as floats; not checked: :func:`check_layout`).
+
+        Raises:
+            ValueError: ``d`` lacks ``objects`` or ``containers``, or an entry is not 3 (object) or 2
+                (container) numbers.
+        """
+        if not isinstance(d, Mapping) or not {"objects", "containers"} <= set(d):
+            raise ValueError("a layout is a mapping with 'objects' (name -> [x, y, yaw]) and 'containers' "
+                             "(name -> [x, y])")
+        return cls(objects={str(n): _numbers(f"objects.{n}", p, 3) for n, p in dict(d["objects"]).items()},
+                   containers={str(n): _numbers(f"containers.{n}", p, 2) for n, p in dict(d["containers"]).items()})
+
+
+def _numbers(where: str, value: Any, size: int) -> tuple:
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"layout {where}: expected {size} numbers, got {value!r}") from None
+    if len(out) != size:
+        raise ValueError(f"layout {where}: expected {size} numbers, got {value!r}")
+    return out
+
+
+def _rect_gap(a, half_a, b, half_b) -> float:
+    """Distance between two axis-aligned rectangles (negative = overlap, by the smaller penetration)."""
+    d = np.abs(np.asarray(a, float) - np.asarray(b, float)) - np.asarray(half_a) - np.asarray(half_b)
+    return float(np.linalg.norm(np.maximum(d, 0.0))) if np.any(d > 0) else float(np.max(d))
+
+
+def check_layout(layout: Layout) -> None:
+    """Refuse a layout the cell cannot hold, naming what is wrong.
+
+    A given layout (a reset's ``options["layout"]``, a real cell's calibration) must name
+    every object of :data:`~navir_avsr.lang.grammar.OBJECTS` and container of
+    ``CONTAINERS`` once, with finite coordinates; every footprint (an object's
+    :attr:`ObjectSpec.radius`, a container's :attr:`ContainerSpec.outer`) must lie on the
+    table top and overlap no other. Reach is not checked here: whether the arm gets
+    there is the plan's business.
+
+    Raises:
+        ValueError: a missing or unknown name, a non-finite number, a footprint off the table
+            or overlapping another (both named).
+    """
+    for kind, given, names in (("objects", layout.objects, OBJECTS), ("containers", layout.containers, CONTAINERS)):
+        missing = [n for n in names if n not in given]
+        unknown = [n for n in given if n not in names]
+        if missing or unknown:
+            raise ValueError(f"layout {kind}: missing {missing}, unknown {unknown}; expected exactly {names}")
+        for n, p in given.items():
+            if not all(math.isfinite(v) for v in p):
+                raise ValueError(f"layout {kind}.{n}: non-finite coordinates {tuple(p)}")
+    footprints: list[tuple[str, tuple[float, float], float | None, tuple[float, float] | None]] = [
+        (n, (x, y), OBJECT_SPECS[n].radius, None) for n, (x, y, _) in layout.objects.items()]
+    footprints += [(n, (x, y), None, CONTAINER_SPECS[n].outer) for n, (x, y) in layout.containers.items()]
+    for n, c, r, half in footprints:
+        extent = np.full(2, r) if half is None else np.asarray(half)
+        if np.any(np.abs(np.asarray(c) - TABLE_CENTRE) + extent > np.asarray(TABLE_HALF)):
+            raise ValueError(f"layout: {n} at ({c[0]:.3f}, {c[1]:.3f}) m is not on the table top")
+    for i, (a, ca, ra, ha) in enumerate(footprints):
+        for b, cb, rb, hb in footprints[i + 1:]:
+            if ra is not None and rb is not None:
+                gap = math.dist(ca, cb) - ra - rb
+            elif ra is not None:
+                gap = _circle_rect_gap(ca, ra, cb, hb)
+            elif rb is not None:
+                gap = _circle_rect_gap(cb, rb, ca, ha)
+            else:
+                gap = _rect_gap(ca, ha, cb, hb)
+            if gap < 0.0:
+                raise ValueError(f"layout: {a} and {b} overlap by {-gap * 1000:.0f} mm")
 
 
 # Reachable with the gripper pointing down (checked by tests/test_env_robot.py).

@@ -95,7 +95,7 @@ def test_options_command_and_sentence(env):
     with pytest.raises(ValueError, match="not both"):
         env.reset(options={"sentence": "go home", "command": Command("goto", location="home")})
     with pytest.raises(ValueError, match="unknown reset options"):
-        env.reset(options={"layout": 1})
+        env.reset(options={"weather": 1})
 
 
 def test_info_reports_command_speaker_and_outcome(env):

@@ -4,7 +4,9 @@ One module per sub-command group, each with an ``add_commands(sub)`` that
 registers its commands: :mod:`.corpus` (``navir corpus ...``), :mod:`.avsr`
 (``navir avsr ...``), :mod:`.run` (``navir eval``, with ``--sweep``, and
 ``navir render``), :mod:`.policy` (``navir train-policy``), :mod:`.demos`
-(``navir demos``) and :mod:`.snapshot` (``navir snapshot``). What they share
+(``navir demos``), :mod:`.snapshot` (``navir snapshot``), :mod:`.listen`
+(``navir listen``, the live front end) and :mod:`.arm_run` (``navir run``, a
+decoded command carried out in the cell or on an xArm). What they share
 (the parser class, argument types, checks, :class:`~.args.UserError`) lives in
 :mod:`.args`.
 This module only assembles them, so the top of the stack is the one place
@@ -19,7 +21,7 @@ from collections.abc import Sequence
 
 from navir_avsr import __version__
 
-from . import avsr, corpus, demos, policy, run, snapshot
+from . import arm_run, avsr, corpus, demos, listen, policy, run, snapshot
 from .args import NavirParser, UserError
 
 __all__ = ["build_parser", "main"]
@@ -33,7 +35,7 @@ def build_parser() -> NavirParser:
     )
     parser.add_argument("--version", action="version", version=f"navir {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for group in (corpus, avsr, run, policy, demos, snapshot):
+    for group in (corpus, avsr, run, policy, demos, snapshot, listen, arm_run):
         group.add_commands(sub)
     return parser
 

@@ -253,6 +253,26 @@ def snr_list(text: str, flag: str) -> tuple[float, ...]:
         raise UserError(f"{flag}: {exc}") from exc
 
 
+def check_out_file(path: Path | None, flag: str, suffix: str | None = None) -> None:
+    """Refuse an output file ``path`` that cannot be written: a folder, the wrong ``suffix``, or a parent
+    folder that cannot be created because a file stands in its way (None: nothing to check).
+
+    Raises:
+        UserError: naming ``flag``.
+    """
+    if path is None:
+        return
+    if path.is_dir():
+        raise UserError(f"{flag}: {path} is a folder; give a file name")
+    if suffix is not None and path.suffix.lower() != suffix:
+        raise UserError(f"{flag}: {path} should end in {suffix}")
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UserError(f"{flag}: {path.parent} cannot be created ({parent} is a file)")
+
+
 def check_noise(spec: str, *, mixture: bool = False, flag: str | None = "--noise") -> None:
     """Refuse a noise spec :func:`navir_avsr.speech.noise.noise_source` refuses (names and paths alike).
 

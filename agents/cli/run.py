@@ -26,6 +26,7 @@ from .args import (
     backend_of,
     check_camera,
     check_noise,
+    check_out_file,
     check_verbs,
     fraction,
     log_line,
@@ -137,20 +138,6 @@ def _check_model(ev, modality: str) -> None:
         raise UserError(f"{exc}; use --modality oracle for the control-side reference until it is shipped") from None
 
 
-def _check_out_file(path: Path | None, flag: str, suffix: str | None = None) -> None:
-    if path is None:
-        return
-    if path.is_dir():
-        raise UserError(f"{flag}: {path} is a folder; give a file name")
-    if suffix is not None and path.suffix.lower() != suffix:
-        raise UserError(f"{flag}: {path} should end in {suffix}")
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise UserError(f"{flag}: {path.parent} cannot be created ({parent} is a file)")
-
-
 def _condition_kwargs(args: argparse.Namespace) -> dict:
     """The env keywords of --reverb and --video-degrade that are set (both were checked by argparse)."""
     return {k: v for k, v in (("reverb", args.reverb), ("video_degrade", args.video_degrade)) if v is not None}
@@ -175,7 +162,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise UserError(f"--snr-db {snr_text}: a list of SNRs needs --sweep")
     snr = snr_value(snr_text)
     check_noise(args.noise)
-    _check_out_file(args.out, "--out")
+    check_out_file(args.out, "--out")
     _check_model(ev, args.modality)
     video = _video_path(args, Path("episode.mp4"))
     try:
@@ -290,7 +277,7 @@ def _video_path(args: argparse.Namespace, default: Path) -> Path | None:
     if args.video is None:
         return None
     path = Path(args.video) if args.video else default
-    _check_out_file(path, "--video", ".mp4")
+    check_out_file(path, "--video", ".mp4")
     _check_gl()
     return path
 
@@ -345,7 +332,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from agents.render import render_episode
     from navir_avsr.lang.grammar import GrammarError, parse
 
-    _check_out_file(args.out, "--out", ".mp4")
+    check_out_file(args.out, "--out", ".mp4")
     _check_policy(ev, args.policy)
     _check_modality(ev, args.modality)
     check_camera(args.camera)

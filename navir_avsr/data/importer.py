@@ -238,7 +238,7 @@ def convert(source: SourceClip, grammar: Grammar = NAVIR, *, video: str = "auto"
     Raises:
         ClipRejected: with the reason (see the module docstring).
     """
-    from .lipcrop import crop_lips
+    from .lipcrop import crop_lips, is_lip_crop
 
     if video not in VIDEO_KINDS:
         raise ValueError(f"video must be one of {VIDEO_KINDS}, got {video!r}")
@@ -276,7 +276,7 @@ def convert(source: SourceClip, grammar: Grammar = NAVIR, *, video: str = "auto"
                                f"{src_fps:g} fps); they must cover the same utterance")
         raw = resample_frames(raw, src_fps, fps)
         meta.update(source_fps=round(float(src_fps), 3), source_frame_size=[int(raw.shape[1]), int(raw.shape[2])])
-        is_lips = video == "lips" or (video == "auto" and raw.shape[1] <= 2 * size[0] and raw.shape[2] <= 2 * size[1])
+        is_lips = video == "lips" or (video == "auto" and is_lip_crop(raw.shape[1:], size))
         if is_lips:
             import cv2
 

@@ -19,7 +19,8 @@ import numpy as np
 
 from navir_avsr.media.spec import LIP_SHAPE
 
-__all__ = ["crop_lips", "detect_faces", "MOUTH_BOX", "FALLBACK_MOUTH", "LipCropWarning"]
+__all__ = ["crop_lips", "crop_resize", "detect_faces", "is_lip_crop", "MOUTH_BOX", "FALLBACK_MOUTH",
+           "LipCropWarning"]
 
 #: The mouth inside a Haar face box (x, y, w, h), in fractions of the box: centre at
 #: (0.5 w, 0.78 h) and width 0.56 w.  The frontal-face cascade's box runs from the
@@ -59,6 +60,13 @@ def _face_cascade() -> Any | None:
             )
         _detector_cache[_FACE_CASCADE] = det
     return _detector_cache[_FACE_CASCADE]
+
+
+def is_lip_crop(shape: tuple[int, ...], size: tuple[int, int] = LIP_SHAPE) -> bool:
+    """Whether frames of ``shape`` (H, W[, C]) are a lip crop already rather than a face: no larger
+    than twice the crop ``size`` (H, W) on either side.  ``navir corpus import --video auto`` and the
+    live cropper decide by it."""
+    return shape[0] <= 2 * size[0] and shape[1] <= 2 * size[1]
 
 
 def detect_faces(gray: np.ndarray) -> np.ndarray:
@@ -173,12 +181,17 @@ def crop_lips(
     w_px, h_px = max(2, int(round(crop_w))), max(1, int(round(crop_h)))
     for i in range(T):
         x0, y0 = int(round(cx[i] - w_px / 2)), int(round(cy[i] - h_px / 2))
-        out[i] = _crop_resize(frames[i], x0, y0, w_px, h_px, out_w, out_h)
+        out[i] = crop_resize(frames[i], x0, y0, w_px, h_px, out_w, out_h)
     return out, meta
 
 
-def _crop_resize(frame: np.ndarray, x0: int, y0: int, w: int, h: int, out_w: int, out_h: int) -> np.ndarray:
-    """Crop (repeating edge pixels outside the frame) and resize; area averaging when shrinking avoids aliasing."""
+def crop_resize(frame: np.ndarray, x0: int, y0: int, w: int, h: int, out_w: int, out_h: int) -> np.ndarray:
+    """The ``w`` x ``h`` patch of a grayscale ``frame`` whose top-left corner is ``(x0, y0)``, resized to
+    ``out_w`` x ``out_h`` (uint8).
+
+    The patch may reach outside the frame: those pixels repeat the frame's edge. Area averaging when
+    shrinking avoids aliasing.
+    """
     import cv2
 
     H, W = frame.shape
