@@ -4,12 +4,14 @@
 # firing rate and energy.
 #
 #   bash recipes/avsr_sparse.sh [RUNS_DIR]        (default runs/sparse)
-#   LAMBDAS="0 1 3 10" THREADS=1 bash recipes/avsr_sparse.sh
+#   LAMBDAS="0 8" THRESHOLD_LR=3e-3 THREADS=1 bash recipes/avsr_sparse.sh
 #
 # Each run continues the shipped QAT model (navir_avsr/models/av.pt) for 4800 clips
-# with the activity penalty (navir avsr train --sparsity LAMBDA) on the av QAT
-# stage's data and augmentation (recipes/avsr_models.sh, stage 5), activation ranges
-# learned.  LAMBDA 0 is the control: the same fine-tuning without the penalty.
+# with the sparsity penalty (navir avsr train --sparsity LAMBDA: LAMBDA x the firing
+# rate) on the av QAT stage's data and augmentation (recipes/avsr_models.sh, stage 5),
+# activation ranges learned; with THRESHOLD_LR > 0 the thresholds (BN shifts) learn at
+# that rate (--threshold-lr), and the run folder is sparse_<LAMBDA>_t<THRESHOLD_LR>.
+# LAMBDA 0 is the control: the same fine-tuning without the penalty.
 # Every stage resumes (--resume); a finished evaluation is not rerun.  The curve,
 # the energy table and the mapping come from `python bench/sparsity.py report RUNS_DIR`
 # (docs/akida.md).
@@ -17,7 +19,8 @@ set -euo pipefail
 
 RUNS=${1:-runs/sparse}
 THREADS=${THREADS:-1}
-LAMBDAS=${LAMBDAS:-"3 10 1 0"}
+LAMBDAS=${LAMBDAS:-"0 2 8"}
+THRESHOLD_LR=${THRESHOLD_LR:-0}
 SPK=(--train-speakers 400 --voices wide --train-sentences 46)
 FUSE_NOISE=(--noise machinery,babble,babble,white,pink --train-snrs=-20,-15,-10,-10,-5,-5,0,5,10)
 SPEAKER_AUG=(--spec-norm band --tempo-p 0.5 --spec-aug 0.8 --mic-p 0.5)
@@ -27,10 +30,11 @@ export OMP_NUM_THREADS=$THREADS
 
 for lam in $LAMBDAS; do
     name="sparse_$lam"
+    [ "$THRESHOLD_LR" = 0 ] || name="${name}_t$THRESHOLD_LR"
     echo "[$(date +%T)] $name: train" | tee -a "$RUNS/stages.log"
     navir avsr train --out "$RUNS/$name" --threads "$THREADS" --no-progress --resume "${SPK[@]}" \
-        --modality av --noise-train noisy --continue-from av --sparsity "$lam" --epochs 1 --epoch-clips 4800 \
-        --lr 3e-4 --warmup 20 --range-lr 3e-2 --geom-p 0.8 "${SPEAKER_AUG[@]}" "${FUSE_NOISE[@]}" \
+        --modality av --noise-train noisy --continue-from av --sparsity "$lam" --threshold-lr "$THRESHOLD_LR" \
+        --epochs 1 --epoch-clips 4800 --lr 3e-4 --warmup 20 --range-lr 3e-2 --geom-p 0.8 "${SPEAKER_AUG[@]}" "${FUSE_NOISE[@]}" \
         --room-p 0.3 --video-fault-p 0.3 >> "$RUNS/$name.out" 2>&1
     if [ ! -s "$RUNS/$name/eval_m10.json" ]; then
         echo "[$(date +%T)] $name: eval" | tee -a "$RUNS/stages.log"

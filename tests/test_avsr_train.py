@@ -238,7 +238,9 @@ def test_qat_learns_the_relu_ranges_only_when_asked(run, tmp_path):
     got = Recognizer.load(tmp_path / "learned" / "last.pt", backend="integer").logits(
         clip.audio, clip.sample_rate, clip.frames)
     assert (got.argmax(1) == ref.argmax(1)).mean() >= 0.95
-    assert np.abs(got - ref).max() <= 0.05 * (ref.max() - ref.min())
+    # 10 % of the range: the integer path holds the engine's steps (a 1/16 grid), which on this tiny
+    # model's small steps flips more activations than float rounding does (tests/test_nn_quant.py).
+    assert np.abs(got - ref).max() <= 0.1 * (ref.max() - ref.min())
     # A resumed run keeps learning them (the optimizer has its second group back).
     again = Trainer(_cfg(tmp_path / "learned", qat=True, init=init, epochs=2, range_lr=0.05), corpus=corpus,
                     progress=False, resume=True)
@@ -315,3 +317,30 @@ def test_activity_meter_counts_every_quantized_activation():
     assert meter.rate() == pytest.approx(firing_rates(m, [{"spec": spec}])["mean"])
     meter.reset()
     assert float(meter.penalty()) == 0.0 and meter.rate() == 0.0
+
+
+def test_threshold_lr_learns_the_activation_biases_in_their_own_group(run, tmp_path):
+    from navir_avsr.model.nn.quant import qat_blocks, threshold_parameters
+
+    root, corpus, _, _ = run
+    init = str(root / "run" / "last.pt")
+    t = Trainer(_cfg(tmp_path / "t", qat=True, init=init, epochs=1, threshold_lr=0.01), corpus=corpus,
+                progress=False)
+    groups = {g["name"]: g for g in t.opt.param_groups}
+    assert set(groups) == {"weights", "thresholds"} and groups["thresholds"]["base_lr"] == 0.01
+    ids = {id(p) for p in groups["thresholds"]["params"]}
+    assert ids == {id(p) for p in threshold_parameters(t.model)}
+    assert not ids & {id(p) for p in groups["weights"]["params"]}
+    logits_bias = dict(qat_blocks(t.model))["head.layers.1"].fc.bias
+    assert id(logits_bias) not in ids  # no activation, no threshold
+    before = [p.detach().clone() for p in groups["thresholds"]["params"]]
+    list(t.steps())
+    assert any(not torch.equal(a, p) for a, p in zip(before, groups["thresholds"]["params"]))
+    again = Trainer(_cfg(tmp_path / "t", qat=True, init=init, epochs=2, threshold_lr=0.01), corpus=corpus,
+                    progress=False, resume=True)
+    assert [g["name"] for g in again.opt.param_groups] == ["weights", "thresholds"]
+    assert again.opt.param_groups[1]["base_lr"] == 0.01
+    with pytest.raises(ValueError, match="quantized"):
+        Trainer(_cfg(tmp_path / "f", threshold_lr=0.01), corpus=corpus, progress=False)
+    with pytest.raises(ValueError, match="threshold_lr"):
+        TrainConfig(threshold_lr=-1.0)

@@ -64,6 +64,9 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
                    help="quantized runs (--qat, or --continue-from a QAT model): add LAMBDA x the firing rate "
                         "(straight-through at the threshold) to the loss, to make activations sparser (default 0: off)")
+    t.add_argument("--threshold-lr", type=float, default=0.0, metavar="LR",
+                   help="quantized runs: learn the activation blocks' biases (the chip's thresholds) at this rate, "
+                        "e.g. with --sparsity (default 0: with the weights at --lr)")
     t.add_argument("--continue-from", default=None, metavar="MODEL",
                    help="continue training one whole model file as it is (float or QAT; a shipped name or a .pt), "
                         "e.g. a longer float run after a first one")
@@ -262,7 +265,7 @@ def _cmd_train(args) -> int:
                           video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
-                          sparsity=args.sparsity,
+                          sparsity=args.sparsity, threshold_lr=args.threshold_lr,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=corpus_of(args, needs_video=args.modality != "audio"))

@@ -61,7 +61,7 @@ import torch
 import torch.nn.functional as F
 
 from navir_avsr.model.nn.navir import model_inputs
-from navir_avsr.model.nn.quant import RANGE_FLOOR, ActivityMeter, range_parameters
+from navir_avsr.model.nn.quant import RANGE_FLOOR, ActivityMeter, range_parameters, threshold_parameters
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 
@@ -122,6 +122,11 @@ class TrainConfig:
             straight-through gradient at the firing threshold
             (:class:`navir_avsr.model.nn.quant.ActivityMeter`); a lower firing rate is a
             lower energy on the chip.  0: no penalty.
+        threshold_lr: quantized runs only: learning rate of the biases of the blocks with an
+            activation (BN shifts, folded into the chip's thresholds), in their own group
+            without weight decay; moving a threshold is what silences an activation, and at
+            the weights' rate it moves too slowly for a sparsity run.  0: they learn with
+            the weights at ``lr``.
     """
 
     modality: str = "av"
@@ -170,6 +175,7 @@ class TrainConfig:
     finetune: str | None = None
     range_lr: float = 0.0
     sparsity: float = 0.0
+    threshold_lr: float = 0.0
 
     def __post_init__(self) -> None:
         if self.modality not in ("audio", "video", "av"):
@@ -182,6 +188,8 @@ class TrainConfig:
             raise ValueError(f"range_lr must be >= 0, got {self.range_lr}")
         if not (self.sparsity >= 0 and math.isfinite(self.sparsity)):
             raise ValueError(f"sparsity must be a finite number >= 0, got {self.sparsity}")
+        if not (self.threshold_lr >= 0 and math.isfinite(self.threshold_lr)):
+            raise ValueError(f"threshold_lr must be a finite number >= 0, got {self.threshold_lr}")
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
         for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
@@ -365,9 +373,9 @@ class Trainer:
             self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
             for path in cfg.init_encoders:
                 self._log(event="init_encoders", path=path, parts=load_encoders(self.model, path))
-        if cfg.sparsity and not self.quant:
-            raise ValueError("sparsity penalises quantized activations: use it with qat, a finetune of a QAT "
-                             "model, or a resumed quantized run")
+        if (cfg.sparsity or cfg.threshold_lr) and not self.quant:
+            raise ValueError("sparsity and threshold_lr act on quantized activations: use them with qat, a finetune "
+                             "of a QAT model, or a resumed quantized run")
         self.model.train()
         self.opt = self._optimizer()
         if resumed is not None:
@@ -377,24 +385,32 @@ class Trainer:
             except ValueError as exc:  # e.g. range_lr switched on or off between the runs
                 raise ValueError(f"{last}: its optimizer does not match this run's ({exc}); "
                                  f"resume with the settings it was started with") from None
-            for g, base in zip(self.opt.param_groups, (cfg.lr, cfg.range_lr)):
-                g["base_lr"] = base  # checkpoints from before range_lr have no base_lr
+            bases = {"weights": cfg.lr, "ranges": cfg.range_lr, "thresholds": cfg.threshold_lr}
+            for g, name in zip(self.opt.param_groups, ("weights", "ranges", "thresholds")):
+                # Checkpoints from before range_lr have no base_lr, and from before threshold_lr no names.
+                g["base_lr"] = bases[g.get("name", name)]
             self.step, self.epoch, self.best = int(ex["step"]), int(ex["epoch"]), float(ex.get("best", math.inf))
         self.per_epoch = math.ceil(self.epoch_size / cfg.batch)
         self.total_steps = self.per_epoch * cfg.epochs
 
     def _optimizer(self) -> torch.optim.Optimizer:
-        """AdamW over the weights; in a quantized run with ``range_lr`` a second group learns the ranges."""
+        """AdamW over the weights; in a quantized run a second group may learn the ranges (``range_lr``)
+        and a third the thresholds (``threshold_lr``)."""
         cfg = self.cfg
         ranges = range_parameters(self.model) if self.quant and cfg.range_lr > 0 else []
         for p in ranges:
             p.requires_grad_(True)
-        ids = {id(p) for p in ranges}
-        self.weights = [p for p in self.model.parameters() if p.requires_grad and id(p) not in ids]
+        thresholds = threshold_parameters(self.model) if self.quant and cfg.threshold_lr > 0 else []
+        apart = {id(p) for p in ranges + thresholds}
+        self.weights = [p for p in self.model.parameters() if p.requires_grad and id(p) not in apart]
         self.ranges = ranges
-        groups = [{"params": self.weights, "base_lr": cfg.lr}]
+        groups = [{"params": self.weights, "base_lr": cfg.lr, "name": "weights"}]
         if ranges:
-            groups.append({"params": ranges, "base_lr": cfg.range_lr, "weight_decay": 0.0})
+            groups.append({"params": ranges, "base_lr": cfg.range_lr, "weight_decay": 0.0, "name": "ranges"})
+        if thresholds:
+            groups.append({"params": thresholds, "base_lr": cfg.threshold_lr, "weight_decay": 0.0,
+                           "name": "thresholds"})
+        self.clipped = self.weights + thresholds
         return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     def _start_from(self, blob: dict, source) -> None:
@@ -520,7 +536,7 @@ class Trainer:
                 loss.backward()
                 # Apart: a range's gradient sums over every activation of its layer and
                 # would otherwise take over the weights' clipping norm.
-                torch.nn.utils.clip_grad_norm_(self.weights, 5.0)
+                torch.nn.utils.clip_grad_norm_(self.clipped, 5.0)
                 if self.ranges:
                     torch.nn.utils.clip_grad_norm_(self.ranges, 5.0)
                 self.opt.step()

@@ -47,6 +47,7 @@ __all__ = [
     "ActivityMeter",
     "qat_blocks",
     "range_parameters",
+    "threshold_parameters",
     "RANGE_FLOOR",
 ]
 
@@ -79,6 +80,20 @@ def range_parameters(model: nn.Module) -> list[nn.Parameter]:
     them at or above :data:`RANGE_FLOOR`.
     """
     return [b.act_max for _, b in qat_blocks(model) if b.act == "relu"]
+
+
+def threshold_parameters(model: nn.Module) -> list[nn.Parameter]:
+    """The biases of the blocks with an activation (BN shifts, or the layer bias without BN).
+
+    On the chip each folds into its channel's ``threshold``; the logits layer's bias
+    (no activation) is not one.
+    """
+    out = []
+    for _, b in qat_blocks(model):
+        if b.act == "none":
+            continue
+        out += [p for n, p in b.named_parameters() if n.endswith("bias") and p.requires_grad]
+    return out
 
 
 def module_scheme(model: nn.Module, scheme: str | Mapping[str, tuple[int, int, int]] = "hybrid"):
