@@ -119,25 +119,25 @@ def _numbers(where: str, value: Any, size: int) -> tuple[float, ...]:
     return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
 
 
-def _section(d: Mapping[str, Any], key: str, fields: Sequence[str]) -> dict[str, float]:
+def _keyed(d: Mapping[str, Any], key: str, names: Sequence[str], what: str) -> Mapping[str, Any]:
+    """``d[key]``, an object with exactly the keys ``names`` (``what`` describes them in the error)."""
     value = d.get(key)
     if not isinstance(value, Mapping):
-        raise CalibrationError(f"{key}: expected an object with {', '.join(fields)}, got {value!r}")
-    missing = [f for f in fields if f not in value]
-    unknown = [f for f in value if f not in fields]
-    if missing or unknown:
-        raise CalibrationError(f"{key}: missing {missing}, unknown {unknown}; expected {list(fields)}")
-    return {f: _number(f"{key}.{f}", value[f]) for f in fields}
-
-
-def _named(d: Mapping[str, Any], key: str, names: Sequence[str], size: int) -> dict[str, tuple[float, ...]]:
-    value = d.get(key)
-    if not isinstance(value, Mapping):
-        raise CalibrationError(f"{key}: expected an object naming {', '.join(names)}, got {value!r}")
+        raise CalibrationError(f"{key}: expected an object {what} {', '.join(names)}, got {value!r}")
     missing = [n for n in names if n not in value]
     unknown = [n for n in value if n not in names]
     if missing or unknown:
         raise CalibrationError(f"{key}: missing {missing}, unknown {unknown}; expected exactly {list(names)}")
+    return value
+
+
+def _section(d: Mapping[str, Any], key: str, fields: Sequence[str]) -> dict[str, float]:
+    value = _keyed(d, key, fields, "with")
+    return {f: _number(f"{key}.{f}", value[f]) for f in fields}
+
+
+def _named(d: Mapping[str, Any], key: str, names: Sequence[str], size: int) -> dict[str, tuple[float, ...]]:
+    value = _keyed(d, key, names, "naming")
     return {n: _numbers(f"{key}.{n}", value[n], size) for n in names}
 
 
