@@ -112,3 +112,45 @@ def test_listen_on_fake_devices_until_the_time_is_up(stream, monkeypatch, capsys
     assert sd.streams and all(s.closed for s in sd.streams)  # and the device released
     assert navir(["listen", "--seconds", "2", "--camera", "3"]) == 2  # the av model needs a camera that is there
     assert "no camera at 3" in capsys.readouterr().err
+
+
+def test_open_source_says_what_is_missing(stream, monkeypatch):
+    """navir_avsr.live.open_source, which both listening commands open their stream with."""
+    from navir_avsr.errors import NavirError
+    from navir_avsr.live import DeviceSource, FileSource, LiveError, SourceError, device_spec, open_source
+
+    root, _ = stream
+    src = open_source(root / "stream.wav", root / "stream.mp4")
+    assert isinstance(src, FileSource) and src.has_video and not src.realtime
+    for kwargs, missing, needle in [
+        ({"path": root / "nope.wav"}, None, "no such file"),
+        ({"path": root / "stream.wav", "keys": sys.stdin}, None, "--realtime"),
+        ({"video": root / "stream.mp4"}, None, "go with a recording"),
+    ]:
+        with pytest.raises(SourceError, match=needle) as info:
+            open_source(**kwargs)
+        assert info.value.missing is missing and isinstance(info.value, LiveError) and isinstance(info.value,
+                                                                                                  NavirError)
+    monkeypatch.setitem(sys.modules, "sounddevice", None)  # not installed
+    with pytest.raises(SourceError, match=r'no microphone found: .*pip install "navir\[record\]"') as info:
+        open_source(camera=None)
+    assert info.value.missing == "sounddevice"
+    monkeypatch.setitem(sys.modules, "sounddevice", FakeSoundDevice(None))  # PortAudio, but no input device
+    with pytest.raises(SourceError, match="no microphone found") as info:
+        open_source(camera=None)
+    assert info.value.missing == "microphone"
+    sd = FakeSoundDevice(root / "stream.wav")
+    monkeypatch.setitem(sys.modules, "sounddevice", sd)
+    import cv2
+
+    monkeypatch.setattr(cv2, "VideoCapture", FakeVideoCapture.factory(root / "stream.mp4"))
+    with pytest.raises(SourceError, match="no camera at 3") as info:
+        open_source(camera="3")  # typed as text: an index
+    assert info.value.missing == "camera" and sd.streams[-1].closed
+    src = open_source(device="0", camera="0")
+    try:
+        assert isinstance(src, DeviceSource) and src.has_video and src.camera_index == 0
+    finally:
+        src.close()
+    assert [device_spec(t) for t in ("2", " -1 ", "USB mic", "/dev/video2", None, 4)] == \
+        [2, -1, "USB mic", "/dev/video2", None, 4]

@@ -31,7 +31,7 @@ class Heard:
     """One decoded command.
 
     Attributes:
-        source: where it came from (``sentence``, a file name, ``live``).
+        source: where it came from (``sentence``, a file name, ``live`` and the time on the stream).
         sentence: the decoded sentence ("" when nothing was decoded).
         command: its :class:`~navir_avsr.lang.grammar.Command`, or None when nothing usable was heard.
         reliable: whether the decoder reached it without guessing.
@@ -110,14 +110,17 @@ def from_live(items: Iterable[Any], *, on_notice: Callable[[Any], None] | None =
 
     Each of its heard commands (an object with ``sentence``, ``command``, ``confirm`` and ``why``)
     becomes a ``Heard`` that is reliable only when it needs no confirmation (the decoder was sure and
-    the lips were seen; ``why`` becomes the note); anything else it yields (a notice: the camera lost,
-    no speech) goes to ``on_notice`` and is no command.
+    the lips were seen; ``why`` becomes the note); its source is ``live``, with where the speech lies on
+    the stream's audio clock when the item says (``t_start``, ``t_end``: ``live 12.48-13.21 s``).
+    Anything else it yields (a notice: the camera lost, no speech) goes to ``on_notice`` and is no command.
     """
     for item in items:
         if all(hasattr(item, a) for a in ("sentence", "command", "confirm", "why")):
             note = "; ".join(str(w) for w in item.why)
             if item.command is None:
                 note = note or "the decoded sentence is no command"
-            yield Heard("live", str(item.sentence), item.command, not item.confirm and item.command is not None, note)
+            t0, t1 = getattr(item, "t_start", None), getattr(item, "t_end", None)
+            source = "live" if t0 is None or t1 is None else f"live {t0:.2f}-{t1:.2f} s"
+            yield Heard(source, str(item.sentence), item.command, not item.confirm and item.command is not None, note)
         elif on_notice is not None:
             on_notice(item)

@@ -8,7 +8,7 @@ registers its commands: :mod:`.corpus` (``navir corpus ...``), :mod:`.avsr`
 (``navir listen``, the live front end) and :mod:`.arm_run` (``navir run``, a
 decoded command carried out in the cell or on an xArm). What they share
 (the parser class, argument types, checks, :class:`~.args.UserError`) lives in
-:mod:`.args`.
+:mod:`.args`; the listening options of ``listen`` and ``run`` in :mod:`.listening`.
 This module only assembles them, so the top of the stack is the one place
 that knows every layer.
 """

@@ -1,17 +1,23 @@
 """``navir run``: carry spoken commands out on the simulated cell or a real xArm 6 (a dry run by default).
 
-Each command (typed with ``--sentence``, or decoded from a recorded clip with
-``--from WAV [--video MP4]``) is planned in the simulated cell laid out from the
-calibration, checked against its limits and, with ``--execute``, carried out on the
-arm (:mod:`agents.arm`, docs/arm.md). stdout gets one JSON line per command (what
-was heard, the outcome and why, the plan, the checks, what was executed); stderr
-the plans as text and the progress.
+Each command (typed with ``--sentence``, decoded from a recorded clip with
+``--from WAV [--video MP4]``, or heard live: ``--listen`` from the microphone and the
+webcam, ``--listen-from FILE`` from a recording played as a live stream, as
+``navir listen`` hears them, :mod:`.listening`) is planned in the simulated cell laid
+out from the calibration, checked against its limits and, with ``--execute``, carried
+out on the arm (:mod:`agents.arm`, docs/arm.md). stdout gets one JSON line per command
+(what was heard, the outcome and why, the plan, the checks, what was executed) and,
+when listening, one per event of the stream (``navir listen``'s event lines: no
+speech, too short, no face, camera lost, ...); stderr the plans as text and the progress.
 
 Exit codes: 0, every command was carried out (a dry run: planned and passed its
-checks); 1, the arm was stopped (an SDK error, a lost connection, Ctrl-C) or could
-not be opened, with the reason on stderr; 2, bad input (nothing was done; a real arm
-without ``--calibration`` is bad input); 3, the run ended but some command was not
-carried out (not understood, unreliable and not confirmed, refused).
+checks); 1, the run was stopped: the arm (an SDK error, a lost connection, Ctrl-C
+while it moved or a plan was made) or the microphone (lost while listening), or the
+arm could not be opened, with the reason on stderr; 2, bad input (nothing was done; a
+real arm without ``--calibration``, or no microphone for ``--listen``, is bad input);
+3, the run ended but some command was not carried out (not understood, unreliable and
+not confirmed, refused). Ctrl-C while listening is how a live run ends: 0 or 3, as for
+the commands heard until then.
 
 Heavy imports happen inside the handler, so ``navir --help`` stays fast.
 """
@@ -26,12 +32,24 @@ from pathlib import Path
 from typing import Any
 
 from .args import SubCommands, UserError, check_camera, check_out_file, log_line, positive_int
+from .listening import (
+    ListenFlags,
+    add_listen_args,
+    check_listen_args,
+    is_listening,
+    listen_settings,
+    listening_line,
+    open_listen_source,
+)
 
 __all__ = ["add_commands", "ArmSpec", "parse_arm", "EXIT_ARM_STOPPED", "EXIT_NOT_ALL_DONE"]
 
-EXIT_ARM_STOPPED = 1
+EXIT_ARM_STOPPED = 1  # the run was stopped: the arm, or the microphone it listened to
 EXIT_NOT_ALL_DONE = 3
 _FAULTS = ("fail", "drop", "raise")
+#: How ``navir run`` spells the listening options: its --from, --video and --camera are its own.
+_LISTEN = ListenFlags("navir run", file="--listen-from", video="--listen-video", camera="--listen-camera",
+                      live="--listen")
 
 
 @dataclass(frozen=True)
@@ -100,7 +118,7 @@ def add_commands(sub: SubCommands) -> None:
                    help="the lip video of each --from, in the same order (alone: clips for a video model)")
     r.add_argument("--model", default=None,
                    help="recognizer: shipped name or .pt path (default av with --video, else audio; video for "
-                        "--video alone)")
+                        "--video alone; listening: av, or audio for a recording without a picture)")
     r.add_argument("--threads", type=positive_int, default=1, help="torch threads of the recognizer (default 1)")
     r.add_argument("--seed", type=int, default=0, help="seed of the planning episodes: the simulated start pose")
     g = r.add_argument_group("--arm sim")
@@ -111,6 +129,7 @@ def add_commands(sub: SubCommands) -> None:
     g.add_argument("--camera", default="front", help="front, overhead or wrist (default front)")
     g.add_argument("--width", type=positive_int, default=480)
     g.add_argument("--height", type=positive_int, default=480)
+    add_listen_args(r.add_argument_group("listening live (as navir listen hears; docs/listen.md)"), _LISTEN)
     x = r.add_argument_group("--arm xarm:*")
     x.add_argument("--log", type=Path, default=None, metavar="FILE.jsonl",
                    help="append every SDK call (method, arguments, return code) to this JSON-lines file")
@@ -122,10 +141,16 @@ def add_commands(sub: SubCommands) -> None:
 
 # -- checks (all before any work) ------------------------------------------------------------------
 def _check_options(args: argparse.Namespace, arm: ArmSpec) -> None:
-    if not args.sentence and not args.wav and not args.video:
-        raise UserError("give the commands: --sentence S, or --from WAV [--video MP4] (docs/arm.md)")
+    listening = is_listening(args)
+    if not args.sentence and not args.wav and not args.video and not listening:
+        raise UserError("give the commands: --sentence S, --from WAV [--video MP4], --listen (the microphone and the "
+                        "webcam) or --listen-from FILE (docs/arm.md)")
     if args.sentence and (args.wav or args.video):
         raise UserError("give either --sentence or --from/--video, not both")
+    if listening and (args.sentence or args.wav or args.video):
+        raise UserError("--listen and --listen-from hear the commands live; give no --sentence, --from or --video "
+                        "with them")
+    check_listen_args(args, _LISTEN, listening=listening)
     if args.wav and args.video and len(args.wav) != len(args.video):
         raise UserError(f"--video: give one per --from ({len(args.wav)} --from, {len(args.video)} --video)")
     for p in [*args.wav, *args.video]:
@@ -161,15 +186,18 @@ def _calibration(args: argparse.Namespace, arm: ArmSpec):
         raise UserError(str(exc)) from None
 
 
-def _recognizer(args: argparse.Namespace):
+def _load(name: str, threads: int):
     from agents.factory import load_recognizer
     from navir_avsr.model.recognizer import ModelFileError
 
-    name = args.model or ("av" if args.wav and args.video else "audio" if args.wav else "video")
     try:
-        rec = load_recognizer(name, threads=args.threads)
+        return load_recognizer(name, threads=threads)
     except ModelFileError as exc:
         raise UserError(f"--model: {exc}") from None
+
+
+def _recognizer(args: argparse.Namespace):
+    rec = _load(args.model or ("av" if args.wav and args.video else "audio" if args.wav else "video"), args.threads)
     if rec.needs_audio and not args.wav:
         raise UserError(f"model {rec.name!r} ({rec.modality}) needs the audio: give --from WAV")
     if rec.needs_video and not args.video:
@@ -180,6 +208,8 @@ def _recognizer(args: argparse.Namespace):
 def _heard(args: argparse.Namespace):
     from agents.arm.heard import from_files, from_sentences
 
+    if is_listening(args):
+        return _live(args)
     if args.sentence:
         return from_sentences(args.sentence)
     rec = _recognizer(args)
@@ -188,8 +218,78 @@ def _heard(args: argparse.Namespace):
     return from_files(clips, rec)
 
 
-def _confirm(heard) -> bool:
-    """Ask the operator about an unreliable decode, on an interactive terminal only."""
+def _live(args: argparse.Namespace) -> _Live:
+    """The live stream and the recognizer, opened now, so that a missing device or a bad model fails before any
+    planning; nothing is captured until the run iterates it."""
+    from navir_avsr.live import LiveError, listen
+
+    source = None
+    if args.listen_file is not None:  # a recording: its picture decides the default model
+        source = open_listen_source(args, _LISTEN, needs_video=False)
+    try:
+        rec = _load(args.model or ("audio" if source is not None and not source.has_video else "av"), args.threads)
+        if source is None:
+            source = open_listen_source(args, _LISTEN, needs_video=rec.needs_video)
+    except BaseException:
+        if source is not None:
+            source.close()
+        raise
+    try:
+        items = listen(source, rec, listen_settings(args))  # closes the source if it raises
+    except LiveError as exc:
+        raise UserError(str(exc)) from exc
+    return _Live(items, listening_line(source, rec, args))
+
+
+class _Live:
+    """The commands heard live, for :func:`agents.arm.session.run_session` (:func:`agents.arm.heard.from_live`).
+
+    Each notice of the stream is printed as an event line (stdout) and said on stderr, and the loop goes
+    on. The stream ends at its end, at ``--seconds``, when the microphone is lost, when it breaks
+    (``failure``), or at Ctrl-C while it is being listened to (``interrupted``): then no plan is being made
+    and nothing is being sent, so the run ends as if the stream had.
+    """
+
+    def __init__(self, items: Any, line: str) -> None:
+        self.items, self.line = items, line  # what navir_avsr.live.listen yields; closing it closes the source
+        self.microphone_lost = False
+        self.interrupted = False
+        self.failure = ""
+
+    def _notice(self, notice: Any) -> None:
+        print(json.dumps(notice.to_dict()), flush=True)
+        log_line(f"{notice.event}: {notice.detail}" if notice.detail else notice.event)
+        self.microphone_lost = self.microphone_lost or notice.event == "microphone lost"
+
+    def __iter__(self):
+        from agents.arm.heard import from_live
+        from navir_avsr.live import LiveError
+
+        log_line(self.line)
+        try:
+            yield from from_live(self.items, on_notice=self._notice)
+        except KeyboardInterrupt:
+            self.interrupted = True
+            log_line("stopped listening (Ctrl-C); nothing was being planned or sent")
+        except LiveError as exc:
+            self.failure = str(exc)
+        finally:
+            self.items.close()
+
+    def close(self) -> None:
+        self.items.close()
+
+
+def _confirm(heard, *, keys_on_stdin: bool = False) -> bool:
+    """Ask the operator about an unreliable decode, on an interactive terminal only.
+
+    ``keys_on_stdin``: the terminal's Enter is the push-to-talk key, read by another thread, which would take
+    the answer for a press; nothing is asked then, and nothing unreliable is carried out.
+    """
+    if keys_on_stdin:
+        log_line(f"  not confirmed: with --push-to-talk the terminal's Enter is the talk key, so '{heard.sentence}' "
+                 f"is not carried out; say it again")
+        return False
     if not sys.stdin.isatty():
         log_line(f"  not confirmed: stdin is not a terminal, so '{heard.sentence}' is not carried out")
         return False
@@ -209,7 +309,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     arm = parse_arm(args.arm)
     _check_options(args, arm)
     cal = _calibration(args, arm)
-    heard = _heard(args)  # loads the recognizer now, so a bad model fails before any planning
+    heard = _heard(args)  # loads the recognizer and opens a live stream now: they fail before any planning
+    live = heard if isinstance(heard, _Live) else None
+    push_to_talk = live is not None and args.listen_mode == "push-to-talk"
 
     from agents.arm.plan import Planner
     from agents.arm.session import run_session
@@ -234,17 +336,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                           "violations": list(fake.violations)}
                 print(json.dumps(record), flush=True)
 
-            summary = run_session(heard, planner, target, confirm=_confirm, emit=emit, log=log_line)
+            summary = run_session(heard, planner, target, confirm=lambda h: _confirm(h, keys_on_stdin=push_to_talk),
+                                  emit=emit, log=log_line)
     except ArmFault as exc:
         print(f"navir: the arm {'was stopped' if exc.stopped else 'was not used'}: {exc.reason}", file=sys.stderr)
         return EXIT_ARM_STOPPED
+    except KeyboardInterrupt:  # while a plan was made (a motion in progress is the driver's: an ArmFault)
+        print("navir: interrupted (Ctrl-C) between motions: nothing was moving, and nothing more is sent",
+              file=sys.stderr)
+        return EXIT_ARM_STOPPED
     finally:
+        if live is not None:
+            live.close()
         if target is not None and hasattr(target, "close"):
             target.close()
         if log_file is not None:
             log_file.close()
     log_line(f"navir run: {summary.total} command(s): "
              + ", ".join(f"{n} {k}" for k, n in sorted(summary.counts.items())))
+    if live is not None and live.failure:
+        if not summary.total:  # nothing was heard: the stream was bad input
+            raise UserError(live.failure)
+        print(f"navir: listening stopped: {live.failure}", file=sys.stderr)
+        return EXIT_ARM_STOPPED
+    if live is not None and live.microphone_lost:
+        print("navir: the run was stopped: the microphone was lost", file=sys.stderr)
+        return EXIT_ARM_STOPPED
     return 0 if summary.all_done else EXIT_NOT_ALL_DONE
 
 
