@@ -41,6 +41,19 @@ CORPUS_ARGS = ["--train-speakers", "400", "--voices", "wide", "--train-sentences
 MAX_LOSS_POINTS = 0.3
 
 
+def run_settings(run: Path) -> tuple[float, float]:
+    """(LAMBDA, THRESHOLD_LR) of a run folder ``sparse_<LAMBDA>`` or ``sparse_<LAMBDA>_t<THRESHOLD_LR>``."""
+    m = re.fullmatch(r"sparse_([0-9.e+-]+?)(?:_t([0-9.e+-]+))?", run.name)
+    if m is None:
+        raise ValueError(f"{run}: not a run folder of recipes/avsr_sparse.sh")
+    return float(m.group(1)), float(m.group(2) or 0.0)
+
+
+def run_label(run: Path) -> str:
+    lam, tlr = run_settings(run)
+    return f"lambda {lam:g}" + (f", threshold lr {tlr:g}" if tlr else "")
+
+
 def _eval(model: str, out: Path, threads: int) -> dict:
     if not out.is_file():
         text = subprocess.run(["navir", "avsr", "eval", "--model", model, "--snr-db", "-10", *CORPUS_ARGS,
@@ -140,12 +153,10 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=64, help="unseen clips for the firing rates (default 64)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
-    runs = sorted((p for p in args.runs.glob("sparse_*") if (p / "eval_m10.json").is_file()),
-                  key=lambda p: float(re.sub(r"^sparse_", "", p.name)))
+    runs = sorted((p for p in args.runs.glob("sparse_*") if (p / "eval_m10.json").is_file()), key=run_settings)
     rows = [measure("av", "av (shipped)", _eval("av", args.runs / "baseline_eval_m10.json", args.threads), args.count)]
     for run in runs:
-        lam = run.name.removeprefix("sparse_")
-        rows.append(measure(str(run / "last.pt"), f"lambda {lam}", json.loads((run / "eval_m10.json").read_text()),
+        rows.append(measure(str(run / "last.pt"), run_label(run), json.loads((run / "eval_m10.json").read_text()),
                             args.count))
     chosen = choose(rows)
     mapping = None

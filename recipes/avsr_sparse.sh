@@ -3,8 +3,8 @@
 # each evaluated at -10 dB on the unseen speakers (all 1464 clips) and measured for
 # firing rate and energy.
 #
-#   bash recipes/avsr_sparse.sh [RUNS_DIR]        (default runs/sparse)
-#   LAMBDAS="0 8" THRESHOLD_LR=3e-3 THREADS=1 bash recipes/avsr_sparse.sh
+#   bash recipes/avsr_sparse.sh [RUNS_DIR]        (default runs/sparse; LAMBDA 0, 2, 4, 8)
+#   LAMBDAS=8 THRESHOLD_LR=3e-3 bash recipes/avsr_sparse.sh      (docs/akida.md: also 20 at 1e-2)
 #
 # Each run continues the shipped QAT model (navir_avsr/models/av.pt) for 4800 clips
 # with the sparsity penalty (navir avsr train --sparsity LAMBDA: LAMBDA x the firing
@@ -19,7 +19,7 @@ set -euo pipefail
 
 RUNS=${1:-runs/sparse}
 THREADS=${THREADS:-1}
-LAMBDAS=${LAMBDAS:-"0 2 8"}
+LAMBDAS=${LAMBDAS:-"0 2 4 8"}
 THRESHOLD_LR=${THRESHOLD_LR:-0}
 SPK=(--train-speakers 400 --voices wide --train-sentences 46)
 FUSE_NOISE=(--noise machinery,babble,babble,white,pink --train-snrs=-20,-15,-10,-10,-5,-5,0,5,10)

@@ -42,3 +42,11 @@ def test_the_figure_plots_each_row_and_the_targets(bench):
     targets = {line.get_label(): line for line in ax.lines if line.get_label().startswith("target")}
     assert targets["target: -0.3 points"].get_ydata()[0] == pytest.approx(96.2)
     assert targets["target: half the rate"].get_xdata()[0] == pytest.approx(20.0)
+
+
+def test_run_folders_name_their_settings(bench):
+    assert bench.run_settings(Path("runs/sparse_8")) == (8.0, 0.0)
+    assert bench.run_settings(Path("sparse_20_t1e-2")) == (20.0, 0.01)
+    assert bench.run_label(Path("sparse_8_t3e-3")) == "lambda 8, threshold lr 0.003"
+    with pytest.raises(ValueError, match="not a run folder"):
+        bench.run_settings(Path("sparse_x"))
