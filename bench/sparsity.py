@@ -109,9 +109,9 @@ def sparsity_figure(rows: list[dict]):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.5, 4.8), dpi=100)
+    fig = Figure(figsize=(9.0, 4.8), dpi=100)
     FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.11, 0.12, 0.62, 0.78))
+    ax = fig.add_axes((0.09, 0.12, 0.55, 0.78))
     for r in rows:
         ax.plot(100 * r["firing_rate_clean"], 100 * r["command_accuracy_m10"], "o", label=r["label"])
     base = rows[0]
@@ -130,11 +130,11 @@ def markdown(rows: list[dict], mapping: str | None, chosen: str | None) -> str:
     from navir_avsr.training.energy import energy_table
 
     base = rows[0]
-    lines = ["| model | firing rate clean (%) | firing rate -10 dB (%) | rate vs av | command acc. -10 dB (%) "
+    lines = ["| model | firing rate clean (%) | firing rate -10 dB (%) | av's rate / this rate | command acc. -10 dB (%) "
              "| change (points) | WER -10 dB (%) | E_SNN (uJ / sentence) |", "|" + "---|" * 8]
     for r in rows:
         lines.append(f"| {r['label']} | {100 * r['firing_rate_clean']:.2f} | {100 * r['firing_rate_m10']:.2f} "
-                     f"| {base['firing_rate_clean'] / r['firing_rate_clean']:.2f}x lower "
+                     f"| {base['firing_rate_clean'] / r['firing_rate_clean']:.2f}x "
                      f"| {100 * r['command_accuracy_m10']:.2f} "
                      f"| {100 * (r['command_accuracy_m10'] - base['command_accuracy_m10']):+.2f} "
                      f"| {100 * r['wer_m10']:.2f} | {r['energy']['e_snn_uj']:.1f} |")

@@ -30,7 +30,7 @@ def test_the_sparsest_model_within_the_accuracy_target_is_chosen(bench):
     assert bench.choose(rows)["label"] == "b"  # c is sparser but 1.5 points worse
     assert bench.choose([rows[0], rows[3]]) is None
     md = bench.markdown(rows, None, "b")
-    assert "| b | 18.00 | 19.00 | 2.22x lower | 96.25 | -0.25 |" in md
+    assert "| b | 18.00 | 19.00 | 2.22x | 96.25 | -0.25 |" in md
     assert "Chosen (sparsest within 0.3 points of av at -10 dB): b" in md
 
 
