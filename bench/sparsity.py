@@ -130,8 +130,8 @@ def markdown(rows: list[dict], mapping: str | None, chosen: str | None) -> str:
     from navir_avsr.training.energy import energy_table
 
     base = rows[0]
-    lines = ["| model | firing rate clean (%) | firing rate -10 dB (%) | av's rate / this rate | command acc. -10 dB (%) "
-             "| change (points) | WER -10 dB (%) | E_SNN (uJ / sentence) |", "|" + "---|" * 8]
+    lines = ["| model | firing rate clean (%) | firing rate -10 dB (%) | av's rate / this rate "
+             "| command acc. -10 dB (%) | change (points) | WER -10 dB (%) | E_SNN (uJ / sentence) |", "|" + "---|" * 8]
     for r in rows:
         lines.append(f"| {r['label']} | {100 * r['firing_rate_clean']:.2f} | {100 * r['firing_rate_m10']:.2f} "
                      f"| {base['firing_rate_clean'] / r['firing_rate_clean']:.2f}x "
