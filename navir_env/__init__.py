@@ -7,7 +7,8 @@ Importing this package registers ``NavirCell-v0`` with Gymnasium::
 
     env = gym.make("NavirCell-v0", snr_db=-10, noise="machinery", speakers="unseen")
 
-Modules: ``scene`` (the MJCF cell), ``robot`` (xArm 6 handles, mink IK),
+Modules: ``scene`` (the MJCF cell), ``robot`` (xArm 6 handles, mink IK), ``ik`` (mink's
+differential-IK step with its constant parts cached),
 ``tasks`` (one per verb: initial state, success, reward), ``operator`` (the
 spoken, noisy command clip), ``env`` (the Gymnasium environment),
 ``rendering`` (offscreen EGL / OSMesa).

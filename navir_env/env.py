@@ -43,6 +43,14 @@ scaled by :class:`~navir_env.robot.EELimits` (2 cm and 0.1 rad per step at
 Besides the Gymnasium API, tools (recorders, benchmarks) read :attr:`NavirCellEnv.dt`
 (seconds per step), :attr:`NavirCellEnv.command_clip` (the spoken clip of the episode,
 also above a decoding wrapper) and draw any camera with :meth:`NavirCellEnv.render_camera`.
+
+Speed (``docs/env/profile.md``, ``bench/env.py``, ``bench/env_profile.py``): physics is
+the larger part of a step; the IK step is mink's QP assembled with its constant parts
+cached (:mod:`navir_env.ik`, the same numbers bit for bit), the observation is filled in
+place, and the cell's poses are read once per step. ``gym.make("NavirCell-v0",
+disable_env_checker=True)`` leaves out gymnasium's passive API checker, which checks only
+the first reset and step and then costs a function call per step; it changes no
+observation.
 """
 
 from __future__ import annotations
@@ -73,6 +81,7 @@ ClipSource = Callable[[str, np.random.Generator], tuple]
 
 _BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                        mujoco.mjtWarning.mjWARN_BADQACC)
+_BAD_STATE_INDEX = np.array([int(w) for w in _BAD_STATE_WARNINGS])  # rows of data.warning.number
 # m; deeper contacts mean the solver has lost the plot (an arm slammed into the table at full torque sinks ~3 cm)
 _MAX_PENETRATION = 0.05
 
@@ -265,7 +274,7 @@ class NavirCellEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
             raise ValueError(f"action has shape {a.shape}, expected {self.action_space.shape} ({self.control} control)")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"action contains NaN or infinity: {a}")
         if self.control == "ee":
             self.controller.step(self.data, a)
@@ -274,7 +283,7 @@ class NavirCellEnv(gym.Env):
             self.data.ctrl[self.arm.actuator_ids] = a[:6]
             self.data.ctrl[self.arm.gripper_actuator] = a[6]
 
-        before = [self.data.warning[w].number for w in _BAD_STATE_WARNINGS]
+        before = self.data.warning.number[_BAD_STATE_INDEX]
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
         fault = self._physics_fault(before)
         if fault:
@@ -282,13 +291,14 @@ class NavirCellEnv(gym.Env):
             info.update(is_success=False, reason=fault, physics_fault=True)
             return self._obs(), 0.0, False, True, info
 
-        self.task.update(self.data)
+        poses = self.cell.poses(self.data)  # read once: the turn bookkeeping and the observation share it
+        self.task.update(self.data, poses)
         outcome = self.task.evaluate(self.data)
-        reward = self.task.reward(self.data, dense=self.reward_type == "dense")
+        reward = self.task.reward(self.data, dense=self.reward_type == "dense", outcome=outcome)
         terminated = bool(outcome.success and self.terminate_on_success)
         if self.render_mode == "human":
             self.render()
-        return self._obs(), float(reward), terminated, False, self._info(outcome)
+        return self._obs(poses), float(reward), terminated, False, self._info(outcome)
 
     # -- pieces ------------------------------------------------------------------
     @staticmethod
@@ -338,18 +348,22 @@ class NavirCellEnv(gym.Env):
         }
         return obs, meta
 
-    def _physics_fault(self, warnings_before: list[int]) -> str:
+    def _physics_fault(self, warnings_before: np.ndarray) -> str:
         d = self.data
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return "physics blow-up: non-finite state"
-        for w, n in zip(_BAD_STATE_WARNINGS, warnings_before):
-            if d.warning[w].number > n:
-                return f"physics blow-up: MuJoCo warning {mujoco.mjtWarning(w).name}"
-        if d.ncon and float(np.min(d.contact.dist[:d.ncon])) < -_MAX_PENETRATION:
-            return f"physics blow-up: penetration {-float(np.min(d.contact.dist[:d.ncon])):.3f} m"
+        raised = d.warning.number[_BAD_STATE_INDEX] > warnings_before
+        if raised.any():
+            return f"physics blow-up: MuJoCo warning {_BAD_STATE_WARNINGS[int(np.argmax(raised))].name}"
+        if d.ncon:
+            deepest = float(d.contact.dist[:d.ncon].min())
+            if deepest < -_MAX_PENETRATION:
+                return f"physics blow-up: penetration {-deepest:.3f} m"
         return ""
 
-    def _obs(self) -> dict[str, Any]:
+    def _obs(self, poses: np.ndarray | None = None) -> dict[str, Any]:
+        """The observation of the current state (``poses``: ``cell.poses(data)`` if already read)."""
+        # Fresh arrays every call: users keep observations (replay buffers), and gymnasium checks it.
         command = {k: v.copy() for k, v in self._command_obs.items()}
         if self.control == "ee":
             target_pos, target_yaw = self.controller.target_pos, self.controller.target_yaw
@@ -357,7 +371,7 @@ class NavirCellEnv(gym.Env):
             target_pos, target_yaw = self.arm.tcp_pos(self.data), self.arm.tcp_yaw(self.data)
         assert self.task is not None
         return {"robot": robot_vector(self.arm, self.data, target_pos, target_yaw),
-                "objects": objects_array(self.cell, self.data, self.task.turns), "command": command}
+                "objects": objects_array(self.cell, self.data, self.task.turns, poses), "command": command}
 
     def _info(self, outcome) -> dict[str, Any]:
         assert self.task is not None

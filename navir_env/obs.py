@@ -131,20 +131,37 @@ def object_row(name: str) -> int:
         raise KeyError(f"unknown object {name!r}; expected one of {OBJECT_NAMES}") from None
 
 
-def _finite32(x: np.ndarray) -> np.ndarray:
-    return np.nan_to_num(x.astype(np.float32), posinf=0.0, neginf=0.0)
+def _finite(out: np.ndarray) -> np.ndarray:
+    """``out`` with every NaN and infinity set to 0, in place (what ``np.nan_to_num(..., posinf=0, neginf=0)``
+    gives, without its cost when all is finite, as it almost always is)."""
+    bad = ~np.isfinite(out)
+    if bad.any():
+        out[bad] = 0.0
+    return out
 
 
 def robot_vector(arm: Arm, data: mujoco.MjData, target_pos, target_yaw: float) -> np.ndarray:
     """``obs["robot"]`` for the state in ``data`` and the controller's TCP target: (:data:`ROBOT_SIZE`,)
     float32, finite, in :data:`ROBOT_FIELDS` order (the commanded opening is read from ``data.ctrl``)."""
-    parts = {"joint_pos": arm.q(data), "joint_vel": arm.qd(data), "gripper": [arm.opening(data)],
-             "tcp_pos": arm.tcp_pos(data), "tcp_quat": arm.tcp_quat(data), "target_pos": target_pos,
-             "target_yaw": [target_yaw], "gripper_target": [data.ctrl[arm.gripper_actuator]]}
-    return _finite32(np.concatenate([np.asarray(parts[name], float) for name, _ in ROBOT_FIELDS]))
+    out = np.empty(ROBOT_SIZE, np.float32)  # each block is rounded from float64 as astype(float32) rounds
+    out[JOINT_POS] = data.qpos[arm.qpos_adr]
+    out[JOINT_VEL] = data.qvel[arm.qvel_adr]
+    out[GRIPPER] = arm.opening(data)
+    out[TCP_POS] = data.site_xpos[arm.tcp_site]
+    out[TCP_QUAT] = arm.tcp_quat(data)
+    out[TARGET_POS] = target_pos
+    out[TARGET_YAW] = target_yaw
+    out[GRIPPER_TARGET] = data.ctrl[arm.gripper_actuator]
+    return _finite(out)
 
 
-def objects_array(cell: Cell, data: mujoco.MjData, turns) -> np.ndarray:
+def objects_array(cell: Cell, data: mujoco.MjData, turns, poses: np.ndarray | None = None) -> np.ndarray:
     """``obs["objects"]`` for the state in ``data`` and each row's accumulated turn ``turns``
-    (one per row): :data:`OBJECTS_SHAPE` float32, finite, rows as :func:`object_row`."""
-    return _finite32(np.column_stack([cell.poses(data), np.asarray(turns, float)]))
+    (one per row): :data:`OBJECTS_SHAPE` float32, finite, rows as :func:`object_row`.
+
+    ``poses`` is ``cell.poses(data)`` when the caller has already read it this step (it is not read again).
+    """
+    out = np.empty(OBJECTS_SHAPE, np.float32)
+    out[:, :POSE_SIZE] = cell.poses(data) if poses is None else poses
+    out[:, TURN] = turns
+    return _finite(out)

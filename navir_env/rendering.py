@@ -7,7 +7,10 @@ context class, and reports which one it used.
 
 :class:`Renderers` keeps one such renderer per image size for a model, made on
 first use; ``NavirCellEnv`` renders through it (``render()`` and
-``render_camera()``).
+``render_camera()``). Each renderer's offscreen buffer is exactly its image size:
+the multisampled buffer is cleared and resolved whole every frame, and on a
+software rasteriser a buffer larger than the image (the model's 1280 x 1280) costs
+time for pixels nobody reads. The image is the same, pixel for pixel.
 """
 
 from __future__ import annotations
@@ -57,9 +60,9 @@ class Renderers:
     """Offscreen renderers of one model, one per (height, width), made on first use by :func:`make_renderer`.
 
     Args:
-        model: the model to draw. Its offscreen buffer (``vis.global_.offwidth`` /
-            ``offheight``) is enlarged when a requested size does not fit; that
-            changes nothing else about the model or its images.
+        model: the model to draw. Each renderer gets an offscreen buffer of its own image
+            size (``vis.global_.offwidth`` / ``offheight`` are set to it while the renderer
+            is made, then put back), whatever the model asks for.
 
     Attributes:
         backend: the GL backend of the last renderer made (None before the first).
@@ -80,8 +83,12 @@ class Renderers:
         renderer = self._by_size.get(key)
         if renderer is None:
             vis = self.model.vis.global_
-            vis.offwidth, vis.offheight = max(vis.offwidth, key[1]), max(vis.offheight, key[0])
-            renderer, self.backend = make_renderer(self.model, *key)
+            asked = vis.offwidth, vis.offheight
+            vis.offwidth, vis.offheight = key[1], key[0]  # read once, when the renderer's buffers are made
+            try:
+                renderer, self.backend = make_renderer(self.model, *key)
+            finally:
+                vis.offwidth, vis.offheight = asked
             self._by_size[key] = renderer
         renderer.update_scene(data, camera=camera)
         return renderer.render()

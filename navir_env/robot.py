@@ -26,6 +26,7 @@ import numpy as np
 
 from navir_avsr.lang.grammar import POSES
 
+from .ik import DiffIK
 from .scene import TABLE_TOP, asset_path
 
 __all__ = [
@@ -125,10 +126,10 @@ class Arm:
 
     # -- reading -------------------------------------------------------------
     def q(self, data: mujoco.MjData) -> np.ndarray:
-        return data.qpos[self.qpos_adr].copy()
+        return data.qpos[self.qpos_adr]  # indexing by an array copies
 
     def qd(self, data: mujoco.MjData) -> np.ndarray:
-        return data.qvel[self.qvel_adr].copy()
+        return data.qvel[self.qvel_adr]
 
     def tcp_pos(self, data: mujoco.MjData) -> np.ndarray:
         return data.site_xpos[self.tcp_site].copy()
@@ -209,13 +210,20 @@ def integrate_target(target_pos, target_yaw: float, action, tcp, limits: EELimit
     Returns:
         (new target position (3,) float64, new target yaw); the inputs are not modified.
     """
-    a = np.clip(np.asarray(action, float), -1.0, 1.0)
-    tcp = np.asarray(tcp, float)
-    target = np.asarray(target_pos, float) + a[:3] * limits.step_pos
-    target = np.clip(target, tcp - limits.lead, tcp + limits.lead)
-    pos = np.clip(target, np.array(limits.lower), np.array(limits.upper))
-    yaw = float(np.clip(target_yaw + a[3] * limits.step_yaw, -math.pi, math.pi))
-    return pos, yaw
+    # In plain floats, element by element: the same IEEE operations as NumPy's, without a dozen small-array calls.
+    a = [min(max(x, -1.0), 1.0) for x in np.asarray(action, float)[:4].tolist()]
+    tcp = np.asarray(tcp, float).tolist()
+    target = np.asarray(target_pos, float).tolist()
+    step, lead = limits.step_pos, limits.lead
+    pos = [min(max(min(max(t + ai * step, c - lead), c + lead), lo), hi)
+           for t, ai, c, lo, hi in zip(target, a, tcp, limits.lower, limits.upper)]
+    yaw = min(max(target_yaw + a[3] * limits.step_yaw, -math.pi), math.pi)
+    return np.array(pos), float(yaw)
+
+
+def _clip(x: np.ndarray, lo, hi) -> np.ndarray:
+    """``np.clip(x, lo, hi)`` for ``lo <= hi`` (the same values, NaN included), without its Python overhead."""
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 class EEController:
@@ -225,6 +233,9 @@ class EEController:
     one QP (``FrameTask`` on ``tcp`` + ``PostureTask``, configuration and
     velocity limits, ``daqp``) over the control period, integrates it and
     returns the arm's joint position targets and the gripper opening target.
+    The QP is ``mink.solve_ik``'s, solved by :class:`~navir_env.ik.DiffIK` (the
+    same numbers; its constant parts built once), so the task costs and the limits
+    are fixed at construction.
 
     Args:
         arm: handles into the simulated model.
@@ -252,6 +263,11 @@ class EEController:
             mink.ConfigurationLimit(self.ik_model),
             mink.VelocityLimit(self.ik_model, {n: MAX_JOINT_SPEED for n in ARM_JOINTS}),
         ]
+        # mink.solve_ik(configuration, [tcp_task, posture_task], dt, "daqp", damping=1e-3, limits=ik_limits),
+        # bit for bit, at a third of its cost (navir_env.ik)
+        self._ik = DiffIK(self.ik_model, self.tcp_task, self.posture_task, self.ik_limits, self.dt, damping=1e-3)
+        self._ik_q = np.full(self.ik_model.nq, MAX_OPENING / 2)  # fingers open; the arm's 6 entries set per solve
+        self._target = _DownPose()
         self.target_pos = np.zeros(3)
         self.target_yaw = 0.0
         self.q_cmd = np.zeros(6)
@@ -278,7 +294,7 @@ class EEController:
             (arm joint targets (6,), gripper opening target in m). Also writes
             them into ``data.ctrl``.
         """
-        a = np.clip(np.asarray(action, float), -1.0, 1.0)
+        a = _clip(np.asarray(action, float), -1.0, 1.0)
         self.target_pos, self.target_yaw = integrate_target(self.target_pos, self.target_yaw, a,
                                                             self.arm.tcp_pos(data), self.limits)
         self.opening_cmd = float((a[4] + 1.0) / 2.0 * MAX_OPENING)
@@ -292,19 +308,33 @@ class EEController:
         # Re-anchor on the measured joints when the command has run far ahead
         # (arm blocked by a contact), so releasing it does not cause a jump.
         q_meas = self.arm.q(data)
-        self.q_cmd = q_meas + np.clip(self.q_cmd - q_meas, -0.15, 0.15)
-        q = np.concatenate([self.q_cmd, [MAX_OPENING / 2] * 2])
+        self.q_cmd = q_meas + _clip(self.q_cmd - q_meas, -0.15, 0.15)
+        q = self._ik_q
+        q[self._ik_arm.qpos_adr] = self.q_cmd
         self.configuration.update(q)
-        self.tcp_task.set_target(mink.SE3.from_rotation_and_translation(
-            mink.SO3.from_matrix(down_rotation(self.target_yaw)), self.target_pos))
+        self.tcp_task.transform_target_to_world = self._target(self.target_pos, self.target_yaw)  # a fresh SE3
         try:
-            v = mink.solve_ik(self.configuration, [self.tcp_task, self.posture_task], self.dt, "daqp",
-                              damping=1e-3, limits=self.ik_limits)
+            v = self._ik.solve(self.configuration)
         except mink.NoSolutionFound:
             return self.q_cmd  # hold the last command rather than crash an episode
         q_next = self.configuration.integrate(v, self.dt)
-        self.q_cmd = np.clip(q_next[self._ik_arm.qpos_adr], self.arm.lower, self.arm.upper)
+        self.q_cmd = _clip(q_next[self._ik_arm.qpos_adr], self.arm.lower, self.arm.upper)
         return self.q_cmd
+
+
+class _DownPose:
+    """``SE3.from_rotation_and_translation(SO3.from_matrix(down_rotation(yaw)), pos)``, the same numbers,
+    with the quaternion of the last yaw kept (a target often moves without turning)."""
+
+    def __init__(self) -> None:
+        self._yaw: float | None = None
+        self._wxyz = np.empty(4)
+
+    def __call__(self, pos: np.ndarray, yaw: float) -> mink.SE3:
+        if yaw != self._yaw:
+            mujoco.mju_mat2Quat(self._wxyz, down_rotation(yaw).ravel())  # what SO3.from_matrix does
+            self._yaw = yaw
+        return mink.SE3(wxyz_xyz=np.concatenate([self._wxyz, pos]))
 
 
 class _PoseSolver:
@@ -317,6 +347,7 @@ class _PoseSolver:
         self.task = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=1.0)
         self.posture = mink.PostureTask(self.model, cost=1e-3)
         self.limits = [mink.ConfigurationLimit(self.model)]
+        self.ik = DiffIK(self.model, self.task, self.posture, self.limits, 0.1, damping=1e-3)  # = mink.solve_ik
 
     def __call__(self, pos, yaw: float, q0, iters: int, tol: float) -> tuple[np.ndarray, float]:
         q = np.concatenate([q0, [MAX_OPENING / 2] * 2])
@@ -330,8 +361,7 @@ class _PoseSolver:
             err = float(np.linalg.norm(e[:3]) + 0.1 * np.linalg.norm(e[3:]))
             if err < tol:
                 break
-            v = mink.solve_ik(self.configuration, [self.task, self.posture], 0.1, "daqp",
-                              damping=1e-3, limits=self.limits)
+            v = self.ik.solve(self.configuration)
             self.configuration.integrate_inplace(v, 0.1)
         return self.configuration.q[self.arm.qpos_adr].copy(), err
 

@@ -223,7 +223,10 @@ def build_spec(shadows: bool = False) -> mujoco.MjSpec:
     spec.add_material(name="table", rgba=[0.78, 0.72, 0.62, 1], specular=0.1, shininess=0.1)
 
     world = spec.worldbody
-    world.add_geom(name="floor", type=GEOM.mjGEOM_PLANE, size=[3, 3, 0.05], pos=[0, 0, -0.75],
+    # A plane's third size is its rendering grid (lit per vertex): 0.2 m draws 1/16 of the vertices of 0.05 m,
+    # renders the front camera ~15 % faster on a software rasteriser, and changes no pixel by more than one
+    # level (docs/env/profile.md); collisions with a plane ignore its size.
+    world.add_geom(name="floor", type=GEOM.mjGEOM_PLANE, size=[3, 3, 0.2], pos=[0, 0, -0.75],
                    material="floor", contype=_CONTYPE, conaffinity=_CONAFFINITY)
     world.add_geom(name="table", type=GEOM.mjGEOM_BOX, size=[*TABLE_HALF, 0.02], pos=[*TABLE_CENTRE, TABLE_TOP - 0.02],
                    material="table", contype=_CONTYPE, conaffinity=_CONAFFINITY, condim=3,
@@ -248,7 +251,77 @@ def build_spec(shadows: bool = False) -> mujoco.MjSpec:
                     specular=[0.1, 0.1, 0.1], castshadow=shadows)
     world.add_light(name="fill", pos=[1.2, 0.5, 1.2], dir=[-0.6, -0.3, -0.7], diffuse=[0.3, 0.3, 0.3],
                     specular=[0, 0, 0], castshadow=False)
+    _draw_cylinders_as_meshes(spec)
     return spec
+
+
+# Geom group the drawn-as-mesh cylinder primitives move to: hidden in MuJoCo's default view options (0-2 shown).
+HIDDEN_GROUP = 3
+_CYLINDER_STACKS = 2
+
+
+def _cylinder_mesh(spec: mujoco.MjSpec, name: str, radius: float, half_length: float, slices: int) -> str:
+    """A closed cylinder mesh along z: ``slices`` sides at the angles MuJoCo's primitive uses (so the same outline),
+    :data:`_CYLINDER_STACKS` rings of side quads with radial normals, flat caps with their own vertices."""
+    a = 2.0 * np.pi * np.arange(slices) / slices
+    rim = np.column_stack([radius * np.cos(a), radius * np.sin(a)])
+    rings = [np.column_stack([rim, np.full(slices, z)])
+             for z in np.linspace(-half_length, half_length, _CYLINDER_STACKS + 1)]
+    radial = np.column_stack([np.cos(a), np.sin(a), np.zeros(slices)])
+    down, up = np.tile([0.0, 0.0, -1.0], (slices, 1)), np.tile([0.0, 0.0, 1.0], (slices, 1))
+    verts = np.vstack(rings + [rings[0], rings[-1], [[0.0, 0.0, -half_length], [0.0, 0.0, half_length]]])
+    normals = np.vstack([radial] * len(rings) + [down, up, [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]])
+    n, faces = slices, []
+    for k in range(_CYLINDER_STACKS):
+        for i in range(n):
+            j = (i + 1) % n
+            faces += [[k * n + i, k * n + j, (k + 1) * n + j], [k * n + i, (k + 1) * n + j, (k + 1) * n + i]]
+    low, high, centre = len(rings) * n, (len(rings) + 1) * n, (len(rings) + 2) * n
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [[centre, low + j, low + i], [centre + 1, high + i, high + j]]
+    mesh = spec.add_mesh(name=name)
+    mesh.uservert = verts.ravel().tolist()
+    mesh.usernormal = normals.ravel().tolist()
+    mesh.userface = mesh.userfacenormal = np.ravel(faces).tolist()
+    return mesh.name
+
+
+def _z_to(direction: np.ndarray) -> list[float]:
+    """Quaternion turning +z onto ``direction``."""
+    d = direction / np.linalg.norm(direction)
+    axis, c = np.cross([0.0, 0.0, 1.0], d), float(d[2])
+    if np.linalg.norm(axis) < 1e-12:
+        return [1.0, 0.0, 0.0, 0.0] if c > 0 else [0.0, 1.0, 0.0, 0.0]
+    q = np.concatenate([[1.0 + c], axis])
+    return (q / np.linalg.norm(q)).tolist()
+
+
+def _draw_cylinders_as_meshes(spec: mujoco.MjSpec) -> None:
+    """Draw every cylinder of the cell as a mesh twin; the primitive stays, hidden, for the physics.
+
+    MuJoCo draws a cylinder primitive ``numslices`` (28) around by ``numstacks`` (16) along its
+    axis, ~1000 triangles, whose stacks only serve per-vertex lighting; on a software rasteriser
+    the cell's eleven cylinders (robot links, the battery and the mouse's and battery's details)
+    were ~15 % of a front-camera frame. The twin has the same sides at the same angles and two
+    stacks (~170 triangles): frames change by at most 2 levels in 0.05 % of their pixels
+    (``docs/env/profile.md``). Twins are massless and collide with nothing; the primitives keep
+    their mass, inertia and contacts in :data:`HIDDEN_GROUP`, so the physics is the same bit for
+    bit (``tests/test_env_golden.py``).
+    """
+    slices = spec.visual.quality.numslices
+    for geom in list(spec.geoms):
+        if geom.type != GEOM.mjGEOM_CYLINDER:
+            continue
+        if np.isnan(geom.fromto[0]):
+            pos, quat, half = list(geom.pos), list(geom.quat), float(geom.size[1])
+        else:
+            a, b = np.array(geom.fromto[:3]), np.array(geom.fromto[3:])
+            pos, quat, half = ((a + b) / 2).tolist(), _z_to(b - a), float(np.linalg.norm(b - a) / 2)
+        mesh = _cylinder_mesh(spec, f"{geom.name}_visual", float(geom.size[0]), half, slices)
+        geom.parent.add_geom(name=f"{geom.name}_visual", type=GEOM.mjGEOM_MESH, meshname=mesh, pos=pos, quat=quat,
+                             mass=0.0, contype=0, conaffinity=0, group=geom.group, rgba=list(geom.rgba))
+        geom.group = HIDDEN_GROUP
 
 
 @lru_cache(maxsize=2)
@@ -420,6 +493,8 @@ class Cell:
     container_body: dict[str, int] = field(init=False)
     object_geoms: dict[str, frozenset[int]] = field(init=False)
     container_geoms: dict[str, frozenset[int]] = field(init=False)
+    _pose_qpos: np.ndarray = field(init=False, repr=False, compare=False)
+    _pose_mocap: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         m = self.model
@@ -432,6 +507,9 @@ class Cell:
                              for n, b in self.object_body.items()}
         self.container_geoms = {n: frozenset(np.flatnonzero(m.geom_bodyid == b).tolist())
                                 for n, b in self.container_body.items()}
+        # poses() reads every row with one index each: qpos addresses (objects x 7), mocap ids (containers)
+        self._pose_qpos = np.array([np.arange(a, a + 7) for a in self.object_qpos.values()])
+        self._pose_mocap = np.array([self.container_mocap[n] for n in CONTAINERS])
 
     # -- writing state --------------------------------------------------------
     def set_object_pose(self, data: mujoco.MjData, name: str, pos, quat=(1.0, 0.0, 0.0, 0.0)) -> None:
@@ -475,16 +553,17 @@ class Cell:
     def container_pos(self, data: mujoco.MjData, name: str) -> np.ndarray:
         return data.mocap_pos[self.container_mocap[name]].copy()
 
+    def object_poses(self, data: mujoco.MjData) -> np.ndarray:
+        """(len(OBJECTS), 7) array of position + quaternion (free-joint qpos), in OBJECTS order; a copy."""
+        return data.qpos[self._pose_qpos]
+
     def poses(self, data: mujoco.MjData) -> np.ndarray:
         """(len(OBJECTS) + len(CONTAINERS), 7) array of position + quaternion, objects then containers."""
-        out = np.empty((len(OBJECTS) + len(CONTAINERS), 7))
-        for i, n in enumerate(OBJECTS):
-            a = self.object_qpos[n]
-            out[i] = data.qpos[a:a + 7]
-        for j, n in enumerate(CONTAINERS):
-            k = self.container_mocap[n]
-            out[len(OBJECTS) + j, :3] = data.mocap_pos[k]
-            out[len(OBJECTS) + j, 3:] = data.mocap_quat[k]
+        n = len(OBJECTS)
+        out = np.empty((n + len(CONTAINERS), 7))
+        out[:n] = data.qpos[self._pose_qpos]
+        out[n:, :3] = data.mocap_pos[self._pose_mocap]
+        out[n:, 3:] = data.mocap_quat[self._pose_mocap]
         return out
 
 

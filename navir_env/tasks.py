@@ -104,6 +104,9 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+_CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])
+
+
 def twists_about_z(q_from, q_to) -> np.ndarray:
     """Row by row, the angle (rad, in [-pi, pi)) of the rotation from ``q_from`` to ``q_to`` about world +z.
 
@@ -111,12 +114,13 @@ def twists_about_z(q_from, q_to) -> np.ndarray:
     decomposition of the relative world-frame rotation ``q_to * conj(q_from)``, so a ball
     that also rolls still reports only its turn about the vertical.
     """
-    a = np.asarray(q_from, float)
+    a = np.asarray(q_from, float) * _CONJUGATE  # conj(q_from) = (w2, x2, y2, z2); a sign flip is exact
     b = np.asarray(q_to, float)
-    w1, x1, y1, z1 = b.T
-    w2, x2, y2, z2 = a[:, 0], -a[:, 1], -a[:, 2], -a[:, 3]
-    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
-    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    p = b * a  # (w1 w2, x1 x2, y1 y2, z1 z2)
+    r = b * a[:, ::-1]  # (w1 z2, x1 y2, y1 x2, z1 w2)
+    # the w and z of the Hamilton product b * a, each summed left to right as written out in full
+    w = p[:, 0] - p[:, 1] - p[:, 2] - p[:, 3]
+    z = r[:, 0] + r[:, 1] - r[:, 2] + r[:, 3]
     return np.mod(2.0 * np.arctan2(z, w) + math.pi, 2.0 * math.pi) - math.pi
 
 
@@ -124,6 +128,18 @@ def twist_about_z(q_from, q_to) -> float:
     """Angle (rad, in [-pi, pi)) of the rotation from ``q_from`` to ``q_to`` about world +z
     (one row of :func:`twists_about_z`)."""
     return float(twists_about_z(np.reshape(q_from, (1, 4)), np.reshape(q_to, (1, 4)))[0])
+
+
+# Far above the rounding differences between two ways of summing 3 or 4 products (~1e-16), far below anything
+# physical (m, rad).
+_NEAR = 1e-9
+
+
+def _disturbed_exact(now: np.ndarray, start: np.ndarray) -> bool:
+    """One object's verdict of :meth:`Task.disturbed`, by the formula that defines it."""
+    moved = np.linalg.norm(now[:3] - start[:3]) > DISTURB_DISTANCE
+    angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(now[3:], start[3:])))))
+    return bool(moved or angle > DISTURB_ANGLE)
 
 
 def _touching(data: mujoco.MjData, geoms_a: frozenset[int], geoms_b: frozenset[int]) -> bool:
@@ -158,7 +174,8 @@ class Task:
         self.arm = arm
         self._left_pad = frozenset({cell.model.geom("left_pad").id})
         self._right_pad = frozenset({cell.model.geom("right_pad").id})
-        self._initial: dict[str, np.ndarray] = {}
+        self._initial_poses: np.ndarray | None = None  # Cell.object_poses at record_initial
+        self._initial_rows: list[list[float]] = []  # the same, as plain floats for disturbed()
         #: Accumulated turn about +z (rad, counter-clockwise positive) of every row of
         #: :data:`~navir_env.obs.OBJECT_NAMES` since :meth:`record_initial`; ``obs["objects"][:, TURN]``.
         self.turns = np.zeros(len(OBJECT_NAMES))
@@ -184,37 +201,52 @@ class Task:
 
     def record_initial(self, data: mujoco.MjData) -> None:
         """Remember every object's pose, for rotation tracking and disturbance bookkeeping."""
-        self._initial = {n: data.qpos[self.cell.object_qpos[n]:self.cell.object_qpos[n] + 7].copy()
-                         for n in OBJECTS}
+        self._initial_poses = self.cell.object_poses(data)
+        self._initial_rows = self._initial_poses.tolist()
         self._last_quats = self.cell.poses(data)[:, POSE_QUAT]
         self.turns = np.zeros(len(OBJECT_NAMES))
 
-    def update(self, data: mujoco.MjData) -> None:
-        """Per control step bookkeeping: accumulate :attr:`turns`; cheap, idempotent."""
-        quats = self.cell.poses(data)[:, POSE_QUAT]
+    def update(self, data: mujoco.MjData, poses: np.ndarray | None = None) -> None:
+        """Per control step bookkeeping: accumulate :attr:`turns`; cheap, idempotent.
+
+        ``poses`` is ``cell.poses(data)`` when the caller has already read it for this state.
+        """
+        quats = (self.cell.poses(data) if poses is None else poses)[:, POSE_QUAT]
         self.turns += twists_about_z(self._last_quats, quats)
         self._last_quats = quats
 
     def evaluate(self, data: mujoco.MjData) -> Outcome:
         raise NotImplementedError
 
-    def reward(self, data: mujoco.MjData, dense: bool = False) -> float:
-        """1 on success else 0; with ``dense`` the documented shaping term is added."""
-        r = 1.0 if self.evaluate(data).success else 0.0
+    def reward(self, data: mujoco.MjData, dense: bool = False, outcome: Outcome | None = None) -> float:
+        """1 on success else 0; with ``dense`` the documented shaping term is added.
+
+        ``outcome`` is :meth:`evaluate` of this same state when the caller has it (it is not evaluated again).
+        """
+        if outcome is None:
+            outcome = self.evaluate(data)
+        r = 1.0 if outcome.success else 0.0
         return r + self._shaping(data) if dense else r
 
     def disturbed(self, data: mujoco.MjData) -> tuple[str, ...]:
         """Objects other than the named one that moved or turned noticeably since the start."""
+        if self._initial_poses is None:
+            return ()
+        now = self.cell.object_poses(data)
         out = []
-        for name in OBJECTS:
-            if name == self.command.object or name not in self._initial:
+        # In plain floats (a few objects: cheaper than NumPy calls); a distance or an angle within _NEAR of
+        # its threshold is decided by the NumPy formula instead, whose rounding defines the verdict.
+        for i, (name, p, s0) in enumerate(zip(OBJECTS, now.tolist(), self._initial_rows)):
+            if name == self.command.object:
                 continue
-            a = self.cell.object_qpos[name]
-            now = data.qpos[a:a + 7]
-            start = self._initial[name]
-            moved = np.linalg.norm(now[:3] - start[:3]) > DISTURB_DISTANCE
-            angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(now[3:], start[3:])))))
-            if moved or angle > DISTURB_ANGLE:
+            dx, dy, dz = p[0] - s0[0], p[1] - s0[1], p[2] - s0[2]
+            moved = math.sqrt(dx * dx + dy * dy + dz * dz)
+            angle = 2.0 * math.acos(min(1.0, abs(p[3] * s0[3] + p[4] * s0[4] + p[5] * s0[5] + p[6] * s0[6])))
+            if abs(moved - DISTURB_DISTANCE) < _NEAR or abs(angle - DISTURB_ANGLE) < _NEAR:
+                hit = _disturbed_exact(now[i], self._initial_poses[i])
+            else:
+                hit = moved > DISTURB_DISTANCE or angle > DISTURB_ANGLE
+            if hit:
                 out.append(name)
         return tuple(out)
 
@@ -244,8 +276,8 @@ class Task:
 
     def inside(self, data: mujoco.MjData, name: str, container: str) -> bool:
         """Object centre within the container's inner walls, above its floor and below its rim."""
-        p = self.cell.object_pos(data, name)
-        c = self.cell.container_pos(data, container)
+        p = self.cell.object_pos(data, name).tolist()  # plain floats: the same arithmetic, cheaper
+        c = self.cell.container_pos(data, container).tolist()
         spec = CONTAINER_SPECS[container]
         return (abs(p[0] - c[0]) <= spec.inner[0] and abs(p[1] - c[1]) <= spec.inner[1]
                 and c[2] + spec.floor <= p[2] <= c[2] + spec.height)
@@ -272,7 +304,7 @@ class Task:
 
     def off_table(self, data: mujoco.MjData, name: str) -> bool:
         """The object's centre is beyond the table top or below its surface."""
-        p = self.cell.object_pos(data, name)
+        p = self.cell.object_pos(data, name).tolist()
         return (abs(p[0] - _TABLE_CENTRE[0]) > _TABLE_HALF[0] or abs(p[1] - _TABLE_CENTRE[1]) > _TABLE_HALF[1]
                 or p[2] < TABLE_TOP)
 
@@ -447,6 +479,11 @@ class RotateTask(Task):
         if self.touches_robot(data, name):
             return Outcome(False, f"{name} turned but still touches the gripper")
         return Outcome(True)
+
+    def reward(self, data: mujoco.MjData, dense: bool = False, outcome: Outcome | None = None) -> float:
+        """As :meth:`Task.reward`, always evaluating again: :meth:`evaluate` advances the turn bookkeeping, and the
+        reward has always been taken after that second call."""
+        return super().reward(data, dense)
 
     def _shaping(self, data: mujoco.MjData) -> float:
         name = self.command.object

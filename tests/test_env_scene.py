@@ -152,3 +152,39 @@ def test_renders_every_camera(cell):
             r.update_scene(d, camera=cam)
             img = r.render()
             assert img.shape == (64, 64, 3) and img.std() > 5
+
+
+def test_cylinders_are_drawn_as_mesh_twins_that_change_no_physics(cell, monkeypatch):
+    """Every cylinder primitive keeps its mass and contacts, hidden; a massless, non-colliding mesh draws it."""
+    m = cell.model
+    cylinders = [i for i in range(m.ngeom) if m.geom_type[i] == mujoco.mjtGeom.mjGEOM_CYLINDER]
+    assert {m.geom(i).name for i in cylinders} >= {"base", "link1", "battery", "mouse_wheel"}
+    for i in cylinders:
+        twin = m.geom(f"{m.geom(i).name}_visual")
+        assert m.geom_group[i] == scene.HIDDEN_GROUP and twin.group[0] < scene.HIDDEN_GROUP
+        assert twin.type[0] == mujoco.mjtGeom.mjGEOM_MESH and twin.bodyid[0] == m.geom_bodyid[i]
+        assert twin.contype[0] == 0 and twin.conaffinity[0] == 0
+        np.testing.assert_array_equal(twin.rgba, m.geom_rgba[i])
+    # the twins add nothing to any body: its mass and inertia are those of the cell drawn without them
+    monkeypatch.setattr(scene, "_draw_cylinders_as_meshes", lambda spec: None)
+    plain = mujoco.MjModel.from_xml_string(scene.build_spec().to_xml())  # compiled as build_model compiles
+    assert plain.ngeom == m.ngeom - len(cylinders)
+    for field in ("body_mass", "body_inertia", "body_ipos", "body_iquat"):
+        np.testing.assert_array_equal(getattr(m, field), getattr(plain, field))
+
+
+def test_renderers_size_their_buffer_to_the_image_and_leave_the_model_as_it_was(cell):
+    if "MUJOCO_GL" not in os.environ:
+        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
+    from navir_env.rendering import Renderers
+
+    m = cell.model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    asked = (m.vis.global_.offwidth, m.vis.global_.offheight)
+    renderers = Renderers(m)
+    small = renderers.render(d, "front", 96, 64)
+    big = renderers.render(d, "front", asked[0] + 40, 48)  # wider than the model's own buffer
+    assert small.shape == (64, 96, 3) and big.shape == (48, asked[0] + 40, 3)
+    assert (m.vis.global_.offwidth, m.vis.global_.offheight) == asked
+    renderers.close()

@@ -390,3 +390,63 @@ def test_setup_is_seeded(env):
     np.testing.assert_array_equal(a, data.qpos)
     start(Command("place", "mouse", "box"), seed=12)
     assert not np.array_equal(a, data.qpos)
+
+
+def _disturbed_reference(task, data) -> tuple[str, ...]:
+    """Task.disturbed as first written: one object at a time, NumPy's norm and dot."""
+    out = []
+    for name in OBJECTS:
+        if name == task.command.object:
+            continue
+        a = task.cell.object_qpos[name]
+        now, start = data.qpos[a:a + 7], task._initial_poses[OBJECTS.index(name)]
+        moved = np.linalg.norm(now[:3] - start[:3]) > tasks.DISTURB_DISTANCE
+        angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(now[3:], start[3:])))))
+        if moved or angle > tasks.DISTURB_ANGLE:
+            out.append(name)
+    return tuple(out)
+
+
+def test_disturbed_agrees_with_its_per_object_formula_at_the_thresholds(env):
+    """The fast path decides far from a threshold; within a hair of one the per-object formula does."""
+    model, data, cell, _, start = env
+    task = start(Command("pick", "blue_cube"))
+    rng = np.random.default_rng(4)
+    for k in range(400):
+        task.record_initial(data)
+        for name in OBJECTS[1:]:
+            p, q = cell.object_pos(data, name), cell.object_quat(data, name)
+            direction = rng.normal(size=3)
+            # distances and turns at the thresholds, a few ulps either side, and far from them
+            d = tasks.DISTURB_DISTANCE * (1.0 + rng.choice([0.0, 1e-16, -1e-16, 3e-16, 1e-3, -0.5]))
+            data.qpos[cell.object_qpos[name]:cell.object_qpos[name] + 3] = p + d * direction / np.linalg.norm(direction)
+            turn = tasks.DISTURB_ANGLE * (1.0 + rng.choice([0.0, 1e-15, -1e-15, 0.2, -0.2]))
+            a = cell.object_qpos[name] + 3
+            data.qpos[a:a + 4] = _rotated_about_z(q, turn)
+        assert task.disturbed(data) == _disturbed_reference(task, data), k
+
+
+def _rotated_about_z(q, angle):
+    w1, z1 = math.cos(angle / 2), math.sin(angle / 2)
+    w2, x2, y2, z2 = q
+    return np.array([w1 * w2 - z1 * z2, w1 * x2 - z1 * y2, w1 * y2 + z1 * x2, w1 * z2 + z1 * w2])
+
+
+def test_twists_about_z_is_the_written_out_product_bit_for_bit():
+    def reference(q_from, q_to):
+        a, b = np.asarray(q_from, float), np.asarray(q_to, float)
+        w1, x1, y1, z1 = b.T
+        w2, x2, y2, z2 = a[:, 0], -a[:, 1], -a[:, 2], -a[:, 3]
+        w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+        z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+        return np.mod(2.0 * np.arctan2(z, w) + math.pi, 2.0 * math.pi) - math.pi
+
+    rng = np.random.default_rng(5)
+    for i in range(500):
+        a = rng.normal(size=(8, 4))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        b = a + rng.normal(size=(8, 4)) * 10.0 ** rng.uniform(-12, 0)
+        b /= np.linalg.norm(b, axis=1, keepdims=True)
+        if i % 3 == 0:
+            b = a.copy()  # no turn: what every resting object reports each step
+        assert tasks.twists_about_z(a, b).tobytes() == reference(a, b).tobytes()
