@@ -187,11 +187,11 @@ def bench_fetch(steps: int, renders: int = 30, python: str | None = None) -> dic
         return {"error": f"{type(err).__name__}: {err}"}
 
 
-def _median(rounds: list):
+def median_tree(rounds: list):
     """The element-wise median of a list of equally shaped JSON trees (numbers only; the rest from round 0)."""
     first = rounds[0]
     if isinstance(first, dict):
-        return {k: _median([r[k] for r in rounds if isinstance(r, dict) and k in r]) for k in first}
+        return {k: median_tree([r[k] for r in rounds if isinstance(r, dict) and k in r]) for k in first}
     if isinstance(first, (int, float)) and not isinstance(first, bool):
         return round(float(np.median(rounds)), 4)
     return first
@@ -217,7 +217,7 @@ def main() -> None:
     result = {
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "mujoco": mujoco.__version__,
                     "MUJOCO_GL": os.environ.get("MUJOCO_GL", ""), "load_average_1min": load},
-        **_median(rounds),
+        **median_tree(rounds),
         "resets": bench_resets(),
         "rounds": rounds,
     }

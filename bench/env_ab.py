@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
+from env import median_tree  # bench/env.py: this script's folder is on sys.path
 
 BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
@@ -60,15 +60,6 @@ def _run(python: str, tree: Path | None, steps: int, renders: int, fetch: bool) 
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _median(rounds: list):
-    first = rounds[0]
-    if isinstance(first, dict):
-        return {k: _median([r[k] for r in rounds if isinstance(r, dict) and k in r]) for k in first}
-    if isinstance(first, (int, float)) and not isinstance(first, bool):
-        return round(float(np.median(rounds)), 4)
-    return first
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline", type=Path, required=True, help="a tree holding the baseline's navir_env/")
@@ -89,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             r["fetch"] = _run(args.fetch_python, None, args.steps, args.renders, True)
         rounds.append(r)
         print(json.dumps(r), file=sys.stderr)
-    med = _median(rounds)
+    med = median_tree(rounds)
     cur, base = med["current"], med["baseline"]
     result = {"median": med, "load_average_1min": [r["load_average_1min"] for r in rounds],
               "current_over_baseline": {
