@@ -40,15 +40,13 @@ import numpy as np
 
 from navir_avsr.errors import NavirError
 
-from .integer import ACT_STEP_FRACTION_BITS, IntegerNavir, accumulate, engine_params, run_layer
+from .integer import ACT_STEP_FRACTION_BITS, PARTS, IntegerNavir, accumulate, engine_params, run_layer, run_parts
 from .quant import IntLayer
 
 __all__ = [
     "AkidaUnavailable",
     "EngineExportError",
     "INSTALL_HINT",
-    "AKD1000_NPS",
-    "PARTS",
     "require_akida",
     "AkidaParts",
     "export_model",
@@ -66,10 +64,6 @@ __all__ = [
 ]
 
 INSTALL_HINT = 'pip install "navir[akida]"  (BrainChip\'s akida engine, proprietary licence, numpy only)'
-#: Neural processors of one AKD1000 (20 nodes of 4).
-AKD1000_NPS = 80
-#: The recognizer's parts in data-flow order.
-PARTS: tuple[str, ...] = ("image", "video", "spec", "head")
 
 
 class AkidaUnavailable(NavirError, ImportError):
@@ -189,8 +183,7 @@ def _check_layer(layer: IntLayer, first: bool) -> None:
 
 
 def _engine_layer(akida, layer: IntLayer, in_shape: tuple[int, int, int], first: bool):
-    """One engine layer (not yet in a model) and the variables to set once it is."""
-    _check_layer(layer, first)
+    """One engine layer (not yet in a model) and the variables to set once it is (``layer`` already checked)."""
     c, h, w = in_shape
     act = layer.a_bits > 0
     common = dict(name=layer.name, activation=act)
@@ -320,20 +313,8 @@ class EngineNavir:
 
     def __call__(self, frames: np.ndarray | None = None, frame_index: np.ndarray | None = None,
                  spec: np.ndarray | None = None) -> np.ndarray:
-        embeddings = []
-        if "image" in self.parts.models:
-            if frames is None or frame_index is None:
-                raise ValueError(f"a {self.parts.modality!r} model needs frames and frame_index")
-            emb = self._run("image", np.asarray(frames))
-            win = emb[np.asarray(frame_index)].transpose(0, 2, 1)[..., None]
-            embeddings.append(self._run("video", win))
-        if "spec" in self.parts.models:
-            if spec is None:
-                raise ValueError(f"a {self.parts.modality!r} model needs spectrogram windows")
-            embeddings.append(self._run("spec", np.asarray(spec)))
-        x = embeddings[0] if len(embeddings) == 1 else np.concatenate(embeddings, axis=1)
-        potentials = self._run("head", x).astype(np.float64)
-        return potentials * self._scale + self._bias
+        potentials = run_parts(self._run, self.parts.models, self.parts.modality, frames, frame_index, spec)
+        return potentials.astype(np.float64) * self._scale + self._bias
 
 
 @dataclass
@@ -396,24 +377,16 @@ def compare_layers(parts: AkidaParts, frames: np.ndarray | None, frame_index: np
     single = single if single is not None else single_layer_models(parts)
 
     def chain(part: str, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x)
         for layer in parts.layers[part]:
             theirs = np.rint(_engine_forward(single[layer.name], x, layer.kind == "dense")).astype(np.int64)
-            if layer.a_bits:
-                y = run_layer(layer, x)
-                agreement.add(layer.name, y.astype(np.int64), theirs)
-            else:
-                agreement.add(layer.name, accumulate(layer, x)[0].astype(np.int64), theirs)
-                y = run_layer(layer, x)
+            y = run_layer(layer, x)
+            ours = y if layer.a_bits else accumulate(layer, x)[0]  # a logits layer: its accumulators
+            agreement.add(layer.name, ours.astype(np.int64), theirs)
             x = y
         return x
 
-    embeddings = []
-    if "image" in parts.layers and frames is not None:
-        emb = chain("image", np.asarray(frames))
-        embeddings.append(chain("video", emb[np.asarray(frame_index)].transpose(0, 2, 1)[..., None]))
-    if "spec" in parts.layers and spec is not None:
-        embeddings.append(chain("spec", np.asarray(spec)))
-    chain("head", embeddings[0] if len(embeddings) == 1 else np.concatenate(embeddings, axis=1))
+    run_parts(chain, parts.layers, parts.modality, frames, frame_index, spec)
     return agreement
 
 

@@ -23,19 +23,24 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable, Collection
 
 import numpy as np
 import torch
 
 from .quant import IntLayer, export_blocks, is_quantized
 
-__all__ = ["run_layer", "run_layers", "IntegerNavir", "accumulate", "engine_params", "ACT_STEP_FRACTION_BITS"]
+__all__ = ["run_layer", "run_layers", "run_parts", "IntegerNavir", "accumulate", "engine_params",
+           "ACT_STEP_FRACTION_BITS", "PARTS"]
 
 _EXACT_LIMIT = 2.0**52
 
 #: The Akida engine keeps ``act_step`` in fixed point with this many fractional
 #: bits, rounding a finer value down (docs/reference.md section 4).
 ACT_STEP_FRACTION_BITS = 4
+
+#: The recognizer's parts in data-flow order (each a chain of layers).
+PARTS: tuple[str, ...] = ("image", "video", "spec", "head")
 
 
 def _same_pad(x: np.ndarray, k: int, s: int) -> np.ndarray:
@@ -138,6 +143,31 @@ def run_layers(layers: list[IntLayer], x: np.ndarray, rates: dict[str, list[int]
     return x
 
 
+def run_parts(run: Callable[[str, np.ndarray], np.ndarray], present: Collection[str], modality: str,
+              frames: np.ndarray | None, frame_index: np.ndarray | None, spec: np.ndarray | None) -> np.ndarray:
+    """The recognizer's flow over its parts, each computed by ``run(part, x)`` (torch layout in and out).
+
+    ``image`` runs once per frame and each window gathers its frames' embeddings
+    for ``video``; ``spec`` runs per window; the embeddings are concatenated for
+    ``head``, whose output is returned.  ``present``: the parts the model has.
+
+    Raises:
+        ValueError: a stream the model reads is missing.
+    """
+    embeddings = []
+    if "image" in present:
+        if frames is None or frame_index is None:
+            raise ValueError(f"a {modality!r} model needs frames and frame_index")
+        emb = run("image", frames)  # (F, D)
+        embeddings.append(run("video", emb[np.asarray(frame_index)].transpose(0, 2, 1)[..., None]))
+    if "spec" in present:
+        if spec is None:
+            raise ValueError(f"a {modality!r} model needs spectrogram windows")
+        embeddings.append(run("spec", spec))
+    x = embeddings[0] if len(embeddings) == 1 else np.concatenate(embeddings, axis=1)
+    return run("head", x)
+
+
 class IntegerNavir:
     """Integer-only inference of a QAT :class:`navir_avsr.model.nn.NavirAVSR`.
 
@@ -183,28 +213,20 @@ class IntegerNavir:
     def __call__(self, frames: np.ndarray | None = None, frame_index: np.ndarray | None = None,
                  spec: np.ndarray | None = None, record: bool = False) -> np.ndarray:
         rates = self.rates if record else None
-        parts = []
-        if self.image is not None:
-            if frames is None or frame_index is None:
-                raise ValueError(f"a {self.modality!r} model needs frames and frame_index")
-            emb = run_layers(self.image, _as_uint8(frames, "frames"), rates)  # (F, 128)
-            win = emb[np.asarray(frame_index)]  # (N, W, 128)
-            parts.append(run_layers(self.video, win.transpose(0, 2, 1)[..., None], rates))
-        if self.spec is not None:
-            if spec is None:
-                raise ValueError(f"a {self.modality!r} model needs spectrogram windows")
-            parts.append(run_layers(self.spec, _as_uint8(spec, "spec"), rates))
-        x = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-        return run_layers(self.head, x, rates)
+        inputs = {"image": "frames", "spec": "spec"}  # the parts reading the raw uint8 streams
 
-    _PARTS = ("image", "video", "spec", "head")
+        def run(part: str, x: np.ndarray) -> np.ndarray:
+            return run_layers(getattr(self, part), _as_uint8(x, inputs[part]) if part in inputs else x, rates)
+
+        return run_parts(run, [p for p in PARTS if getattr(self, p)], self.modality, frames, frame_index, spec)
+
     _FORMAT = "navir-integer-v1"
 
     def save(self, path: str | os.PathLike) -> None:
         """Write an ``.npz`` of plain arrays plus a JSON header (loadable without pickle)."""
         arrays: dict[str, np.ndarray] = {}
         meta = {"format": self._FORMAT, "modality": self.modality, "parts": {}}
-        for part in self._PARTS:
+        for part in PARTS:
             layers = getattr(self, part)
             if layers is None:
                 continue
@@ -240,7 +262,7 @@ class IntegerNavir:
             meta = json.loads(str(data.pop("__meta__")))
             if meta.get("format") != cls._FORMAT:
                 raise ValueError(f"format {meta.get('format')!r}")
-            parts: dict[str, list[IntLayer] | None] = {p: None for p in cls._PARTS}
+            parts: dict[str, list[IntLayer] | None] = {p: None for p in PARTS}
             for part, specs in meta["parts"].items():
                 layers = []
                 for i, spec in enumerate(specs):
