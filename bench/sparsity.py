@@ -87,10 +87,10 @@ def measure(model: str, label: str, eval_json: dict, count: int) -> dict:
     rec = Recognizer.load(model)
     corpus = Corpus(CorpusSpec(**CORPUS))
     items = sample_items(corpus.items("unseen"), count, 0)
-    clean = firing_rates(rec.model, _rate_batches(rec, corpus, items, None))
+    clean_batches = _rate_batches(rec, corpus, items, None)
+    clean = firing_rates(rec.model, clean_batches)
     noisy = firing_rates(rec.model, _rate_batches(rec, corpus, items, -10.0))
-    energy = estimate(rec.model, sentence_features(rec.features), name=label,
-                      rate_batches=_rate_batches(rec, corpus, items, None)).to_dict()
+    energy = estimate(rec.model, sentence_features(rec.features), name=label, rate_batches=clean_batches).to_dict()
     return {"label": label, "model": model, "command_accuracy_m10": eval_json["command_accuracy"],
             "wer_m10": eval_json["wer"], "n_eval": eval_json["n"], "firing_rate_clean": clean["mean"],
             "firing_rate_m10": noisy["mean"], "per_layer_clean": clean, "energy": energy}

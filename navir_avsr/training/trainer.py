@@ -402,15 +402,16 @@ class Trainer:
             p.requires_grad_(True)
         thresholds = threshold_parameters(self.model) if self.quant and cfg.threshold_lr > 0 else []
         apart = {id(p) for p in ranges + thresholds}
-        self.weights = [p for p in self.model.parameters() if p.requires_grad and id(p) not in apart]
+        weights = [p for p in self.model.parameters() if p.requires_grad and id(p) not in apart]
         self.ranges = ranges
-        groups = [{"params": self.weights, "base_lr": cfg.lr, "name": "weights"}]
+        groups = [{"params": weights, "base_lr": cfg.lr, "name": "weights"}]
         if ranges:
             groups.append({"params": ranges, "base_lr": cfg.range_lr, "weight_decay": 0.0, "name": "ranges"})
         if thresholds:
             groups.append({"params": thresholds, "base_lr": cfg.threshold_lr, "weight_decay": 0.0,
                            "name": "thresholds"})
-        self.clipped = self.weights + thresholds
+        # Clipped together, as before thresholds had their own rate; the ranges apart (see steps()).
+        self.clipped = weights + thresholds
         return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     def _start_from(self, blob: dict, source) -> None:
