@@ -1,9 +1,14 @@
 """Offscreen rendering with a backend that works here: EGL first, then OSMesa.
 
-MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is imported. When
-the variable is set we respect it; when it is not, :func:`make_renderer`
-tries EGL and then OSMesa by handing the classic renderer the matching
-context class, and reports which one it used.
+MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` once, when it is imported:
+without the variable it picks GLFW, which needs a display and aborts the
+process (not an exception) on a headless machine. A program, or a test suite,
+that sets ``MUJOCO_GL`` after something imported mujoco would still get GLFW.
+So :func:`make_renderer` hands the classic renderer the context class itself,
+every time, whatever mujoco chose at import: the backend ``MUJOCO_GL`` names
+now when it is ``egl`` or ``osmesa``, else (unset) EGL and then OSMesa, the
+first that makes a context. Any other value (``glfw``, ``glx``) is mujoco's own
+choice and is left to it. It reports which backend it used.
 
 :class:`Renderers` keeps one such renderer per image size for a model, made on
 first use; ``NavirCellEnv`` renders through it (``render()`` and
@@ -20,9 +25,10 @@ import os
 import mujoco
 import numpy as np
 
-__all__ = ["make_renderer", "Renderers"]
+__all__ = ["OFFSCREEN_BACKENDS", "make_renderer", "Renderers"]
 
-_BACKENDS = ("egl", "osmesa")
+#: Headless backends :func:`make_renderer` selects itself, tried in this order when ``MUJOCO_GL`` is unset.
+OFFSCREEN_BACKENDS = ("egl", "osmesa")
 
 
 def _context_class(backend: str):
@@ -38,16 +44,19 @@ def _context_class(backend: str):
 def make_renderer(model: mujoco.MjModel, height: int, width: int) -> tuple[mujoco.Renderer, str]:
     """An offscreen ``mujoco.Renderer`` and the name of the GL backend it runs on.
 
+    The backend is chosen as the module docstring says, independent of whether
+    ``MUJOCO_GL`` was set before or after mujoco was imported.
+
     Raises:
         RuntimeError: if no backend can create a context (the errors of each are listed).
     """
     chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
-    if chosen:
+    if chosen and chosen not in OFFSCREEN_BACKENDS:
         return mujoco.Renderer(model, height, width), chosen
     from mujoco.rendering.classic import gl_context  # the module the classic Renderer reads
 
     errors = []
-    for backend in _BACKENDS:
+    for backend in (chosen,) if chosen else OFFSCREEN_BACKENDS:
         try:
             gl_context.GLContext = _context_class(backend)
             return mujoco.Renderer(model, height, width), backend

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 
 import pytest
 
@@ -11,8 +10,6 @@ from agents.cli import args as cli_args
 from agents.cli import build_parser
 from agents.cli.args import NavirParser, UserError, bind_number_values, is_negative_number
 from agents.errors import AgentsError
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def navir(*argv: str) -> int:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
 import numpy as np
 import pytest
@@ -20,8 +19,6 @@ from navir_avsr.speech.noise import NOISE_NAMES
 from navir_avsr.speech.room import REVERB_META, RoomError
 
 from .avsr_helpers import PLUMBING_NOISE as NOISE
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 SEED = 11
 
