@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import warnings
 
 import gymnasium as gym
@@ -179,8 +178,6 @@ def test_sync_vector_env_is_seeded():
 
 
 def test_render_rgb_array():
-    if "MUJOCO_GL" not in os.environ:
-        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
     e = NavirCellEnv(render_mode="rgb_array", width=96, height=64, camera="overhead")
     e.reset(seed=0)
     img = e.render()
@@ -225,8 +222,6 @@ def test_command_clip_above_a_decoder():
 
 
 def test_render_camera_any_camera_and_size():
-    if "MUJOCO_GL" not in os.environ:
-        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
     e = NavirCellEnv(clip_source=fixed_clip, render_mode="rgb_array", width=96, height=64, camera="overhead")
     e.reset(seed=0)
     with pytest.raises(ValueError, match="unknown camera"):
@@ -243,8 +238,6 @@ def test_render_camera_any_camera_and_size():
 
 
 def test_render_camera_without_render_mode():
-    if "MUJOCO_GL" not in os.environ:
-        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
     e = NavirCellEnv(clip_source=fixed_clip)
     e.reset(seed=0)
     assert e.render() is None and e.render_camera("wrist", 64, 64).shape == (64, 64, 3)

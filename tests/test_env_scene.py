@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 
 import mink
 import mujoco
@@ -141,13 +140,14 @@ def test_container_catches_a_dropped_cube(cell, container):
 
 
 def test_renders_every_camera(cell):
-    if "MUJOCO_GL" not in os.environ:
-        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
     m = cell.model
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("ready").id)
     cell.apply_layout(d, scene.sample_layout(np.random.default_rng(0)))
-    with mujoco.Renderer(m, 64, 64) as r:
+    from navir_env.rendering import make_renderer
+
+    r, _ = make_renderer(m, 64, 64)
+    with r:
         for cam in scene.CAMERAS:
             r.update_scene(d, camera=cam)
             img = r.render()
@@ -174,8 +174,6 @@ def test_cylinders_are_drawn_as_mesh_twins_that_change_no_physics(cell, monkeypa
 
 
 def test_renderers_size_their_buffer_to_the_image_and_leave_the_model_as_it_was(cell):
-    if "MUJOCO_GL" not in os.environ:
-        pytest.skip("set MUJOCO_GL=egl or osmesa to test offscreen rendering")
     from navir_env.rendering import Renderers
 
     m = cell.model
