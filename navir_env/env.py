@@ -68,6 +68,7 @@ from gymnasium import spaces
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs, parse, sentences_for
 from navir_avsr.media.spec import LIP_SHAPE
 
+from .errors import EnvStateError, EnvValueError
 from .obs import OBJECT_NAMES, OBJECTS_SHAPE, ROBOT_SIZE, objects_array, robot_vector
 from .operator import MAX_AUDIO_SAMPLES, MAX_VIDEO_FRAMES, Operator, SnrSpec
 from .rendering import Renderers
@@ -91,7 +92,7 @@ def _pixels(keyword: str, value: Any) -> int:
     if isinstance(value, (float, np.floating)) and float(value).is_integer():
         value = int(value)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{keyword} must be a positive int (pixels), got {value!r}")
+        raise EnvValueError(f"{keyword} must be a positive int (pixels), got {value!r}")
     return int(value)
 
 
@@ -154,26 +155,26 @@ class NavirCellEnv(gym.Env):
         video_degrade: str | None = None,
     ):
         if control not in ("ee", "joint"):
-            raise ValueError(f"unknown control {control!r}; expected 'ee' or 'joint'")
+            raise EnvValueError(f"unknown control {control!r}; expected 'ee' or 'joint'")
         if reward_type not in ("sparse", "dense"):
-            raise ValueError(f"unknown reward_type {reward_type!r}; expected 'sparse' or 'dense'")
+            raise EnvValueError(f"unknown reward_type {reward_type!r}; expected 'sparse' or 'dense'")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; expected one of {self.metadata['render_modes']}")
+            raise EnvValueError(f"unknown render_mode {render_mode!r}; expected one of {self.metadata['render_modes']}")
         if render_mode == "human" and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
-            raise ValueError("render_mode='human' needs a display (DISPLAY is not set); use 'rgb_array'")
+            raise EnvValueError("render_mode='human' needs a display (DISPLAY is not set); use 'rgb_array'")
         if camera not in CAMERAS:
-            raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+            raise EnvValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
         width, height = _pixels("width", width), _pixels("height", height)
         verbs = check_verbs(verbs)
         if not 1.0 <= control_hz <= 100.0:
-            raise ValueError(f"control_hz={control_hz} outside [1, 100]")
+            raise EnvValueError(f"control_hz={control_hz} outside [1, 100]")
 
         if clip_source is None:
             # Built before the model so a bad noise path, speaker split, RT60 or fault fails first and fast.
             clip_source = Operator(speakers=speakers, noise=noise, snr_db=snr_db, reverb=reverb,
                                    video_degrade=video_degrade, cache_dir=cache_dir)
         elif reverb is not None or video_degrade is not None:
-            raise ValueError("reverb and video_degrade configure the operator; a custom clip_source makes its own "
+            raise EnvValueError("reverb and video_degrade configure the operator; a custom clip_source makes its own "
                              "clips (apply navir_avsr.speech.room.add_reverb / camera.degrade_clip there)")
         self.clip_source: ClipSource = clip_source
         self.control = control
@@ -251,7 +252,7 @@ class NavirCellEnv(gym.Env):
         options = dict(options or {})
         unknown = set(options) - {"command", "sentence", "layout"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; expected 'command', 'sentence' or 'layout'")
+            raise EnvValueError(f"unknown reset options {sorted(unknown)}; expected 'command', 'sentence' or 'layout'")
         given = self._given_layout(options["layout"]) if "layout" in options else None
         rng = self.np_random
         command, sentence = self._choose_command(options, rng)
@@ -270,12 +271,13 @@ class NavirCellEnv(gym.Env):
 
     def step(self, action):
         if self.task is None:
-            raise RuntimeError("call reset() before step()")
+            raise EnvStateError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
-            raise ValueError(f"action has shape {a.shape}, expected {self.action_space.shape} ({self.control} control)")
+            raise EnvValueError(f"action has shape {a.shape}, expected {self.action_space.shape} "
+                                f"({self.control} control)")
         if not np.isfinite(a).all():
-            raise ValueError(f"action contains NaN or infinity: {a}")
+            raise EnvValueError(f"action contains NaN or infinity: {a}")
         if self.control == "ee":
             self.controller.step(self.data, a)
         else:
@@ -309,7 +311,7 @@ class NavirCellEnv(gym.Env):
 
     def _choose_command(self, options: dict, rng: np.random.Generator) -> tuple[Command, str]:
         if "sentence" in options and "command" in options:
-            raise ValueError("give either options['sentence'] or options['command'], not both")
+            raise EnvValueError("give either options['sentence'] or options['command'], not both")
         if "sentence" in options:
             sentence = " ".join(str(options["sentence"]).lower().split())
             return parse(sentence), sentence  # GrammarError (a ValueError) names the bad word
@@ -317,7 +319,7 @@ class NavirCellEnv(gym.Env):
             c = options["command"]
             command = Command.from_dict(c) if isinstance(c, Mapping) else c
             if not isinstance(command, Command):
-                raise ValueError(f"options['command'] must be a Command or a dict, got {type(c).__name__}")
+                raise EnvValueError(f"options['command'] must be a Command or a dict, got {type(c).__name__}")
         else:
             command = self.commands[int(rng.integers(len(self.commands)))]
         phrasings = sentences_for(command)  # GrammarError for a command no sentence expresses
@@ -328,12 +330,12 @@ class NavirCellEnv(gym.Env):
         audio, frames = np.asarray(out[0]), np.asarray(out[1])
         meta = dict(out[2]) if len(out) > 2 and out[2] is not None else {}
         if audio.ndim != 1 or not np.issubdtype(audio.dtype, np.floating):
-            raise ValueError(f"clip audio must be 1-D float, got {audio.dtype} {audio.shape}")
+            raise EnvValueError(f"clip audio must be 1-D float, got {audio.dtype} {audio.shape}")
         if frames.ndim != 3 or frames.shape[1:] != self.lip_shape or frames.dtype != np.uint8:
-            raise ValueError(f"clip frames must be uint8 (T, {self.lip_shape[0]}, {self.lip_shape[1]}), "
+            raise EnvValueError(f"clip frames must be uint8 (T, {self.lip_shape[0]}, {self.lip_shape[1]}), "
                              f"got {frames.dtype} {frames.shape}")
         if len(audio) > self.max_audio_samples or len(frames) > self.max_video_frames:
-            raise ValueError(f"clip of {sentence!r} is {len(audio)} samples / {len(frames)} frames, over the "
+            raise EnvValueError(f"clip of {sentence!r} is {len(audio)} samples / {len(frames)} frames, over the "
                              f"limits {self.max_audio_samples} / {self.max_video_frames}; raise max_audio_samples "
                              f"or max_video_frames")
         padded_audio = np.zeros(self.max_audio_samples, np.float32)
@@ -415,7 +417,7 @@ class NavirCellEnv(gym.Env):
             RuntimeError: no offscreen OpenGL backend works.
         """
         if camera not in CAMERAS:
-            raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+            raise EnvValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
         w = self.width if width is None else _pixels("width", width)
         h = self.height if height is None else _pixels("height", height)
         return self._renderers.render(self.data, camera, w, h)

@@ -29,6 +29,8 @@ import mink
 import mujoco
 import numpy as np
 
+from .errors import EnvValueError
+
 __all__ = ["DiffIK"]
 
 # qpsolvers' daqp interface: no lower bound on an inequality row (G x <= h only)
@@ -54,7 +56,7 @@ class DiffIK:
     def __init__(self, model: mujoco.MjModel, frame_task: mink.FrameTask, posture_task: mink.PostureTask,
                  limits: Sequence[mink.ConfigurationLimit | mink.VelocityLimit], dt: float, damping: float):
         if np.any(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE) or np.any(model.jnt_type == mujoco.mjtJoint.mjJNT_BALL):
-            raise ValueError("DiffIK supports hinge and slide joints only (no free or ball joints)")
+            raise EnvValueError("DiffIK supports hinge and slide joints only (no free or ball joints)")
         nv = model.nv
         self.model = model
         self.frame_task = frame_task
@@ -72,7 +74,7 @@ class DiffIK:
         self._config_limits: list[tuple[mink.ConfigurationLimit, slice, slice]] = []
         for limit in limits:
             if not isinstance(limit, (mink.ConfigurationLimit, mink.VelocityLimit)):
-                raise ValueError(f"DiffIK does not handle {type(limit).__name__}")
+                raise EnvValueError(f"DiffIK does not handle {type(limit).__name__}")
             if limit.projection_matrix is None:
                 continue  # no limited joint: mink leaves the limit out too
             rows = len(limit.projection_matrix)

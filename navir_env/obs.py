@@ -51,6 +51,8 @@ import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS
 
+from .errors import EnvKeyError
+
 if TYPE_CHECKING:  # annotations only: the layout itself needs no simulator
     import mujoco
 
@@ -128,7 +130,7 @@ def object_row(name: str) -> int:
     try:
         return _ROWS[name]
     except KeyError:
-        raise KeyError(f"unknown object {name!r}; expected one of {OBJECT_NAMES}") from None
+        raise EnvKeyError(f"unknown object {name!r}; expected one of {OBJECT_NAMES}") from None
 
 
 def _finite(out: np.ndarray) -> np.ndarray:

@@ -35,6 +35,8 @@ from navir_avsr.lang.grammar import parse
 from navir_avsr.media.clip import Clip
 from navir_avsr.media.spec import FPS, MAX_CLIP_SECONDS, SAMPLE_RATE
 
+from .errors import EnvValueError
+
 if TYPE_CHECKING:  # the corpus (speech synthesis, cv2) loads only when an Operator is built
     from navir_avsr.data.corpus import CorpusItem, CorpusSpec
     from navir_avsr.data.folder import FolderCorpus
@@ -109,7 +111,7 @@ class Operator:
             self.recordings = _open_recordings(speakers)
             speakers = os.fspath(speakers)
         elif speakers not in SPEAKER_SPLITS:
-            raise ValueError(f"unknown speakers {speakers!r}; expected one of {SPEAKER_SPLITS} or the path of a "
+            raise EnvValueError(f"unknown speakers {speakers!r}; expected one of {SPEAKER_SPLITS} or the path of a "
                              f"folder corpus (navir corpus import)")
         self.snr_range = _check_snr(snr_db)
         self.reverb = None if reverb is None else check_rt60(reverb)
@@ -117,7 +119,7 @@ class Operator:
         self.speakers = speakers
         self.corpus = Corpus(corpus_spec, cache_dir=cache_dir)
         if (self.corpus.spec.sample_rate, self.corpus.spec.fps) != (SAMPLE_RATE, FPS):
-            raise ValueError(f"the operator's observation sizes assume {SAMPLE_RATE} Hz audio and {FPS:g} fps video")
+            raise EnvValueError(f"the operator's observation sizes assume {SAMPLE_RATE} Hz audio and {FPS:g} fps video")
         self.noise_split = noise_split or ("train" if speakers == "seen" else "test")
         self.noise_name = noise
         # Resolve the noise now, so a bad path fails at construction, not mid-episode; for clean speech
@@ -201,7 +203,7 @@ class Operator:
         rec = self.recordings
         items = rec.by_sentence.get(sentence) or rec.by_command.get(parse(sentence), [])
         if not items:
-            raise ValueError(f"the recordings in {rec.corpus.root} hold no phrasing of {sentence!r} "
+            raise EnvValueError(f"the recordings in {rec.corpus.root} hold no phrasing of {sentence!r} "
                              f"({parse(sentence)}); record it with navir corpus record and import again")
         return self._remembered(items[int(rng.integers(len(items)))], rec.corpus)
 
@@ -220,10 +222,10 @@ def _open_recordings(path) -> _Recordings:
 
     corpus = FolderCorpus(path, needs_video=True)  # CorpusError is a ValueError
     if corpus.grammar is not NAVIR:
-        raise ValueError(f"{path}: the operator speaks NAVIR commands; these recordings are {corpus.grammar.name}")
+        raise EnvValueError(f"{path}: the operator speaks NAVIR commands; these recordings are {corpus.grammar.name}")
     meta = corpus.meta
     if (meta.get("sample_rate"), float(meta.get("fps", 0))) != (SAMPLE_RATE, FPS):
-        raise ValueError(f"{path}: recordings at {meta.get('sample_rate')} Hz / {meta.get('fps')} fps; the "
+        raise EnvValueError(f"{path}: recordings at {meta.get('sample_rate')} Hz / {meta.get('fps')} fps; the "
                          f"observation needs {SAMPLE_RATE} Hz / {FPS:g} fps (import them with navir corpus import)")
     by_sentence: dict = {}
     by_command: dict = {}
@@ -241,11 +243,11 @@ def _check_snr(snr_db: SnrSpec) -> tuple[float, float] | None:
     elif isinstance(snr_db, Sequence) and len(snr_db) == 2:
         lo, hi = float(snr_db[0]), float(snr_db[1])
     else:
-        raise ValueError(f"snr_db must be None, a number or a (low, high) pair, got {snr_db!r}")
+        raise EnvValueError(f"snr_db must be None, a number or a (low, high) pair, got {snr_db!r}")
     if math.isnan(lo) or math.isnan(hi) or lo > hi:
-        raise ValueError(f"bad SNR range {snr_db!r}")
+        raise EnvValueError(f"bad SNR range {snr_db!r}")
     if lo == math.inf:
         return None  # infinitely loud speech: clean
     if math.isinf(lo) or math.isinf(hi):
-        raise ValueError(f"SNR must be finite (or +inf for clean), got {snr_db!r}")
+        raise EnvValueError(f"SNR must be finite (or +inf for clean), got {snr_db!r}")
     return lo, hi

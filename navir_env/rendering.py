@@ -25,6 +25,8 @@ import os
 import mujoco
 import numpy as np
 
+from .errors import EnvValueError, RenderError
+
 __all__ = ["OFFSCREEN_BACKENDS", "make_renderer", "Renderers"]
 
 #: Headless backends :func:`make_renderer` selects itself, tried in this order when ``MUJOCO_GL`` is unset.
@@ -37,7 +39,7 @@ def _context_class(backend: str):
     elif backend == "osmesa":
         from mujoco.osmesa import GLContext
     else:  # pragma: no cover
-        raise ValueError(backend)
+        raise EnvValueError(backend)
     return GLContext
 
 
@@ -62,7 +64,7 @@ def make_renderer(model: mujoco.MjModel, height: int, width: int) -> tuple[mujoc
             return mujoco.Renderer(model, height, width), backend
         except Exception as err:  # noqa: BLE001 - any failure means: try the next backend
             errors.append(f"{backend}: {err}")
-    raise RuntimeError("no offscreen OpenGL backend works (" + "; ".join(errors) + ")")
+    raise RenderError("no offscreen OpenGL backend works (" + "; ".join(errors) + ")")
 
 
 class Renderers:

@@ -26,6 +26,7 @@ import numpy as np
 
 from navir_avsr.lang.grammar import POSES
 
+from .errors import EnvKeyError
 from .ik import DiffIK
 from .scene import TABLE_TOP, asset_path
 
@@ -88,14 +89,14 @@ def pose_q(name: str) -> np.ndarray:
         KeyError: for a name not in :data:`POSES`.
     """
     if name not in POSES:
-        raise KeyError(f"unknown pose {name!r}; expected one of {POSES}")
+        raise EnvKeyError(f"unknown pose {name!r}; expected one of {POSES}")
     return _pose_table()[name][0].copy()
 
 
 def pose_tcp(name: str) -> np.ndarray:
     """TCP position (3,) of a named pose, in the world (= robot base) frame."""
     if name not in POSES:
-        raise KeyError(f"unknown pose {name!r}; expected one of {POSES}")
+        raise EnvKeyError(f"unknown pose {name!r}; expected one of {POSES}")
     return _pose_table()[name][1].copy()
 
 

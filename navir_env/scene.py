@@ -27,6 +27,8 @@ import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS
 
+from .errors import EnvStateError, EnvValueError
+
 __all__ = [
     "TABLE_TOP",
     "ObjectSpec",
@@ -172,7 +174,7 @@ def _add_object(world: mujoco.MjsBody, name: str, spec: ObjectSpec) -> None:
                       pos=[0.0295, 0, 0], quat=axis_quat, mass=0.0, rgba=[0.7, 0.7, 0.7, 1],
                       contype=0, conaffinity=0, group=1)
     else:  # pragma: no cover - guarded by the assert on OBJECT_SPECS
-        raise ValueError(f"no geometry for object {name!r}")
+        raise EnvValueError(f"no geometry for object {name!r}")
 
 
 def _add_container(world: mujoco.MjsBody, name: str, spec: ContainerSpec) -> None:
@@ -360,7 +362,7 @@ class Layout:
                 (container) numbers.
         """
         if not isinstance(d, Mapping) or not {"objects", "containers"} <= set(d):
-            raise ValueError("a layout is a mapping with 'objects' (name -> [x, y, yaw]) and 'containers' "
+            raise EnvValueError("a layout is a mapping with 'objects' (name -> [x, y, yaw]) and 'containers' "
                              "(name -> [x, y])")
         return cls(objects={str(n): _numbers(f"objects.{n}", p, 3) for n, p in dict(d["objects"]).items()},
                    containers={str(n): _numbers(f"containers.{n}", p, 2) for n, p in dict(d["containers"]).items()})
@@ -370,9 +372,9 @@ def _numbers(where: str, value: Any, size: int) -> tuple:
     try:
         out = tuple(float(v) for v in value)
     except (TypeError, ValueError):
-        raise ValueError(f"layout {where}: expected {size} numbers, got {value!r}") from None
+        raise EnvValueError(f"layout {where}: expected {size} numbers, got {value!r}") from None
     if len(out) != size:
-        raise ValueError(f"layout {where}: expected {size} numbers, got {value!r}")
+        raise EnvValueError(f"layout {where}: expected {size} numbers, got {value!r}")
     return out
 
 
@@ -400,17 +402,17 @@ def check_layout(layout: Layout) -> None:
         missing = [n for n in names if n not in given]
         unknown = [n for n in given if n not in names]
         if missing or unknown:
-            raise ValueError(f"layout {kind}: missing {missing}, unknown {unknown}; expected exactly {names}")
+            raise EnvValueError(f"layout {kind}: missing {missing}, unknown {unknown}; expected exactly {names}")
         for n, p in given.items():
             if not all(math.isfinite(v) for v in p):
-                raise ValueError(f"layout {kind}.{n}: non-finite coordinates {tuple(p)}")
+                raise EnvValueError(f"layout {kind}.{n}: non-finite coordinates {tuple(p)}")
     footprints: list[tuple[str, tuple[float, float], float | None, tuple[float, float] | None]] = [
         (n, (x, y), OBJECT_SPECS[n].radius, None) for n, (x, y, _) in layout.objects.items()]
     footprints += [(n, (x, y), None, CONTAINER_SPECS[n].outer) for n, (x, y) in layout.containers.items()]
     for n, c, r, half in footprints:
         extent = np.full(2, r) if half is None else np.asarray(half)
         if np.any(np.abs(np.asarray(c) - TABLE_CENTRE) + extent > np.asarray(TABLE_HALF)):
-            raise ValueError(f"layout: {n} at ({c[0]:.3f}, {c[1]:.3f}) m is not on the table top")
+            raise EnvValueError(f"layout: {n} at ({c[0]:.3f}, {c[1]:.3f}) m is not on the table top")
     for i, (a, ca, ra, ha) in enumerate(footprints):
         for b, cb, rb, hb in footprints[i + 1:]:
             if ra is not None and rb is not None:
@@ -422,7 +424,7 @@ def check_layout(layout: Layout) -> None:
             else:
                 gap = _rect_gap(ca, ha, cb, hb)
             if gap < 0.0:
-                raise ValueError(f"layout: {a} and {b} overlap by {-gap * 1000:.0f} mm")
+                raise EnvValueError(f"layout: {a} and {b} overlap by {-gap * 1000:.0f} mm")
 
 
 # Reachable with the gripper pointing down (checked by tests/test_env_robot.py).
@@ -473,7 +475,7 @@ def sample_layout(rng: np.random.Generator, max_tries: int = 2000) -> Layout:
             objects[name] = (float(x), float(y), float(rng.uniform(-math.pi, math.pi)))
             break
         else:
-            raise RuntimeError(f"could not place {name} without overlap in {max_tries} tries")
+            raise EnvStateError(f"could not place {name} without overlap in {max_tries} tries")
     return Layout(objects=objects, containers=containers)
 
 

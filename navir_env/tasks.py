@@ -53,6 +53,7 @@ import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
 
+from .errors import EnvStateError, EnvValueError
 from .obs import OBJECT_NAMES, POSE_QUAT, object_row
 from .robot import MAX_OPENING, Arm, pose_q, pose_tcp, solve_pose
 from .scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP, Cell, Layout
@@ -168,7 +169,7 @@ class Task:
 
     def __init__(self, command: Command, cell: Cell, arm: Arm):
         if command.verb != self.verb:
-            raise ValueError(f"{type(self).__name__} cannot run a {command.verb!r} command")
+            raise EnvValueError(f"{type(self).__name__} cannot run a {command.verb!r} command")
         self.command = command
         self.cell = cell
         self.arm = arm
@@ -264,7 +265,7 @@ class Task:
     def _require(self, field: str, allowed: tuple[str, ...]) -> None:
         value = getattr(self.command, field)
         if value not in allowed:
-            raise ValueError(f"a {self.verb!r} command needs {field} in {allowed}, got {value!r}")
+            raise EnvValueError(f"a {self.verb!r} command needs {field} in {allowed}, got {value!r}")
 
     def held(self, data: mujoco.MjData, name: str) -> bool:
         """The object touches both finger pads."""
@@ -367,7 +368,7 @@ class PlaceTask(MoveTask):
                 break
             q, err = min((q, err), solve_pose(pos, grip_yaw, q0=pose_q(start)), key=lambda t: t[1])
         if err > 1e-3:
-            raise RuntimeError(f"place: cannot reach the hold pose above {name} ({err:.4f})")
+            raise EnvStateError(f"place: cannot reach the hold pose above {name} ({err:.4f})")
         width = OBJECT_SPECS[name].grasp_width
         self.arm.set_state(data, q, min(MAX_OPENING, width + 0.004))
         mujoco.mj_forward(m, data)
@@ -380,7 +381,7 @@ class PlaceTask(MoveTask):
         for _ in range(self.settle_steps):
             mujoco.mj_step(m, data)
         if not self.held(data, name):
-            raise RuntimeError(f"place: the gripper did not close on {name}")
+            raise EnvStateError(f"place: the gripper did not close on {name}")
 
     def _shaping(self, data: mujoco.MjData) -> float:
         p = self.cell.object_pos(data, self.command.object)
@@ -420,7 +421,7 @@ class GotoTask(Task):
     def _check_command(self) -> None:
         c = self.command
         if (c.object is None) == (c.location is None):
-            raise ValueError(f"a goto command needs exactly one of object or location, got {c}")
+            raise EnvValueError(f"a goto command needs exactly one of object or location, got {c}")
         if c.location is not None:
             self._require("location", CONTAINERS + POSES)
 
@@ -508,5 +509,5 @@ def make_task(command: Command, cell: Cell, arm: Arm) -> Task:
     try:
         cls = TASKS[command.verb]
     except KeyError:
-        raise ValueError(f"no task for verb {command.verb!r}; expected one of {tuple(TASKS)}") from None
+        raise EnvValueError(f"no task for verb {command.verb!r}; expected one of {tuple(TASKS)}") from None
     return cls(command, cell, arm)

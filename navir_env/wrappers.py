@@ -27,6 +27,8 @@ from gymnasium import spaces
 
 from navir_avsr.lang.grammar import LOCATIONS, OBJECTS, VERBS, Command, GrammarError, parse
 
+from .errors import EnvValueError
+
 __all__ = ["CommandWrapper", "DecodeCommand", "Recognize", "COMMAND_SIZE", "COMMAND_VERB", "COMMAND_OBJECT",
            "COMMAND_LOCATION", "command_one_hot", "command_from_one_hot"]
 
@@ -92,7 +94,7 @@ class CommandWrapper(gym.Wrapper):
         super().__init__(env)
         base = env.observation_space
         if not isinstance(base, spaces.Dict) or "command" not in base.spaces:
-            raise ValueError(f"{type(self).__name__} wraps an env whose Dict observation has a 'command' clip")
+            raise EnvValueError(f"{type(self).__name__} wraps an env whose Dict observation has a 'command' clip")
         self.observation_space = spaces.Dict({
             **{k: v for k, v in base.spaces.items() if k != "command"},
             "command": spaces.Box(0.0, 1.0, (COMMAND_SIZE,), np.float32),
@@ -138,7 +140,7 @@ class DecodeCommand(CommandWrapper):
 
     def __init__(self, env: gym.Env, recognizer: Recognize):
         if not callable(recognizer):
-            raise ValueError(f"recognizer must be a callable (audio, frames) -> sentence, got "
+            raise EnvValueError(f"recognizer must be a callable (audio, frames) -> sentence, got "
                              f"{type(recognizer).__name__} (agents.factory loads a model by name or path)")
         super().__init__(env)
         self.recognizer = recognizer

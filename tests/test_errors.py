@@ -137,3 +137,41 @@ def test_catches_a_cli_user_error(tmp_path):
     with pytest.raises(NavirError, match="--init"):
         args.func(args)
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("case", ["nan action", "bad layout", "bogus render_mode", "step before reset",
+                                  "unknown object"])
+def test_the_env_raises_its_own_errors(case):
+    """The README's promise: what the env refuses derives from NavirError (via EnvError), builtin base kept."""
+    import numpy as np
+
+    from navir_env import obs
+    from navir_env.env import NavirCellEnv
+
+    if case == "bogus render_mode":
+        with pytest.raises(EnvError) as info:
+            NavirCellEnv(render_mode="bogus")
+        assert isinstance(info.value, ValueError)
+        return
+    if case == "unknown object":
+        with pytest.raises(EnvError) as info:
+            obs.object_row("teapot")
+        assert isinstance(info.value, KeyError)
+        return
+    env = NavirCellEnv()
+    try:
+        if case == "step before reset":
+            with pytest.raises(EnvError) as info:
+                env.step(np.zeros(env.action_space.shape))
+            assert isinstance(info.value, RuntimeError)
+            return
+        if case == "bad layout":
+            with pytest.raises(EnvError) as info:
+                env.reset(seed=0, options={"layout": {"objects": {}, "containers": {}}})
+        else:
+            env.reset(seed=0)
+            with pytest.raises(EnvError) as info:
+                env.step(np.array([np.nan, 0, 0, 0, 0]))
+        assert isinstance(info.value, ValueError)
+    finally:
+        env.close()
