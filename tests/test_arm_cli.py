@@ -217,6 +217,12 @@ def test_an_sdk_error_stops_the_arm_and_exits_non_zero(tmp_path, capsys):
     (["--arm", "robot", "--sentence", "go home"], "--arm: expected sim, xarm:HOST or xarm:fake"),
     (["--arm", "xarm:fake,fail=set_position", "--sentence", "go home"], "xarm:fake options"),
     (["--arm", "xarm:10.0.0.2,fail=x:1", "--sentence", "go home"], "only xarm:fake takes options"),
+    # a rehearsal that could never fire: a misspelt or unknown method, a second fault of one kind
+    (["--arm", "xarm:fake,fail=set_postion:1", "--execute", "--sentence", "go home"],
+     "no method 'set_postion' (did you mean 'set_position'?); its methods are connect, disconnect"),
+    (["--arm", "xarm:fake,raise=teleport:1", "--execute", "--sentence", "go home"], "set_gripper_position"),
+    (["--arm", "xarm:fake,fail=set_position:1,fail=set_position:2", "--execute", "--sentence", "go home"],
+     "takes fail= once"),
     ([], "give the commands"),
     (["--sentence", "go home", "--from", "a.wav"], "not both"),
     (["--from", "missing.wav"], "no such file"),

@@ -14,7 +14,7 @@ import math
 import pytest
 
 from agents.arm.calibration import Calibration, cell_calibration
-from agents.arm.fake import COLLISION_ERROR, FakeXArm
+from agents.arm.fake import COLLISION_ERROR, METHODS, FakeXArm, FaultSpecError
 from agents.arm.plan import Grip, Move, Planner
 from agents.arm.safety import UnsafePlanError
 from agents.arm.sdk import (
@@ -102,14 +102,31 @@ def test_fake_gripper_range_and_injected_faults(cal):
         fake.get_position()
 
 
+@pytest.mark.parametrize("faults, needle", [
+    ({"fail_on": ("set_postion", 1)}, "fail_on: the fake xArm has no method 'set_postion' (did you mean "
+                                      "'set_position'?); its methods are connect,"),
+    ({"drop_on": ("teleport", 1)}, "drop_on: the fake xArm has no method 'teleport'; its methods are"),
+    ({"raise_on": ("get_position", 0)}, "raise_on: the call number must be a whole number from 1"),
+])
+def test_a_fault_that_could_never_fire_is_refused(cal, faults, needle):
+    with pytest.raises(FaultSpecError) as info:
+        FakeXArm(calibration=cal, **faults)
+    assert needle in str(info.value) and isinstance(info.value, ValueError)
+
+
+def test_every_method_of_the_fake_can_carry_a_fault(cal):
+    # METHODS is what a fault may name: exactly the SDK calls the fake has (motions() reads its record)
+    public = {n for n, v in vars(FakeXArm).items() if callable(v) and not n.startswith("_")}
+    assert set(METHODS) == public - {"motions"} and len(METHODS) == len(set(METHODS))
+    for name in METHODS:
+        FakeXArm(calibration=cal, fail_on=(name, 1))
+
+
 def test_fake_matches_the_real_sdk_names_and_arguments(cal):
     wrapper = pytest.importorskip("xarm.wrapper", reason="the optional xarm extra (xarm-python-sdk) is not installed")
     real = wrapper.XArmAPI
     fake = FakeXArm
-    methods = ["connect", "disconnect", "motion_enable", "set_mode", "set_state", "clean_error", "clean_warn",
-               "get_err_warn_code", "emergency_stop", "get_position", "get_servo_angle", "get_gripper_position",
-               "set_position", "set_gripper_mode", "set_gripper_enable", "set_gripper_speed", "set_gripper_position"]
-    for name in methods:
+    for name in METHODS:
         want = [p for p in inspect.signature(getattr(real, name)).parameters if p not in ("self", "kwargs")]
         have = [p for p in inspect.signature(getattr(fake, name)).parameters if p not in ("self", "kwargs")]
         assert have == want, name

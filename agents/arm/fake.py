@@ -24,6 +24,9 @@ Faults to rehearse: ``fail_on=("set_position", 3)`` makes the third
 ``set_position`` fail as a collision would (C31, ``HAS_ERROR``); ``drop_on`` closes the
 connection at that call (it and every later call return ``NOT_CONNECTED``);
 ``raise_on`` makes that call raise ``ConnectionResetError``, as a broken socket can.
+A fault names one of :data:`METHODS` (the SDK calls the fake has) and a call number from 1;
+anything else is refused (:func:`check_fault`, :class:`FaultSpecError`), so a misspelt
+rehearsal cannot pass for a run in which the fault was survived.
 
 Every method call is appended to :attr:`calls` (method, arguments, return), every
 broken limit to :attr:`violations`.
@@ -31,6 +34,7 @@ broken limit to :attr:`violations`.
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -38,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from .calibration import Calibration
+from .errors import ArmError
 from .sdk import (
     ERROR_BOUNDARY,
     ERROR_JOINT_LIMIT,
@@ -54,12 +59,45 @@ from .sdk import (
     tool_down_error,
 )
 
-__all__ = ["FakeXArm", "COLLISION_ERROR"]
+__all__ = ["FakeXArm", "COLLISION_ERROR", "METHODS", "FaultSpecError", "check_fault"]
 
 #: The controller error an injected ``fail_on`` fault raises (C31, collision caused abnormal current).
 COLLISION_ERROR = 31
 _REACH_TOL_M = 1e-3
 _DOWN_TOL_DEG = 0.5
+
+#: The SDK methods the fake has: every call of one is recorded and counted, so a fault can be put on any of them.
+METHODS: tuple[str, ...] = (
+    "connect", "disconnect", "motion_enable", "set_mode", "set_state", "clean_error", "clean_warn",
+    "get_err_warn_code", "emergency_stop", "get_position", "get_servo_angle", "get_gripper_position",
+    "set_position", "set_gripper_mode", "set_gripper_enable", "set_gripper_speed", "set_gripper_position",
+)
+
+
+class FaultSpecError(ArmError, ValueError):
+    """A fault the fake cannot rehearse: a method it does not have (the message names the ones it has), or a call
+    number that is not a whole number from 1."""
+
+
+def check_fault(kind: str, fault: tuple[str, int] | None) -> tuple[str, int] | None:
+    """``fault`` (``(method, n)`` or None) as given, once it is one the fake can stage; ``kind`` (``"fail_on"``,
+    ...) names it in the error.
+
+    Raises:
+        FaultSpecError: ``method`` is not one of :data:`METHODS` (a close spelling is suggested), or ``n`` is not
+            a whole number >= 1: such a fault would never fire, and the run would report a survived fault.
+    """
+    if fault is None:
+        return None
+    method, n = fault
+    if method not in METHODS:
+        close = difflib.get_close_matches(str(method), METHODS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise FaultSpecError(f"{kind}: the fake xArm has no method {method!r}{hint}; its methods are "
+                             f"{', '.join(METHODS)}")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise FaultSpecError(f"{kind}: the call number must be a whole number from 1, got {n!r}")
+    return method, n
 
 
 class FakeXArm:
@@ -75,6 +113,9 @@ class FakeXArm:
         error_code: a controller error present from the start.
         fail_on, drop_on, raise_on: ``(method, n)``: the n-th call (1-based) of that method fails (see the
             module docstring).
+
+    Raises:
+        FaultSpecError: a fault on a method the fake does not have, or a call number below 1 (:func:`check_fault`).
     """
 
     def __init__(self, port: str | None = None, is_radian: bool = False, do_not_open: bool = False, *,
@@ -82,6 +123,9 @@ class FakeXArm:
                  tcp_offset: Sequence[float] | None = None, error_code: int = 0,
                  fail_on: tuple[str, int] | None = None, drop_on: tuple[str, int] | None = None,
                  raise_on: tuple[str, int] | None = None, **kwargs: Any):
+        # checked first: a fault that can never fire must not get as far as a run
+        faults = {kind: check_fault(f"{kind}_on", f) for kind, f in (("fail", fail_on), ("drop", drop_on),
+                                                                     ("raise", raise_on))}
         from navir_env.robot import Arm, pose_q, robot_model, solve_pose
 
         self.port = port
@@ -106,7 +150,7 @@ class FakeXArm:
         self._gripper_pos = float(calibration.gripper.open)
         self._gripper_speed = float(calibration.gripper.speed)
         self._last_speed, self._last_acc = 100.0, 2000.0
-        self._faults = {"fail": fail_on, "drop": drop_on, "raise": raise_on}
+        self._faults = faults
         self._counts: dict[str, int] = {}
 
     # -- properties (no call recorded, as the SDK's are reads of reported state) ----------------

@@ -69,7 +69,8 @@ def parse_arm(text: str) -> ArmSpec:
     """``sim``, ``xarm:HOST`` or ``xarm:fake[,fail=METHOD:N][,drop=METHOD:N][,raise=METHOD:N]``.
 
     Raises:
-        UserError: anything else.
+        UserError: anything else, a fault given twice, or one the fake cannot rehearse (a method it does not
+            have: the message names those it has), which would never fire.
     """
     t = text.strip()
     if t == "sim":
@@ -81,6 +82,8 @@ def parse_arm(text: str) -> ArmSpec:
         if options:
             raise UserError(f"--arm: only xarm:fake takes options ({','.join(options)})")
         return ArmSpec("xarm", host=host)
+    from agents.arm.fake import FaultSpecError, check_fault
+
     faults: dict[str, tuple[str, int]] = {}
     for option in options:
         key, _, value = option.partition("=")
@@ -88,6 +91,13 @@ def parse_arm(text: str) -> ArmSpec:
         if key not in _FAULTS or not method or not n.isdigit() or int(n) < 1:
             raise UserError(f"--arm: xarm:fake options are {', '.join(k + '=METHOD:N' for k in _FAULTS)} (N from 1), "
                             f"got {option!r}")
+        if key in faults:  # the fake stages one fault of each kind; the other would silently never fire
+            raise UserError(f"--arm: xarm:fake takes {key}= once, got {key}={':'.join(map(str, faults[key]))} "
+                            f"and {option}")
+        try:
+            check_fault(option, (method, int(n)))
+        except FaultSpecError as exc:
+            raise UserError(f"--arm: xarm:fake,{exc}") from None
         faults[key] = (method, int(n))
     return ArmSpec("fake", faults=faults)
 
