@@ -114,6 +114,44 @@ def test_bad_files_and_keys_without_realtime_are_refused(media, tmp_path):
         list(FileSource(tmp_path / "junk.wav"))
 
 
+def _first_half(src, dst):
+    data = src.read_bytes()
+    dst.write_bytes(data[:len(data) // 2])
+    return len(data) // 2
+
+
+def test_a_cut_recording_is_called_corrupt_and_where_not_a_file_without_video(media, tmp_path, capsys):
+    # navir's own writer (H.264 + AAC, the index written after the media), cut in half as a copy that stopped
+    size = _first_half(media / "both.mp4", tmp_path / "trunc.mp4")
+    for args in ((tmp_path / "trunc.mp4",), (media / "a.wav", tmp_path / "trunc.mp4")):
+        with pytest.raises(LiveError) as info:
+            FileSource(*args)
+        msg = str(info.value)
+        assert "trunc.mp4: the " in msg and " is corrupt" in msg and "no video" not in msg
+        assert "the 'mdat' box (the media) at byte 40 runs to byte" in msg and f"ends at byte {size}" in msg
+        assert "no 'moov' box" in msg
+    from agents.cli import main as navir
+
+    assert navir(["listen", "--from", str(tmp_path / "trunc.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert "trunc.mp4: the recording is corrupt" in err and "has no video" not in err
+
+
+def test_a_video_cut_after_its_index_says_where_its_decoding_failed(media, tmp_path):
+    from navir_avsr.media.mp4 import Mp4Writer
+
+    with Mp4Writer(tmp_path / "fast.mp4", 96, 96, 25, faststart=True) as w:  # the index first: the start plays
+        for i in range(50):
+            w.write_frame(np.random.default_rng(i).integers(0, 256, (96, 96, 3), dtype=np.uint8))
+    _first_half(tmp_path / "fast.mp4", tmp_path / "cut.mp4")
+    items = list(FileSource(media / "a.wav", tmp_path / "cut.mp4"))
+    frames = [i for i in items if isinstance(i, VideoFrame)]
+    (lost,) = [i for i in items if isinstance(i, DeviceLost)]
+    assert 0 < len(frames) < 50 and lost.device == "camera"
+    assert f"cut.mp4 is corrupt: decoding its stream #0 (h264) failed after {frames[-1].t:.2f} s" in lost.detail
+    assert "'mdat' box (the media)" in lost.detail
+
+
 # -- the devices -------------------------------------------------------------------------------------------
 
 def take(source, seconds: float, limit_s: float = 20.0, until=None) -> list:

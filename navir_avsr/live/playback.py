@@ -15,7 +15,10 @@ rate, drops frames or starts late is placed where it belongs, as camera frames a
 Audio is streamed in ``chunk_s`` blocks (resampled on the fly to the recognizer's rate); a
 sound track inside a video file is decoded whole first. Video is decoded frame by frame.
 When the video ends before the audio, :class:`~navir_avsr.live.stream.DeviceLost` says so,
-as an unplugged camera would.
+as an unplugged camera would; when it ends because the file is damaged, the notice says that
+and where (the time decoding stopped, the stream, the byte where the MP4 breaks). A file
+FFmpeg cannot open at all is refused when the source is made: corrupt, with where its MP4
+box chain breaks (:func:`~navir_avsr.media.damage.mp4_damage`), or no recording.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from typing import TextIO
 
 import numpy as np
 
+from navir_avsr.media.damage import mp4_damage
 from navir_avsr.media.spec import FPS, SAMPLE_RATE
 
 from .keys import KeyReader
@@ -37,14 +41,34 @@ from .stream import AudioChunk, DeviceLost, Item, KeyPress, LiveError, VideoFram
 __all__ = ["FileSource"]
 
 
-def _has_stream(path: Path, kind: str) -> bool:
+def _has_video(path: Path, role: str) -> bool:
+    """Whether FFmpeg finds a picture in ``path``, the ``role`` (``"recording"``, ``"video"``) it plays.
+
+    Raises:
+        LiveError: FFmpeg cannot open it, and it is no sound file libsndfile reads either (a recording only): it
+            is corrupt (where its MP4 box chain breaks, :func:`~navir_avsr.media.damage.mp4_damage`) or no
+            recording at all. Telling that here keeps a damaged file from passing for one without a picture.
+    """
     import av
 
     try:
         with av.open(str(path)) as c:
-            return bool(getattr(c.streams, kind))
-    except (av.error.FFmpegError, OSError):
-        return False
+            return bool(c.streams.video)
+    except (av.error.FFmpegError, OSError) as exc:
+        reason = exc.strerror or str(exc)  # without the errno and the path, which the message gives once
+    if role == "recording":
+        import soundfile as sf
+
+        try:
+            sf.info(str(path))
+            return False  # a sound file FFmpeg does not read: it has no picture
+        except Exception:  # noqa: BLE001 - libsndfile's own error types
+            pass
+    damage = mp4_damage(path)
+    if damage is not None:
+        raise LiveError(f"{path}: the {role} is corrupt, FFmpeg cannot open it ({reason}): {damage}")
+    raise LiveError(f"{path}: not a {role} FFmpeg{' or libsndfile' if role == 'recording' else ''} can read "
+                    f"({reason})")
 
 
 class FileSource:
@@ -60,7 +84,8 @@ class FileSource:
         clock, sleep: the host clock and its sleep (tests pass fakes).
 
     Raises:
-        LiveError: a missing or unreadable file, or ``keys`` without ``realtime``.
+        LiveError: a missing or unreadable file (one that is corrupt is called so, with where it breaks, never a
+            file without a picture), or ``keys`` without ``realtime``.
     """
 
     def __init__(self, path: str | os.PathLike, video: str | os.PathLike | None = None, *, realtime: bool = False,
@@ -76,7 +101,10 @@ class FileSource:
                             "anyone can press a key")
         if chunk_s <= 0:
             raise ValueError(f"chunk_s must be positive, got {chunk_s}")
-        self.video = Path(video) if video is not None else (self.path if _has_stream(self.path, "video") else None)
+        if video is not None:
+            _has_video(Path(video), "video")  # opens, or is refused now rather than at the first frame
+        has_own = _has_video(self.path, "recording")
+        self.video = Path(video) if video is not None else (self.path if has_own else None)
         self.has_video = self.video is not None
         self.realtime = bool(realtime)
         self.name = str(self.path) + (f" + {self.video}" if self.video not in (None, self.path) else "")
@@ -85,6 +113,7 @@ class FileSource:
         self.clock, self.sleep = clock, sleep
         self._keys = keys
         self._closers: list[Callable[[], None]] = []
+        self._video_damage: str | None = None  # where the picture's decoding failed, once it has
 
     # -- the streams ---------------------------------------------------------------------
     def _audio_blocks(self) -> Iterator[np.ndarray]:
@@ -148,12 +177,21 @@ class FileSource:
                 a = container.streams.audio[0]
                 zero = float(a.start_time * a.time_base) if a.start_time is not None and a.time_base else 0.0
             rate = float(stream.average_rate or stream.base_rate or 25)
+            t, failure = None, None
             try:
                 for i, frame in enumerate(container.decode(stream)):
-                    t = frame.time if frame.time is not None else i / rate
-                    yield float(t) - zero, frame.to_ndarray(format="gray")
-            except av.error.FFmpegError:
-                return  # a damaged tail: what decoded before is kept, and the picture stops there
+                    t = float(frame.time if frame.time is not None else i / rate) - zero
+                    yield t, frame.to_ndarray(format="gray")
+            except av.error.FFmpegError as exc:
+                failure = exc.strerror or str(exc)  # a damaged tail: what decoded before is kept
+            # The picture stops here, as a camera's would; a file that is cut or fails to decode says where, so
+            # the notice does not pass a bad copy off as a lost camera.
+            damage = mp4_damage(self.video)
+            if failure is not None or damage is not None:
+                after = f"after {t:.2f} s" if t is not None else "at its first frame"
+                how = f"failed {after} ({failure})" if failure is not None else f"ends {after}"
+                self._video_damage = (f"the video {self.video} is corrupt: decoding its stream #{stream.index} "
+                                      f"({stream.codec_context.name}) {how}" + (f"; {damage}" if damage else ""))
 
     # -- playing -------------------------------------------------------------------------
     def __iter__(self) -> Iterator[Item]:
@@ -162,7 +200,7 @@ class FileSource:
         frames = self._frames() if self.has_video else iter(())
         nxt = next(frames, None)
         if self.has_video and nxt is None:
-            raise LiveError(f"{self.video}: no frame could be decoded")
+            raise LiveError(self._video_damage or f"{self.video}: no frame could be decoded")
         video_end: float | None = None  # set when the picture has run out
         period = 1.0 / FPS
         keys = list(self.key_times)
@@ -190,7 +228,8 @@ class FileSource:
                     video_end = ft + period
             if video_end is not None and t > video_end + 2 * period:
                 # The sound goes on without a picture (a file's last frame ends with its sound otherwise).
-                yield DeviceLost("camera", video_end, at(t), f"the video {self.video} ends at {video_end:.2f} s")
+                yield DeviceLost("camera", video_end, at(t), self._video_damage
+                                 or f"the video {self.video} ends at {video_end:.2f} s")
                 video_end = None
             host = at(end)
             if reader is not None:
