@@ -256,3 +256,19 @@ def test_qat_from_a_band_checkpoint_keeps_band_norm(band_run, tmp_path):
     assert blob["config"]["features"]["spec_norm"] == "band" and blob["config"]["quant"]
     assert FeatureConfig(**blob["config"]["features"]) == FeatureConfig(spec_norm="band")
     assert Recognizer.load(tmp_path / "qat" / "last.pt").features.spec_norm == "band"
+
+
+def test_a_sliding_norm_run_trains_and_its_model_streams(tmp_path):
+    """Both streams normalised causally: the file records it and the recognizer reads it back."""
+    import torch
+
+    from navir_avsr.model.recognizer import Recognizer
+
+    corpus = tiny_corpus(tmp_path / "cache")
+    torch.manual_seed(0)
+    t = Trainer(_cfg(tmp_path / "run", spec_norm="sliding", frame_norm="sliding", max_clips=2, val_count=1),
+                corpus=corpus, progress=False)
+    assert t.fcfg.streams
+    assert all(np.isfinite(list(t.steps())))
+    rec = Recognizer.load(tmp_path / "run" / "last.pt")
+    assert rec.features == FeatureConfig(spec_norm="sliding", frame_norm="sliding") and rec.features.streams

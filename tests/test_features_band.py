@@ -61,7 +61,7 @@ def test_band_norm_removes_a_per_band_offset_exactly_and_keeps_the_clip_scale():
 
 
 def test_unknown_spec_norm_is_refused():
-    assert SPEC_NORMS == ("clip", "band")
+    assert SPEC_NORMS == ("clip", "band", "sliding")
     with pytest.raises(ValueError, match="spec_norm"):
         FeatureConfig(spec_norm="cmvn")
     assert FeatureConfig().spec_norm == "clip"

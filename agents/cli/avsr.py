@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from navir_avsr.media.spec import FPS, SAMPLE_RATE
-from navir_avsr.model.features import SPEC_NORMS
+from navir_avsr.model.features import FRAME_NORMS, SPEC_NORMS
 from navir_avsr.model.shipped import BACKENDS
 from navir_avsr.training.ship import CARD_CONDITIONS
 
@@ -100,8 +100,12 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--video-fault-p", type=float, default=0.0, metavar="P",
                    help="av: probability of a camera fault (blur, occlusion, dropped frames, turned face, frozen lips)")
     t.add_argument("--spec-norm", choices=SPEC_NORMS, default="clip",
-                   help="log-mel normalisation of a new model: clip (whole log-mel) or band (per-band mean removed "
-                        "first); default clip")
+                   help="log-mel normalisation of a new model: clip (whole log-mel), band (per-band mean removed "
+                        "first) or sliding (band means and scale from the last 3 s: features that stream); "
+                        "default clip")
+    t.add_argument("--frame-norm", choices=FRAME_NORMS, default="clip",
+                   help="lip-frame normalisation of a new model: clip (over the clip) or sliding (each frame over "
+                        "the last 3 s); default clip")
     t.add_argument("--warp", type=float, default=0.12, metavar="W",
                    help="with --spec-aug: vocal-tract warp factors in 1 -+ W (default 0.12)")
     t.add_argument("--spec-lifter", type=count, default=0, metavar="K",
@@ -125,7 +129,8 @@ def add_commands(sub: SubCommands) -> None:
     e.add_argument("--model", default="av", help="shipped name (av, audio, video) or a .pt path")
     e.add_argument("--split", default="unseen", help="train, test, unseen, overlapped or all (default unseen)")
     e.add_argument("--protocol", default="unseen", choices=("unseen", "overlapped"))
-    e.add_argument("--snr-db", type=snr, default=None, numbers=True, help="noise SNR in dB (default: clean)")
+    e.add_argument("--snr-db", type=snr, default=None, numbers=True,
+                   help="noise SNR in dB, or 'clean' (default: clean)")
     e.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(e, video_degrade=True)
     e.add_argument("--count", type=positive_int, default=None, help="clips (seeded sample; default all)")
@@ -200,7 +205,7 @@ def _add_finetune(asub: SubCommands) -> None:
                    help="machinery-noise augmentation while adapting (default noisy, as the shipped models)")
     f.add_argument("--noise", default="machinery", help="augmentation and evaluation noise (default machinery)")
     f.add_argument("--snr-db", type=snr, default=None, numbers=True,
-                   help="SNR of the held-out evaluation (default: clean)")
+                   help="SNR of the held-out evaluation in dB, or 'clean' (default: clean)")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--threads", type=positive_int, default=2)
     f.add_argument("--cache", type=Path, default=None, help="cache root for GRID crops")
@@ -262,7 +267,7 @@ def _cmd_train(args) -> int:
                           train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
                           finetune=args.continue_from,
                           model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
-                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm,
+                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm, frame_norm=args.frame_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
                           sparsity=args.sparsity, threshold_lr=args.threshold_lr,

@@ -67,6 +67,9 @@ __all__ = [
     "spec_to_uint8",
     "lifter",
     "SPEC_NORMS",
+    "FRAME_NORMS",
+    "sliding_normalise",
+    "SLIDING_FLOOR",
     "MAX_MISMATCH_S",
     "assemble",
     "normalise_frames",
@@ -80,9 +83,13 @@ class FeatureError(NavirError, ValueError):
     """Input that cannot be turned into model features (empty, silent, NaN, bad shape)."""
 
 
-#: Spectrogram normalisations: ``clip`` (standardise the whole log-mel) or ``band``
-#: (remove each band's mean over the clip first).
-SPEC_NORMS: tuple[str, ...] = ("clip", "band")
+#: Spectrogram normalisations: ``clip`` (standardise the whole log-mel), ``band``
+#: (remove each band's mean over the clip first) or ``sliding`` (band means and scale
+#: from a causal context, :func:`sliding_normalise`: what streaming decoding needs).
+SPEC_NORMS: tuple[str, ...] = ("clip", "band", "sliding")
+#: Lip-frame normalisations: ``clip`` (standardise over the clip) or ``sliding`` (each
+#: frame from a causal context of frames, :func:`sliding_normalise`).
+FRAME_NORMS: tuple[str, ...] = ("clip", "sliding")
 #: The most the audio and the lip frames of one clip may differ in duration, in seconds
 #: (more would pair words with the wrong lips; see :func:`assemble`).
 MAX_MISMATCH_S = 0.25
@@ -106,10 +113,17 @@ class FeatureConfig:
     silence_rms: float = 1e-5  # below this (-100 dBFS) the audio is called silent
     spec_norm: str = "clip"  # one of SPEC_NORMS
     spec_lifter: int = 0  # keep this many cepstral coefficients of each log-mel frame (0: all)
+    frame_norm: str = "clip"  # one of FRAME_NORMS
+    norm_context: int = 75  # sliding normalisation: frames of context (3 s), audio bins_per_frame x as many
+    norm_lead: int = 13  # sliding normalisation: the first frames' context reaches this far (0.52 s)
 
     def __post_init__(self) -> None:
         if self.spec_norm not in SPEC_NORMS:
             raise ValueError(f"spec_norm must be one of {SPEC_NORMS}, got {self.spec_norm!r}")
+        if self.frame_norm not in FRAME_NORMS:
+            raise ValueError(f"frame_norm must be one of {FRAME_NORMS}, got {self.frame_norm!r}")
+        if not 1 <= self.norm_lead <= self.norm_context:
+            raise ValueError(f"need 1 <= norm_lead <= norm_context, got {self.norm_lead} and {self.norm_context}")
         if not 0 <= self.spec_lifter <= self.n_mels:
             raise ValueError(f"spec_lifter must lie in 0..n_mels ({self.n_mels}), got {self.spec_lifter}")
         object.__setattr__(self, "frame_size", tuple(int(x) for x in self.frame_size))
@@ -124,6 +138,15 @@ class FeatureConfig:
     @property
     def bins_per_frame(self) -> int:
         return round(self.sample_rate / self.hop / self.fps)
+
+    @property
+    def streams(self) -> bool:
+        """Whether every feature depends only on the signal up to it (and :attr:`norm_lead` at the start).
+
+        True when both streams are normalised ``sliding``: the windows of a growing
+        recording can then be computed as it arrives (see :func:`sliding_normalise`).
+        """
+        return self.spec_norm == "sliding" and self.frame_norm == "sliding"
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -247,9 +270,19 @@ def log_mel(audio: np.ndarray, sample_rate: int = SAMPLE_RATE, cfg: FeatureConfi
     spec = scipy.fft.rfft(frames * _hann(cfg.win), axis=1, workers=1)
     power = (spec.real**2 + spec.imag**2).astype(np.float32)
     mel = _sparse_filterbank(cfg.sample_rate, cfg.win, cfg.n_mels, cfg.fmin, cfg.fmax) @ power.T  # (n_mels, bins)
-    # A floor 100 dB under the loudest bin: keeps log finite and bounds the range.
-    floor = max(float(mel.max()) * 1e-10, 1e-20)
+    # A floor keeps log finite and bounds the range: 100 dB under the loudest bin, or, for the
+    # causal normalisation, a fixed one (the loudest bin is not known until the recording ends).
+    if cfg.spec_norm == "sliding":
+        floor = SLIDING_FLOOR
+    else:
+        floor = max(float(mel.max()) * 1e-10, 1e-20)
     return (10.0 * np.log10(np.maximum(mel, floor))).astype(np.float32)
+
+
+#: Mel power floor of the ``sliding`` normalisation, -100 dB: speech recorded at the corpus's
+#: level peaks at +16..+19 dB in these units, so the floor sits about as far under it as the
+#: ``clip`` floor (100 dB under the loudest bin) does.
+SLIDING_FLOOR = 1e-10
 
 
 def to_uint8(x: np.ndarray) -> np.ndarray:
@@ -276,11 +309,48 @@ def lifter(log_mel_db: np.ndarray, keep: int) -> np.ndarray:
     return scipy.fft.idct(c, type=2, axis=0, norm="ortho").astype(np.float32)
 
 
+def sliding_normalise(x: np.ndarray, context: int, lead: int, per_row: bool) -> np.ndarray:
+    """``x`` (rows, T) standardised at each step t over a causal context, as uint8 (see :func:`to_uint8`).
+
+    Step t's mean and standard deviation come from the steps ``[hi - context + 1, hi]``
+    (clipped at 0), where ``hi = max(t, lead - 1)`` (clipped at ``T - 1``): the last
+    ``context`` steps up to t, except that the first steps share the context of the first
+    ``lead`` ones, so that the start of a recording is not standardised on a handful of
+    steps. With ``per_row`` each row (mel band) has its own mean, removed, and the
+    standard deviation is that of the remainder over all rows (the ``band`` normalisation,
+    made causal); else one mean and deviation cover all rows (lip pixels).
+
+    Contract, which streaming decoding relies on: step t's output depends only on
+    ``x[:, :max(t, lead - 1) + 1]``, so a prefix of a recording gives the same first
+    columns as the whole (once the prefix holds at least ``lead`` steps).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    rows, n = x.shape
+    hi = np.minimum(np.maximum(np.arange(n), lead - 1), n - 1)
+    lo = np.maximum(hi - context + 1, 0)
+    count = (hi - lo + 1).astype(np.float64)
+    zero = np.zeros((rows, 1))
+    c1 = np.concatenate([zero, np.cumsum(x, axis=1)], axis=1)
+    c2 = np.concatenate([zero, np.cumsum(x * x, axis=1)], axis=1)
+    s1, s2 = c1[:, hi + 1] - c1[:, lo], c2[:, hi + 1] - c2[:, lo]  # (rows, n): each step's context sums
+    if per_row:
+        mean = s1 / count
+        var = np.maximum((s2 / count - mean * mean).mean(axis=0), 0.0)  # spread left once each row's mean is gone
+    else:
+        mean = s1.sum(axis=0) / (count * rows)
+        var = np.maximum(s2.sum(axis=0) / (count * rows) - mean * mean, 0.0)
+    z = (x - mean) / np.maximum(np.sqrt(var), 1e-6)
+    return np.clip(np.rint(128.0 + 32.0 * z), 0, 255).astype(np.uint8)
+
+
 def spec_to_uint8(log_mel_db: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
     """A (n_mels, n_bins) log-mel in dB as the model's uint8 input, normalised as ``cfg.spec_norm`` says."""
     x = np.asarray(log_mel_db, dtype=np.float32)
     if cfg.spec_lifter:
         x = lifter(x, cfg.spec_lifter)
+    if cfg.spec_norm == "sliding":
+        bpf = cfg.bins_per_frame
+        return sliding_normalise(x, cfg.norm_context * bpf, cfg.norm_lead * bpf, per_row=True)
     if cfg.spec_norm == "band":
         x = x - x.mean(axis=1, keepdims=True, dtype=np.float64).astype(np.float32)
     return to_uint8(x)
@@ -289,7 +359,8 @@ def spec_to_uint8(log_mel_db: np.ndarray, cfg: FeatureConfig = FeatureConfig()) 
 # --- lip frames ----------------------------------------------------------------
 
 def normalise_frames(frames: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
-    """(T, H, W[, 3]) lip frames -> (T, h, w) uint8 standardised over the clip.
+    """(T, H, W[, 3]) lip frames -> (T, h, w) uint8 standardised over the clip (``cfg.frame_norm``
+    ``clip``) or each over its causal context of frames (``sliding``, :func:`sliding_normalise`).
 
     Colour frames are converted to grey (mean of channels); frames of another
     size than ``cfg.frame_size`` are resized with ``cv2.resize`` (INTER_AREA,
@@ -321,6 +392,9 @@ def normalise_frames(frames: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -
             f = cv2.resize(f.reshape(t * fh, fw), (w, t * h), interpolation=cv2.INTER_AREA).reshape(t, h, w)
         else:
             f = np.stack([cv2.resize(x, (w, h), interpolation=cv2.INTER_AREA) for x in f])
+    if cfg.frame_norm == "sliding":
+        return sliding_normalise(f.reshape(t, h * w).T, cfg.norm_context, cfg.norm_lead, per_row=False).T \
+            .reshape(t, h, w)
     return to_uint8(f)
 
 

@@ -94,9 +94,12 @@ class TrainConfig:
             a random microphone, a tempo change and (audio-visual models) a
             camera fault (:mod:`navir_avsr.training.augment`; 0 disables each).
         room_bank: impulse responses precomputed for ``room_p``.
-        spec_norm: the log-mel normalisation of a new model (``clip`` or ``band``,
+        spec_norm: the log-mel normalisation of a new model (``clip``, ``band`` or ``sliding``,
             :data:`navir_avsr.model.features.SPEC_NORMS`); QAT and resumed runs keep
             their checkpoint's.
+        frame_norm: the lip-frame normalisation of a new model (``clip`` or ``sliding``,
+            :data:`navir_avsr.model.features.FRAME_NORMS`); with ``spec_norm="sliding"``
+            the model's features stream (:attr:`navir_avsr.model.features.FeatureConfig.streams`).
         warp: the vocal-tract warp factor of ``spec_p`` lies in 1 -+ ``warp``.
         spec_lifter: cepstral coefficients a new model's log-mel keeps (0: all;
             :class:`navir_avsr.model.features.FeatureConfig`).
@@ -161,6 +164,7 @@ class TrainConfig:
     video_fault_p: float = 0.0
     room_bank: int = 96
     spec_norm: str = "clip"
+    frame_norm: str = "clip"
     spec_lifter: int = 0
     warp: float = 0.12
     val_snr_db: float | None = -10.0
@@ -320,7 +324,7 @@ class Trainer:
         self.corpus = corpus or Corpus(CorpusSpec(seed=cfg.corpus_seed, train_speakers=cfg.train_speakers,
                                                   unseen_speakers=cfg.unseen_speakers, voices=cfg.voices,
                                                   train_sentences=cfg.train_sentences))
-        self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm, spec_lifter=cfg.spec_lifter)
+        self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm, spec_lifter=cfg.spec_lifter, frame_norm=cfg.frame_norm)
         self.decoder = BeamDecoder(self.corpus.grammar, beam=8)
         self.vocab = self.decoder.vocab
         items = self.corpus.items("train", cfg.protocol)
