@@ -56,7 +56,8 @@ def test_voiced_stop_event_is_its_closure():
     assert rms(bar) < 0.5 * rms(before)
 
 
-@pytest.mark.parametrize("voice", ["en-us+m3", "en-gb+klatt5", "en-us+Marco"])  # formant, Klatt, echo
+# formant, Klatt, echo, breath noise (espeak's generator), speechPlayer (klatt 6: libc's rand())
+@pytest.mark.parametrize("voice", ["en-us+m3", "en-gb+klatt5", "en-us+Marco", "en-us+sandro", "en-us+Reed"])
 def test_same_input_same_samples_whatever_came_before(voice):
     # espeak keeps generator state between calls; tts restores it so output is repeatable.
     first = synthesize("spin the battery clockwise", voice, rate=190, pitch=54).audio
@@ -85,6 +86,29 @@ def test_same_clip_in_a_fresh_process():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=__import__("pathlib").Path(__file__).resolve().parents[1])
     assert out.stdout.strip() == here
+
+
+def test_noisy_voices_give_the_same_samples_in_a_process_started_later():
+    # espeak_Initialize seeds the breath noise (f5, sandro) from time(NULL): babble talkers with a breath
+    # variant differed in every process (issue 24).  speechPlayer (Reed, klatt 6) draws from libc's
+    # rand(), which the history here has moved on.  The child sleeps so that its engine starts in a
+    # later second than this process's did.
+    import hashlib
+    import subprocess
+    import sys
+
+    voices = ["en-gb-x-gbclan+f5", "en-us-nyc+sandro", "en-us+Reed"]
+    code = (
+        "import hashlib, time; time.sleep(1.1); from navir_avsr.speech.tts import synthesize; "
+        f"[print(hashlib.sha1(synthesize('move the white ball into the bin', v, rate=185, pitch=60)"
+        f".audio.tobytes()).hexdigest()) for v in {voices!r}]"
+    )
+    synthesize("go home", "en-us+Reed", rate=150, pitch=40)  # some history here
+    here = [hashlib.sha1(synthesize("move the white ball into the bin", v, rate=185, pitch=60).audio.tobytes())
+            .hexdigest() for v in reversed(voices)][::-1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=__import__("pathlib").Path(__file__).resolve().parents[1])
+    assert dict(zip(voices, out.stdout.split())) == dict(zip(voices, here))
 
 
 @pytest.mark.parametrize("voice", ["en-us+f2", "en-gb-x-rp+m1"])

@@ -167,6 +167,20 @@ def library_paths() -> tuple[str, str]:
 # among them; espeak_SetVoiceByName sets those afterwards.  synthesize.c's
 # wave_flag (a function-static flag of the frame generator) was missed at first:
 # 24 of 549 corpus clips then changed with the order they were spoken in.
+#
+# Two random generators are not plain state to restore:
+# * espeak_rand_state (common.c), the breath noise of the variants with a
+#   ``breath`` line (sandro, f1-f5 ...) and the Klatt noise: espeak_Initialize
+#   seeds it from time(NULL), so the snapshot held a different value in every
+#   process started in another second, and babble and corpus clips of those
+#   voices differed between runs (the snapshot below still restores it, for
+#   builds without the call).  espeak_ng_SetRandSeed sets it before every synthesis.
+# * libc's rand(), which speechPlayer (the ``klatt 6`` variants: Reed, mike2,
+#   benjamin ...) draws its noise from.  It lives in libc, shared with anything
+#   else in the process, and carried over from clip to clip; srand() before
+#   every synthesis puts it back.
+# The seed both generators get before each synthesis (any constant; changing it changes those voices).
+_RAND_SEED = 1
 _GENERATOR_STATE: tuple[tuple[str | None, str], ...] = tuple(
     ("wavegen.c", n) for n in (
         "Flutter_ix", "wavephase", "phaseinc", "cycle_samples", "samplecount", "samplecount_start", "cycle_count",
@@ -292,6 +306,17 @@ def _signals_held() -> Iterator[None]:
                 os.kill(os.getpid(), sig)
 
 
+def _libc_srand() -> Callable[[int], None] | None:
+    """The C library's ``srand`` (the one libespeak-ng links against), or None where it cannot be found."""
+    try:
+        srand = ctypes.CDLL(None).srand  # the process's own symbols: the libc every library shares
+    except (OSError, AttributeError, TypeError):
+        return None
+    srand.argtypes = [ctypes.c_uint]
+    srand.restype = None
+    return srand
+
+
 class _Engine:
     """One initialised libespeak-ng; use :func:`open_engine` for the process-wide instance."""
 
@@ -320,8 +345,14 @@ class _Engine:
         self.lib = lib
         self.sample_rate = int(rate)
         self.state = _StateSnapshot(lib, library_path)
+        # espeak-ng 1.52+; without it the noise generator keeps the clock seed of espeak_Initialize.
+        self._seed_espeak = getattr(lib, "espeak_ng_SetRandSeed", None)
+        if self._seed_espeak is not None:
+            self._seed_espeak.argtypes = [ctypes.c_long]
+            self._seed_espeak.restype = ctypes.c_int
+        self._seed_libc = _libc_srand()
         #: True when every synthesis starts from the same generator state (same input, same samples).
-        self.deterministic = self.state.active
+        self.deterministic = self.state.active and self._seed_espeak is not None and self._seed_libc is not None
         self._chunks: list[np.ndarray] = []
         self._events: list[tuple[int, int, int, str]] = []
         self._pending: BaseException | None = None  # raised inside the callback, re-raised by run()
@@ -357,6 +388,10 @@ class _Engine:
         language, _, variant = voice.partition("+")
         name = _VOICE_ALIASES.get(language.lower(), language) + (f"+{variant}" if variant else "")
         self.state.restore()
+        if self._seed_espeak is not None:
+            self._seed_espeak(_RAND_SEED)
+        if self._seed_libc is not None:
+            self._seed_libc(_RAND_SEED)
         if self.lib.espeak_SetVoiceByName(name.encode()) != 0:
             raise EspeakError(f"espeak-ng has no voice {voice!r}")
         for param, value in ((_RATE, rate), (_PITCH, pitch), (_RANGE, pitch_range), (_WORDGAP, 0)):
