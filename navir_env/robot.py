@@ -35,6 +35,8 @@ __all__ = [
     "FINGER_JOINTS",
     "MAX_OPENING",
     "MAX_JOINT_SPEED",
+    "REACH",
+    "TCP_FLOOR",
     "DOWN",
     "Arm",
     "EEController",
@@ -51,6 +53,11 @@ ARM_JOINTS: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 7))
 FINGER_JOINTS: tuple[str, ...] = ("left_finger", "right_finger")
 MAX_OPENING = 0.085  # m, xArm gripper stroke
 MAX_JOINT_SPEED = 2.14  # rad/s, every xArm 6 joint
+#: m, the xArm 6's reach (uFactory's datasheet: 700 mm): a calibration's positions are bounded by it on each axis
+#: (agents.arm.calibration), and the controller's box runs out to it in x.
+REACH = 0.70
+#: m, how far above the table top the TCP must stay: the finger pads reach 2 cm past it, and a millimetre to spare.
+TCP_FLOOR = 0.021
 DOWN = np.diag([1.0, -1.0, -1.0])  # tcp frame with the tool z axis pointing at the table, yaw 0
 
 
@@ -179,14 +186,15 @@ class EELimits:
         step_pos: metres per control step at action 1.
         step_yaw: radians per control step at action 1.
         lower, upper: TCP workspace box (m). The lower z keeps the finger pads
-            (which reach 2 cm past the TCP) just above the table.
+            (which reach 2 cm past the TCP) just above the table (:data:`TCP_FLOOR`);
+            the far x is the arm's :data:`REACH`.
         lead: how far the target may run ahead of the measured TCP (m).
     """
 
     step_pos: float = 0.02
     step_yaw: float = 0.10
-    lower: tuple[float, float, float] = (0.12, -0.55, TABLE_TOP + 0.021)
-    upper: tuple[float, float, float] = (0.70, 0.55, 0.62)
+    lower: tuple[float, float, float] = (0.12, -0.55, TABLE_TOP + TCP_FLOOR)
+    upper: tuple[float, float, float] = (REACH, 0.55, 0.62)
     lead: float = 0.04
 
 

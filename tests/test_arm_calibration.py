@@ -83,10 +83,40 @@ def _edit(template: dict, path: tuple, value) -> dict:
     (("poses", "up"), [300.0, 0.0, 520.0, 150.0, 0.0, 0.0], "poses.up: the tool must point down"),
     (("table_in_base",), {"x": 0.0, "y": 0.0, "z": 0.0}, r"table_in_base: missing \['yaw'\]"),
     (("colour",), "blue", r"unknown keys \['colour'\]"),
+    # every number bounded by the arm's reach and the table (a typo, metres for mm)
+    (("workspace", "upper"), [1e12, 1e12, 1e12], r"workspace.upper\[0\]: 1e\+12 mm is beyond the xArm 6's reach "
+                                                 r"\(700 mm from its base\)"),
+    (("workspace", "lower"), [-1e12, -1e12, -1e12], r"workspace.lower\[0\]: -1e\+12 mm is beyond"),
+    (("workspace", "upper"), [700.0, 550.0, 701.0], r"workspace.upper\[2\]: 701 mm is beyond"),
+    (("workspace", "lower"), [120.0, -550.0, -50.0], r"workspace.lower\[2\]: -50 mm puts the box's floor 50 mm below "
+                                                    r"the table top \(table_in_base.z 0\); the TCP must stay 21 mm "
+                                                    r"above it .*make it 21 or more"),
+    (("workspace", "lower"), [120.0, -550.0, 20.0], r"workspace.lower\[2\]: 20 mm .* only 20 mm above the table"),
+    (("table_in_base", "z"), -1e12, r"table_in_base.z: -1e\+12 mm puts the table top beyond the xArm 6's reach"),
+    (("table_in_base", "x"), 5000.0, r"table_in_base.x: 5000 mm puts the table frame's origin off the table top"),
+    (("table_in_base", "yaw"), 400.0, r"table_in_base.yaw: 400 deg is outside -180 .. 180"),
+    (("objects", "battery"), [450.0, 150.0, 720.0], r"objects.battery\[2\]: 720 deg is outside"),
+    (("poses", "home"), [250.0, 0.0, 400.0, 180.0, 0.0, 360.0], r"poses.home\[5\]: 360 deg is outside"),
+    (("poses", "up"), [1e6, 0.0, 520.0, 180.0, 0.0, 0.0], r"poses.up\[0\]: 1e\+06 mm is beyond the xArm 6's reach"),
+    (("objects", "mouse"), [680.0, 300.0, 0.0], r"objects.mouse: its centre lies 743 mm from the arm's base axis .*"
+                                                r"beyond the xArm 6's reach \(700 mm\)"),
 ])
 def test_each_bad_field_is_named(template, path, value, needle):
     with pytest.raises(CalibrationError, match=needle):
         Calibration.from_dict(_edit(template, path, value))
+
+
+def test_the_bounds_are_the_arms_and_the_tables_own(template):
+    from navir_env.robot import REACH, TCP_FLOOR
+
+    assert EELimits().upper[0] == REACH and EELimits().lower[2] == TCP_FLOOR  # the template's box is at them
+    # the floor follows the table: 21 mm above a table top 12 mm below the base is 9 mm
+    lowered = _edit(_edit(template, ("table_in_base", "z"), -12.0), ("workspace", "lower"), [120.0, -550.0, 9.0])
+    lowered["poses"] = {n: list(cell_pose(n, TableInBase(z=-12.0))) for n in POSES}
+    assert Calibration.from_dict(lowered).workspace.lower[2] == 9.0
+    lowered["workspace"]["lower"][2] = 8.0
+    with pytest.raises(CalibrationError, match=r"workspace.lower\[2\]: 8 mm .* only 20 mm above .* make it 9 or more"):
+        Calibration.from_dict(lowered)
 
 
 def test_file_errors_name_the_file(tmp_path, template):

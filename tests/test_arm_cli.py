@@ -195,6 +195,24 @@ def test_write_calibration_never_overwrites(tmp_path, capsys):
     assert "exists" in capsys.readouterr().err and path.read_text() == "{}"
 
 
+@pytest.mark.parametrize("box, needle", [
+    ({"lower": [-1e12] * 3, "upper": [1e12] * 3}, "workspace.lower[0]: -1e+12 mm is beyond the xArm 6's reach"),
+    ({"lower": [120.0, -550.0, -50.0], "upper": [700.0, 550.0, 620.0]}, "workspace.lower[2]: -50 mm puts the box's "
+                                                                         "floor 50 mm below the table top"),
+])
+def test_a_calibration_past_the_arm_or_under_the_table_is_refused_before_the_arm_opens(tmp_path, capsys, box, needle):
+    cal = cell_calibration().to_dict()
+    cal["workspace"] = box
+    path = tmp_path / "cell.json"
+    path.write_text(json.dumps(cal))
+    log = tmp_path / "calls.jsonl"
+    assert navir("run", "--arm", "xarm:fake", "--execute", "--calibration", path, "--log", log,
+                 "--sentence", "pick up the battery") == 2
+    captured = capsys.readouterr()
+    assert needle in captured.err and captured.out == ""
+    assert not log.exists() or _motions(_calls(log)) == []
+
+
 def test_an_sdk_error_stops_the_arm_and_exits_non_zero(tmp_path, capsys):
     log = tmp_path / "calls.jsonl"
     rc = navir("run", "--arm", "xarm:fake,fail=set_position:4", "--execute", "--log", log,

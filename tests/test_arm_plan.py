@@ -97,7 +97,8 @@ def test_plans_follow_the_calibration(cal):
 
 def test_a_plan_that_fails_in_the_cell_is_refused(cal):
     d = cal.to_dict()
-    d["objects"]["battery"] = [850.0, 150.0, 90.0]  # on the table, out of the controller's reach
+    # on the table and within the arm's reach (the loader takes it), behind the base: out of the controller's box
+    d["objects"]["battery"] = [-150.0, 0.0, 90.0]
     with Planner(Calibration.from_dict(d)) as planner:
         with pytest.raises(PlanError, match="did not succeed in the simulated cell") as info:
             planner.plan(Command("pick", "battery"))

@@ -29,6 +29,13 @@ The file (``"navir_calibration": 1``)::
                     speed (r/min)
     workspace       lower, upper: the box (base frame, mm) every TCP target must lie in
 
+Every number is bounded by the cell (a number past these is a typo, or metres written
+for mm): positions within the xArm 6's reach (:data:`navir_env.robot.REACH`) of
+its base on every axis, object and container centres within it from the base axis, the
+table frame's origin on the table top, the workspace floor at least
+:data:`navir_env.robot.TCP_FLOOR` above the table top, angles in the SDK's
+:data:`~agents.arm.sdk.ANGLE_RANGE`.
+
 The poses are where every plan's ``go home`` / ``go up`` / ``go to ready`` takes the
 arm: the keyframes of ``assets/xarm6/xarm6.xml``, which the simulated cell plans
 with. The file cannot move them; it holds what the real arm reads at those joint
@@ -59,6 +66,7 @@ from navir_avsr.media.atomic import atomic_write
 
 from .errors import ArmError
 from .sdk import (
+    ANGLE_RANGE,
     GRIPPER_PULSE_RANGE,
     GRIPPER_SPEED_RANGE,
     TCP_ACC_RANGE,
@@ -92,6 +100,8 @@ __all__ = [
 CALIBRATION_VERSION = 1
 POSE_TOLERANCE_MM = 5.0
 POSE_TOLERANCE_DEG = 2.0
+# mm given to every bound on a length: the bounds are metres times 1000, which floats need not hit exactly
+_SLACK_MM = 1e-6
 
 #: The simulated cell's example layout (table frame = base frame, mm, mm, deg): three cubes in a row in front of
 #: the arm, the ball, the mouse and the battery behind them, the box on the right and the bin on the left.
@@ -279,7 +289,9 @@ class Calibration:
         Raises:
             CalibrationError: naming the field: a wrong version, a missing or unknown key or name, a
                 value that is not a finite number, limits out of order or past the xArm's own, a
-                layout the cell cannot hold, a pose that is not the cell's.
+                position beyond the xArm 6's reach or a table origin off the table, an angle outside
+                ``ANGLE_RANGE``, a workspace floor less than ``TCP_FLOOR`` above the table, a layout
+                the cell cannot hold or the arm cannot reach, a pose that is not the cell's.
         """
         if not isinstance(d, Mapping):
             raise CalibrationError(f"a calibration is a JSON object, got {type(d).__name__}")
@@ -309,6 +321,7 @@ class Calibration:
         return cal
 
     def _check(self) -> None:
+        self._check_bounds()
         m = self.motion
         for key, value, hi_key, (lo, hi) in (("tcp_speed", m.tcp_speed, "max_tcp_speed", TCP_SPEED_RANGE),
                                              ("tcp_acc", m.tcp_acc, "max_tcp_acc", TCP_ACC_RANGE)):
@@ -327,14 +340,64 @@ class Calibration:
         if not GRIPPER_SPEED_RANGE[0] <= g.speed <= GRIPPER_SPEED_RANGE[1]:
             raise CalibrationError(f"gripper.speed: {g.speed:g} is outside {GRIPPER_SPEED_RANGE[0]:g} .. "
                                    f"{GRIPPER_SPEED_RANGE[1]:g} r/min")
+        from navir_env.robot import REACH
         from navir_env.scene import check_layout
 
+        layout = self.layout()
         try:
-            check_layout(self.layout())
+            check_layout(layout)
         except ValueError as exc:
             raise CalibrationError(f"objects/containers: {exc} (in the cell, after table_in_base)") from None
+        # On the table is not enough: a centre out of the arm's reach could never be gripped or put into.
+        for kind, spots in (("objects", layout.objects), ("containers", layout.containers)):
+            for n, spot in spots.items():
+                off = math.hypot(spot[0], spot[1]) * 1000.0
+                if off > REACH * 1000.0 + _SLACK_MM:
+                    raise CalibrationError(f"{kind}.{n}: its centre lies {off:.0f} mm from the arm's base axis (after "
+                                           f"table_in_base), beyond the xArm 6's reach ({REACH * 1000.0:g} mm)")
         for name in POSES:
             self._check_pose(name)
+
+    def _check_bounds(self) -> None:
+        """Every number where the cell can have it (a number past these is a typo, or metres written for mm).
+
+        Positions within the xArm 6's reach (:data:`navir_env.robot.REACH`) of its base on every axis, the
+        table frame's origin on the cell's table top, the workspace box's floor at least
+        :data:`navir_env.robot.TCP_FLOOR` above the table top (the finger pads reach below the TCP), every
+        angle in the SDK's :data:`~agents.arm.sdk.ANGLE_RANGE`.
+        """
+        from navir_env.robot import REACH, TCP_FLOOR
+        from navir_env.scene import TABLE_CENTRE, TABLE_HALF
+
+        reach, floor = REACH * 1000.0, TCP_FLOOR * 1000.0
+        t = self.table_in_base
+        for axis, v, centre, half in (("x", t.x, TABLE_CENTRE[0], TABLE_HALF[0]), ("y", t.y, TABLE_CENTRE[1],
+                                                                                   TABLE_HALF[1])):
+            lo, hi = (centre - half) * 1000.0, (centre + half) * 1000.0
+            if not lo - _SLACK_MM <= v <= hi + _SLACK_MM:
+                raise CalibrationError(f"table_in_base.{axis}: {v:g} mm puts the table frame's origin off the table "
+                                       f"top ({axis} {lo:g} .. {hi:g} mm in the base frame)")
+        if not -reach - _SLACK_MM <= t.z <= reach + _SLACK_MM:
+            raise CalibrationError(f"table_in_base.z: {t.z:g} mm puts the table top beyond the xArm 6's reach "
+                                   f"({reach:g} mm from its base)")
+        angles = [("table_in_base.yaw", t.yaw)] + [(f"objects.{n}[2]", p[2]) for n, p in self.objects.items()]
+        for n, pose in self.poses.items():
+            angles += [(f"poses.{n}[{i}]", v) for i, v in enumerate(pose[3:], 3)]
+            for i, v in enumerate(pose[:3]):
+                _within_reach(f"poses.{n}[{i}]", v, reach)
+        for where, v in angles:
+            if not ANGLE_RANGE[0] <= v <= ANGLE_RANGE[1]:
+                raise CalibrationError(f"{where}: {v:g} deg is outside {ANGLE_RANGE[0]:g} .. {ANGLE_RANGE[1]:g}")
+        w = self.workspace
+        for key, corner in (("lower", w.lower), ("upper", w.upper)):
+            for i, v in enumerate(corner):
+                _within_reach(f"workspace.{key}[{i}]", v, reach)
+        above = w.lower[2] - t.z
+        if above < floor - _SLACK_MM:
+            where = f"{-above:g} mm below" if above < 0 else f"only {above:g} mm above"
+            raise CalibrationError(f"workspace.lower[2]: {w.lower[2]:g} mm puts the box's floor {where} the table top "
+                                   f"(table_in_base.z {t.z:g}); the TCP must stay {floor:g} mm above it (the finger "
+                                   f"pads reach below the TCP): make it {t.z + floor:g} or more")
 
     def _check_pose(self, name: str) -> None:
         given = self.poses[name]
@@ -349,6 +412,11 @@ class Calibration:
                 f"poses.{name}: {_fmt(given)} is {off:.1f} mm and {turn:.1f} deg from where the plans' "
                 f"'{name}' takes the arm, {_fmt(model)} (the keyframe '{name}' of assets/xarm6/xarm6.xml, through "
                 f"table_in_base.z); check the arm's TCP offset and the table height")
+
+
+def _within_reach(where: str, value: float, reach_mm: float) -> None:
+    if abs(value) > reach_mm + _SLACK_MM:
+        raise CalibrationError(f"{where}: {value:g} mm is beyond the xArm 6's reach ({reach_mm:g} mm from its base)")
 
 
 def _fmt(pose: Sequence[float]) -> str:

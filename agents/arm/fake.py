@@ -14,8 +14,8 @@ xArm 6 standing in the calibrated cell:
   joint angles within the MJCF's ranges reach with the tool down (C23), a speed or
   acceleration past the calibration's maximum (C24) and a gripper position outside
   the calibrated range each record a violation, put the controller in that error,
-  stop it (state 4) and return ``HAS_ERROR``; angles past +-180 deg return
-  ``OUT_OF_RANGE`` (-8), as the SDK's own parameter check does;
+  stop it (state 4) and return ``HAS_ERROR``; angles outside ``ANGLE_RANGE`` (+-180 deg)
+  return ``OUT_OF_RANGE`` (-8), as the SDK's own parameter check does;
 - the gripper is a device of its own: it takes positions whatever the arm's state, as
   the SDK sends them;
 - it moves at once (no timing), so ``wait=True`` returns when the "motion" is done.
@@ -44,6 +44,7 @@ import numpy as np
 from .calibration import Calibration
 from .errors import ArmError
 from .sdk import (
+    ANGLE_RANGE,
     ERROR_BOUNDARY,
     ERROR_JOINT_LIMIT,
     ERROR_SPEED,
@@ -344,7 +345,7 @@ class FakeXArm:
                 continue
             v = float(v) if i < 3 or not rad else math.degrees(float(v))
             target.append(base[i] + v if relative else v)
-        if any(abs(a) > 180.0 + 1e-6 for a in target[3:]):
+        if any(not ANGLE_RANGE[0] - 1e-6 <= a <= ANGLE_RANGE[1] + 1e-6 for a in target[3:]):
             return self._done(OUT_OF_RANGE)
         not_ready = self._ready()
         if not_ready is not None:

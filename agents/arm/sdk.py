@@ -33,6 +33,7 @@ __all__ = [
     "DOWN_PITCH",
     "TCP_SPEED_RANGE",
     "TCP_ACC_RANGE",
+    "ANGLE_RANGE",
     "GRIPPER_PULSE_RANGE",
     "GRIPPER_SPEED_RANGE",
     "OK",
@@ -64,6 +65,9 @@ DOWN_ROLL, DOWN_PITCH = 180.0, 0.0
 #: What ``set_position`` accepts (XArm's defaults: ``tcp_speed_limit``, ``tcp_acc_limit``), mm/s and mm/s^2.
 TCP_SPEED_RANGE: tuple[float, float] = (0.1, 1000.0)
 TCP_ACC_RANGE: tuple[float, float] = (1.0, 50000.0)
+#: What ``set_position`` takes for roll, pitch and yaw (degrees); past it the SDK's parameter check returns
+#: ``OUT_OF_RANGE``.
+ANGLE_RANGE: tuple[float, float] = (-180.0, 180.0)
 #: The xArm Gripper's positions (pulses; 850 is fully open) and speeds (r/min) ``set_gripper_position`` takes.
 GRIPPER_PULSE_RANGE: tuple[float, float] = (-10.0, 850.0)
 GRIPPER_SPEED_RANGE: tuple[float, float] = (1000.0, 5000.0)
