@@ -6,12 +6,24 @@ activations otherwise) and integer weights, forms the integer accumulator
 2**a_bits - 1)`` with the threshold and step the engine holds
 (:func:`engine_params`: an integer threshold, a step on a grid of 1/16),
 in integer arithmetic; the last layer of the head outputs ``acc*scale + bias``
-(the logits).  Accumulators are computed with float64 matrix products over
-integer-valued arrays, which is exact: every partial sum is an integer far
-below 2**53 (at most ~3e7 here), so BLAS gives the same integer as int64
-arithmetic would, only faster.  ``_exact`` checks this bound.  A separable
-layer is one Akida layer with one activation: its depthwise sums stay
-integer and unquantized on the way into the pointwise sum.
+(the logits).
+
+Accumulators are computed in floating point over integer-valued arrays, which
+is exact, and so the same on every CPU whatever order a kernel sums in: every
+partial sum of integers is an integer no larger than the layer's bound
+``max|x| * max_o sum|w_o|``, and a float format holds every integer below
+2**24 (float32) or 2**53 (float64) exactly.  Convolutions run as torch's
+``conv2d`` (oneDNN's direct convolution) in float32 where a layer's bound is
+under 2**24 (every layer of the shipped models: at most ~1.7e6) and in float64
+otherwise; dense layers are float64 matrix products.  ``_exact`` checks the
+bound.  The activation ``ceil((acc - threshold) * 16 / step_units)`` is then
+formed in float64: the numerator is an exact integer, and for a quotient that
+is not an integer, ``n / d`` lies at least ``1/d`` (``d < 2**40``) away from
+the next integer, far more than float64's rounding error below the largest
+activation (16), so the ceiling, and so the clipped activation, is the exact
+one; :func:`run_layer` keeps the int64 form for reference and a test compares
+the two.  A separable layer is one Akida layer with one activation: its
+depthwise sums stay integer and unquantized on the way into the pointwise sum.
 
 :class:`IntegerNavir` wires the exported layers like
 :class:`navir_avsr.model.nn.NavirAVSR`: the image encoder once per frame, window
@@ -30,10 +42,12 @@ import torch
 
 from .quant import IntLayer, export_blocks, is_quantized
 
-__all__ = ["run_layer", "run_layers", "run_parts", "IntegerNavir", "accumulate", "engine_params",
+__all__ = ["run_layer", "run_layers", "run_parts", "IntegerNavir", "accumulate", "activate", "engine_params",
            "ACT_STEP_FRACTION_BITS", "PARTS"]
 
 _EXACT_LIMIT = 2.0**52
+#: Below this accumulator bound a convolution runs in float32, exactly (2**24: float32's exact integers).
+_FLOAT32_LIMIT = 2.0**24
 
 #: The Akida engine keeps ``act_step`` in fixed point with this many fractional
 #: bits, rounding a finer value down (docs/reference.md section 4).
@@ -43,22 +57,27 @@ ACT_STEP_FRACTION_BITS = 4
 PARTS: tuple[str, ...] = ("image", "video", "spec", "head")
 
 
-def _same_pad(x: np.ndarray, k: int, s: int) -> np.ndarray:
-    pads = []
-    for n in x.shape[2:]:
+def _same_pads(shape: tuple[int, ...], k: int, s: int) -> list[int]:
+    """``torch.nn.functional.pad``'s list (last axis first) for a 'same' convolution (the odd pixel after)."""
+    pads: list[int] = []
+    for n in reversed(shape[2:]):
         total = max((math.ceil(n / s) - 1) * s + k - n, 0)
-        pads.append((total // 2, total - total // 2))
-    return np.pad(x, [(0, 0), (0, 0)] + pads)
+        pads += [total // 2, total - total // 2]
+    return pads
 
 
-def _patches(x: np.ndarray, k: int, s: int) -> np.ndarray:
-    """(N, C, H, W) -> (N, C, k, k, Ho, Wo) 'same' patches (a strided view, no copy)."""
-    xp = _same_pad(x, k, s)
-    n, c, h, w = xp.shape
-    ho, wo = (h - k) // s + 1, (w - k) // s + 1
-    st = xp.strides
-    return np.lib.stride_tricks.as_strided(xp, (n, c, k, k, ho, wo), (st[0], st[1], st[2], st[3], st[2] * s, st[3] * s),
-                                           writeable=False)
+def _conv(x: np.ndarray, w: np.ndarray, k: int, s: int, groups: int, bound: float) -> np.ndarray:
+    """The exact integer 'same' convolution of integer-valued ``x`` by integer ``w``, as float64."""
+    import torch.nn.functional as F
+
+    dtype = torch.float32 if bound < _FLOAT32_LIMIT else torch.float64
+    xt = torch.from_numpy(np.ascontiguousarray(x)).to(dtype)
+    if k > 1:
+        xt = F.pad(xt, _same_pads(x.shape, k, s))
+    with torch.no_grad():
+        acc = F.conv2d(xt.contiguous(memory_format=torch.channels_last), torch.from_numpy(w).to(dtype), stride=s,
+                       groups=groups)
+    return acc.to(torch.float64).contiguous().numpy()
 
 
 def _exact(acc_bound: float, name: str) -> None:
@@ -72,22 +91,21 @@ def accumulate(layer: IntLayer, x: np.ndarray) -> tuple[np.ndarray, int]:
     Conv input (N, C, H, W) -> (N, O, Ho, Wo); dense input (N, I) or, with
     ``pool``, (N, C, H, W) summed over H, W -> (N, O).
     """
-    xf = x.astype(np.float64, copy=False)
-    xmax = float(np.abs(xf).max()) if xf.size else 0.0
+    xmax = float(np.abs(x).max()) if x.size else 0.0
     if layer.kind == "conv":
         (w,) = layer.weights
-        p = _patches(xf, layer.kernel, layer.stride)
-        _exact(xmax * np.abs(w).sum(axis=(1, 2, 3)).max(), layer.name)
-        acc = np.einsum("ncijhw,ocij->nohw", p, w.astype(np.float64), optimize=True)
-        return acc, 1
+        bound = xmax * np.abs(w).sum(axis=(1, 2, 3)).max()
+        _exact(bound, layer.name)
+        return _conv(x, w, layer.kernel, layer.stride, 1, bound), 1
     if layer.kind == "separable":
         dw, pw = layer.weights
-        p = _patches(xf, layer.kernel, layer.stride)
-        dacc = np.einsum("ncijhw,cij->nchw", p, dw[:, 0].astype(np.float64), optimize=True)
-        _exact(xmax * np.abs(dw).sum(axis=(1, 2, 3)).max() * np.abs(pw).sum(axis=(1, 2, 3)).max(), layer.name)
-        acc = np.einsum("nchw,oc->nohw", dacc, pw[:, :, 0, 0].astype(np.float64), optimize=True)
-        return acc, 1
+        d_bound = xmax * np.abs(dw).sum(axis=(1, 2, 3)).max()
+        bound = d_bound * np.abs(pw).sum(axis=(1, 2, 3)).max()
+        _exact(bound, layer.name)
+        dacc = _conv(x, dw, layer.kernel, layer.stride, dw.shape[0], d_bound)
+        return _conv(dacc, pw, 1, 1, 1, bound), 1
     if layer.kind == "dense":
+        xf = x.astype(np.float64, copy=False)
         (w,) = layer.weights
         hw = 1
         if layer.pool:
@@ -116,20 +134,39 @@ def engine_params(layer: IntLayer, pool: int = 1) -> tuple[np.ndarray, np.ndarra
     return threshold, step_units
 
 
+def activate(acc: np.ndarray, threshold: np.ndarray, step_units: np.ndarray, a_bits: int,
+             exact_int: bool = False) -> np.ndarray:
+    """``clip(ceil((acc - threshold) / (step_units / 16)), 0, 2**a_bits - 1)`` as int16, per output channel.
+
+    ``acc``: integer-valued accumulators (N, O[, H, W]); ``threshold``, ``step_units``: (O,) int64
+    (:func:`engine_params`). Computed in float64, which gives the exact result (module docstring);
+    ``exact_int`` computes it in int64 instead, the reference the float64 form is tested against.
+    """
+    shape = (1, -1) + (1,) * (acc.ndim - 2)
+    top = 2**a_bits - 1
+    if exact_int:
+        num = (acc.astype(np.int64) - threshold.reshape(shape)) << ACT_STEP_FRACTION_BITS
+        y = -((-num) // step_units.reshape(shape))  # ceil division, exact on integers
+        return np.clip(y, 0, top).astype(np.int16)
+    y = acc - threshold.reshape(shape).astype(np.float64)
+    y *= 2.0**ACT_STEP_FRACTION_BITS
+    y /= step_units.reshape(shape).astype(np.float64)
+    np.ceil(y, out=y)
+    np.clip(y, 0, top, out=y)
+    return y.astype(np.int16)
+
+
 def run_layer(layer: IntLayer, x: np.ndarray) -> np.ndarray:
     """One layer: int activations (int16) or, for the logits layer, float64 logits.
 
     Activations are ``ceil((acc - threshold) / act_step)`` clipped to ``[0, 2**a_bits - 1]``
-    with the engine's parameters (:func:`engine_params`), computed in int64.
+    with the engine's parameters (:func:`engine_params`), exactly (:func:`activate`).
     """
     acc, hw = accumulate(layer, x)
-    shape = (1, -1) + (1,) * (acc.ndim - 2)
     if layer.a_bits == 0:
+        shape = (1, -1) + (1,) * (acc.ndim - 2)
         return acc * layer.out_scale.reshape(shape) + layer.out_bias.reshape(shape)
-    threshold, step_units = engine_params(layer, hw)
-    num = (acc.astype(np.int64) - threshold.reshape(shape)) << ACT_STEP_FRACTION_BITS
-    y = -((-num) // step_units.reshape(shape))  # ceil division, exact on integers
-    return np.clip(y, 0, 2**layer.a_bits - 1).astype(np.int16)
+    return activate(acc, *engine_params(layer, hw), layer.a_bits)
 
 
 def run_layers(layers: list[IntLayer], x: np.ndarray, rates: dict[str, list[int]] | None = None) -> np.ndarray:
