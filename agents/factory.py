@@ -50,6 +50,7 @@ __all__ = [
     "command_env_spec",
     "model_name",
     "recognizer_name",
+    "CLOSED_LOOP_BACKEND",
 ]
 
 #: The modality whose policy is given the true command (no recognizer; a reference only).
@@ -101,19 +102,29 @@ def check_model(modality: str) -> None:
                                     f"({shipped_model_file(modality)} is missing)")
 
 
+#: What runs a quantized model's network in closed loop: the integer path (the Akida arithmetic).
+#: Its integers are exact, so a decode is the same on every CPU; torch's float kernels sum in an
+#: order that depends on the CPU, and a near tie between two sentences could go either way.
+CLOSED_LOOP_BACKEND = "integer"
+
+
 def load_recognizer(name_or_path: str | os.PathLike, *, threads: int | None = 1) -> Recognize:
     """A navir recognizer (``navir_avsr.Recognizer``) from a shipped model's name or a model file.
 
-    The one place agents loads a model. ``threads``: torch threads of this process
-    (default 1, since evaluation and training parallelise over processes; None leaves
+    The one place agents loads a model. A quantized (QAT) model, every shipped one, runs on
+    :data:`CLOSED_LOOP_BACKEND`; a float model on torch. ``threads``: torch threads of this
+    process (default 1, since evaluation and training parallelise over processes; None leaves
     torch's setting alone).
 
     Raises:
         navir_avsr.model.recognizer.ModelFileError: unknown name, missing, corrupt or foreign file.
     """
+    import dataclasses
+
     from navir_avsr.model.recognizer import Recognizer
 
-    return Recognizer.load(name_or_path, threads=threads)
+    rec = Recognizer.load(name_or_path, threads=threads)
+    return dataclasses.replace(rec, backend=CLOSED_LOOP_BACKEND) if rec.quantized else rec
 
 
 def recognizer_factory(modality: str) -> Recognize | None:
@@ -212,7 +223,7 @@ def model_name(modality: str, recognizer: Recognize | None = None) -> str:
     path = d.get("path")
     digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12] if path and Path(path).is_file() else "?"
     return f"{d.get('name', modality)} ({d.get('modality', modality)}, {Path(path).name if path else '-'}, " \
-           f"sha256 {digest}, quant {d.get('quant')})"
+           f"sha256 {digest}, quant {d.get('quant')}, backend {d.get('backend')})"
 
 
 def recognizer_name(modality: str, given: RecognizerSpec, loaded: Recognize | None) -> str:

@@ -194,3 +194,19 @@ def test_packages_keep_their_public_names_and_import_no_private_ones():
     files += sorted((ROOT / "agents" / "sb3").glob("*.py")) + sorted((ROOT / "agents" / "bc").glob("*.py"))
     files += [ROOT / "navir_env" / "wrappers.py"]
     assert [f for p in files for f in guard.findings(p, ROOT)] == []
+
+
+def test_closed_loop_decodes_quantized_models_on_the_integer_path(tmp_path):
+    """The shipped (QAT) models decode in exact integer arithmetic, the same on every CPU; float models on torch."""
+    from navir_avsr.model.recognizer import Recognizer
+
+    from .avsr_helpers import lips, speechlike, tiny_model_file
+
+    rec = factory.load_recognizer("av")
+    assert rec.backend == factory.CLOSED_LOOP_BACKEND == "integer"
+    assert "backend integer" in factory.model_name("av", rec)
+    audio, frames = speechlike(2.0), lips(2.0)
+    reference = Recognizer.load("av", backend="integer")
+    assert np.array_equal(rec.logits(audio, 16000, frames), reference.logits(audio, 16000, frames))
+    float_rec = factory.load_recognizer(tiny_model_file(tmp_path / "float.pt"))
+    assert float_rec.backend == "torch"
