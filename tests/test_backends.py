@@ -290,6 +290,58 @@ def test_navir_refuses_an_address_without_the_ray_backend_and_ray_when_absent(mo
     assert "pip install 'navir[ray]'" in capsys.readouterr().err
 
 
+# What a fresh machine runs: private clusters, then a join by address with no token (Ray >= 2.61 has
+# token authentication on by default, and `ray start` refuses to start without a token).
+_FRESH_MACHINE = """
+import json, math, os, subprocess, sys
+import ray
+from navir_avsr.data.backends import JobFailure, RayBackend
+
+JOIN = "from navir_avsr.data.backends import RayBackend\\nRayBackend(%r, workers=1).start()"
+runs = []
+for _ in range(2):  # a second private cluster in the same process, as bench/backends.py makes
+    with RayBackend(workers=2) as b:
+        got = dict(b.imap_unordered(math.sqrt, [4, 9, -1, 16]))
+        runs.append({str(i): (v.error if isinstance(v, JobFailure) else v) for i, v in got.items()})
+        address = ray.get_runtime_context().gcs_address
+        stranger = subprocess.run([sys.executable, "-c", JOIN % address], capture_output=True, text=True,
+                                  env={**os.environ, "HOME": sys.argv[1]}, timeout=60)
+print(json.dumps({"runs": runs, "stranger_rc": stranger.returncode, "stranger_err": stranger.stderr}))
+"""
+
+
+@pytest.mark.slow
+def test_a_private_ray_cluster_starts_on_a_fresh_machine_and_a_join_without_its_token_says_what_to_set(tmp_path):
+    pytest.importorskip("ray")
+    import json
+    import subprocess
+    import tempfile
+
+    home, stranger_home = tmp_path / "home", tmp_path / "stranger"
+    home.mkdir()
+    stranger_home.mkdir()
+    tmp = Path(tempfile.mkdtemp(prefix="nr"))  # short: Ray's socket paths under it have a length limit
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env.update(HOME=str(home), TMPDIR=str(tmp))
+    try:
+        proc = subprocess.run([sys.executable, "-c", _FRESH_MACHINE, str(stranger_home)], capture_output=True,
+                              text=True, env=env, timeout=180)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        out = json.loads(proc.stdout.splitlines()[-1])
+        for run in out["runs"]:
+            assert run == {"0": 2.0, "1": 3.0, "2": "ValueError: math domain error", "3": 4.0}
+        # The private cluster's token went with it: nothing in ~/.ray, nothing left in the temporary folder.
+        assert list(home.iterdir()) == [] and list(tmp.iterdir()) == []
+        assert out["stranger_rc"] == 1
+        error = out["stranger_err"].strip().splitlines()[-1]
+        assert error.startswith("navir_avsr.data.backends.BackendError: cannot join the Ray cluster at "), error
+        assert "no token" in error and "~/.ray/auth_token" in error and "RAY_AUTH_TOKEN_PATH" in error
+    finally:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
 def test_a_killed_navir_eval_on_a_private_ray_cluster_leaves_no_process_behind(tmp_path, sig):

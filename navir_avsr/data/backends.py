@@ -30,6 +30,7 @@ from __future__ import annotations
 import ctypes
 import multiprocessing
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -45,6 +46,7 @@ from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from navir_avsr.errors import NavirError
@@ -279,6 +281,32 @@ class _Worker:
 START_TIMEOUT_S = 120.0
 
 
+_process_token: str | None = None  # see _private_token
+
+
+def _token_source() -> str | None:
+    """Where Ray, in this process's environment, takes its authentication token from (None: nowhere).
+
+    Ray's documented sources, first one set wins: ``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``, ``~/.ray/auth_token``.
+    """
+    for name in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):
+        if os.environ.get(name):
+            return name
+    return "~/.ray/auth_token" if (Path.home() / ".ray" / "auth_token").is_file() else None
+
+
+def _private_token() -> str:
+    """The token of the private clusters this process starts when the user has none: one per process.
+
+    Ray's driver keeps the first token it loads until the process ends, so every private cluster this
+    process joins must use that same token.
+    """
+    global _process_token
+    if _process_token is None:
+        _process_token = secrets.token_hex(32)  # the form of the tokens `ray get-auth-token --generate` makes
+    return _process_token
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -316,6 +344,23 @@ def _own_signal_handlers() -> Iterator[None]:
                 signal.signal(sig, handler)
 
 
+def _auth_failure(address: str) -> str:
+    """The one-line error of a join that Ray's token authentication (on by default since Ray 2.61) refused."""
+    source = _token_source()
+    if source is None:
+        return (f"cannot join the Ray cluster at {address}: Ray's token authentication is on and this machine has "
+                "no token: copy the cluster's token (`ray get-auth-token` on its head node) to ~/.ray/auth_token, "
+                "or set RAY_AUTH_TOKEN_PATH to a file holding it; for a cluster started with "
+                "RAY_AUTH_MODE=disabled, set RAY_AUTH_MODE=disabled here too")
+    path = os.environ.get("RAY_AUTH_TOKEN_PATH", "")
+    if source == "RAY_AUTH_TOKEN_PATH" and not os.path.isfile(path):
+        return (f"cannot join the Ray cluster at {address}: RAY_AUTH_TOKEN_PATH names no file ({path}): point it "
+                "at a file holding the cluster's token, or unset it")
+    return (f"cannot join the Ray cluster at {address}: it refused the token from {source}: give {source} the "
+            "cluster's token (`ray get-auth-token` on its head node); for a cluster started with "
+            "RAY_AUTH_MODE=disabled, set RAY_AUTH_MODE=disabled here too")
+
+
 class RayBackend(Backend):
     """One Ray actor per worker, each taking one CPU (needs ``pip install 'navir[ray]'``).
 
@@ -337,6 +382,15 @@ class RayBackend(Backend):
     Each actor holds up to :data:`PIPELINE` jobs, so it starts the next one without waiting for the
     round trip to this process. When an actor dies, the jobs it held are re-run one at a time on an
     actor holding nothing else, which pins the death on the job that causes it.
+
+    Ray's token authentication (on by default since Ray 2.61) stays on. A private cluster uses the
+    user's token where Ray finds one (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``, ``~/.ray/auth_token``),
+    else a random token of this process's, in a file of the cluster's private temporary folder (mode
+    0700) that goes with the cluster. Ray's driver keeps the token it first loads until the process
+    ends, so a process that used such a token cannot start a cluster with a bare ``ray.init()`` later
+    (its cluster would find no token): a machine that does both needs a token of its own first
+    (``ray get-auth-token --generate``). A cluster joined by ``address`` needs its token on this
+    machine; a missing or refused token is a :class:`BackendError` saying what to set.
     """
 
     name = "ray"
@@ -354,6 +408,7 @@ class RayBackend(Backend):
         self._ray = None
         self._head: subprocess.Popen | None = None
         self._temp_dir: str | None = None
+        self._auth_env: dict[str, str] = {}  # what the private cluster and this driver's ray.init read for its token
         self._connected_here = False  # this backend called ray.init (so close() calls ray.shutdown)
         self._joined = False  # it uses the Ray this process had already initialised
         self._starting: threading.Thread | None = None
@@ -401,11 +456,16 @@ class RayBackend(Backend):
     def _join(self, ray, address: str) -> None:
         """The start thread: join the cluster, then start the actors, so they boot while the caller prepares."""
         try:
+            from ray.exceptions import AuthenticationError
+
             deadline = time.monotonic() + START_TIMEOUT_S
             while True:
                 try:
-                    ray.init(address=address, logging_level="ERROR", log_to_driver=False)
+                    with environment(self._auth_env):  # read once: the driver keeps the token it loads
+                        ray.init(address=address, logging_level="ERROR", log_to_driver=False)
                     break
+                except AuthenticationError:  # a missing or refused token: retrying cannot help
+                    raise BackendError(_auth_failure(address)) from None
                 except (ConnectionError, RuntimeError) as exc:
                     if self._head is None or time.monotonic() > deadline or self._head.poll() is not None:
                         raise BackendError(f"cannot join the Ray cluster at {address}: {exc}") from None
@@ -421,13 +481,25 @@ class RayBackend(Backend):
         cpus = self._requested or os.cpu_count() or 1
         port = _free_port()
         # Its own temporary folder: `ray start` leaves the address of its cluster in the folder's
-        # ray_current_cluster, which a later plain ray.init() of the user's would try to join.
+        # ray_current_cluster, which a later plain ray.init() of the user's would try to join. Ray opens
+        # the folder it is given to everyone (mode 0777), so it gets a subfolder of one that stays 0700.
         self._temp_dir = tempfile.mkdtemp(prefix="navir-ray-")
+        ray_dir = os.path.join(self._temp_dir, "ray")
+        self._auth_env = {}
+        if _token_source() is None:
+            # `ray start` (unlike a bare ray.init()) refuses to start with token authentication on and no
+            # token. Rather than leave a token in ~/.ray for good, the cluster gets one in the private folder,
+            # removed with it; its processes and this driver's ray.init find it through RAY_AUTH_TOKEN_PATH.
+            path = os.path.join(self._temp_dir, "auth_token")
+            with os.fdopen(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "w") as f:
+                f.write(_private_token())
+            self._auth_env = {"RAY_AUTH_TOKEN_PATH": path}
         cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}",
                f"--num-cpus={cpus}", "--num-gpus=0", "--include-dashboard=false", "--disable-usage-stats",
-               f"--temp-dir={self._temp_dir}"]
+               f"--temp-dir={ray_dir}"]
         self._head = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL, preexec_fn=_die_with_this_process)
+                                      stderr=subprocess.DEVNULL, preexec_fn=_die_with_this_process,
+                                      env={**os.environ, **self._auth_env})
         return f"127.0.0.1:{port}"
 
     def _stop_head(self) -> None:
@@ -440,8 +512,9 @@ class RayBackend(Backend):
                 head.kill()
                 head.wait(5)
         if self._temp_dir is not None:
-            shutil.rmtree(self._temp_dir, ignore_errors=True)
+            shutil.rmtree(self._temp_dir, ignore_errors=True)  # the cluster's token with it
             self._temp_dir = None
+        self._auth_env = {}
 
     @property
     def workers(self) -> int:
