@@ -74,6 +74,7 @@ __all__ = [
     "assemble",
     "normalise_frames",
     "window_layout",
+    "window_starts",
     "extract",
     "with_spec",
 ]
@@ -412,13 +413,22 @@ def window_layout(n_frames: int, cfg: FeatureConfig = FeatureConfig()) -> tuple[
     if n_frames < 1:
         raise FeatureError("a clip needs at least one frame")
     W, S = cfg.video_window, cfg.video_step
-    n = math.ceil(n_frames / S)
-    start = np.arange(n) * S - (W - S) // 2
+    start, bin_start = window_starts(np.arange(math.ceil(n_frames / S)), cfg)
     frame_index = np.clip(start[:, None] + np.arange(W)[None, :], 0, n_frames - 1).astype(np.int64)
-    bpf = cfg.bins_per_frame
-    bin_start = bpf * start + (bpf * W) // 2 - cfg.audio_window // 2
     centres = (start + W / 2) / cfg.fps
-    return frame_index, bin_start.astype(np.int64), centres
+    return frame_index, bin_start, centres
+
+
+def window_starts(windows: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """First video frame and first spectrogram bin of windows ``windows`` (indices), not clamped to any clip.
+
+    Window k reads frames ``start .. start + video_window - 1`` and bins ``bin_start ..
+    bin_start + audio_window - 1``; neither depends on the clip's length, only the clamping
+    at its edges does (:func:`window_layout`).
+    """
+    W, S, bpf = cfg.video_window, cfg.video_step, cfg.bins_per_frame
+    start = np.asarray(windows, dtype=np.int64) * S - (W - S) // 2
+    return start, bpf * start + (bpf * W) // 2 - cfg.audio_window // 2
 
 
 def _audio_windows(spec: np.ndarray, bin_start: np.ndarray, A: int) -> np.ndarray:

@@ -263,6 +263,33 @@ class Recognizer:
             raise RecognitionError("the model produced non-finite logits on this input")
         return out
 
+    def run_part(self, part: str, x: np.ndarray) -> np.ndarray:
+        """One part of the network (``image``, ``video``, ``spec``, ``head``) on this recognizer's backend.
+
+        The layouts of :func:`navir_avsr.model.nn.integer.run_parts`, numpy in and out; what
+        :class:`navir_avsr.model.streaming.StreamingDecode` runs a few windows at a time.
+        """
+        if self._integer is not None:
+            return self._integer.run_part(part, x)
+        return self.model.run_part(part, x)
+
+    def decode(self, logits: np.ndarray) -> Recognition:
+        """The constrained beam search (and the greedy reading beside it) over one clip's (windows, V) logits.
+
+        Raises:
+            RecognitionError: non-finite logits.
+        """
+        from .decode import greedy_decode
+
+        if not np.all(np.isfinite(logits)):
+            raise RecognitionError("the model produced non-finite logits on this input")
+        d = self.decoder(logits)
+        g = greedy_decode(logits, self.decoder.vocab)
+        n = int(logits.shape[0])
+        return Recognition(d.sentence, d.command, float(d.score),
+                           float(d.score) / n if math.isfinite(d.score) else -math.inf,
+                           d.fallback, g.sentence, n, self.modality)
+
     def recognize(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE,
                   frames: np.ndarray | None = None) -> Recognition:
         """Decode one spoken command.
@@ -277,15 +304,7 @@ class Recognizer:
                 NaN/inf or mis-shaped input; audio and frames of different durations;
                 a stream longer than :data:`MAX_RECOGNIZE_SECONDS`.
         """
-        from .decode import greedy_decode
-
-        logits = self.logits(audio, sample_rate, frames)
-        d = self.decoder(logits)
-        g = greedy_decode(logits, self.decoder.vocab)
-        n = int(logits.shape[0])
-        return Recognition(d.sentence, d.command, float(d.score),
-                           float(d.score) / n if math.isfinite(d.score) else -math.inf,
-                           d.fallback, g.sentence, n, self.modality)
+        return self.decode(self.logits(audio, sample_rate, frames))
 
     def __call__(self, audio: np.ndarray | None, frames: np.ndarray | None = None) -> str:
         """``(audio at 16 kHz, frames) -> sentence``, the callable ``DecodeCommand`` takes."""

@@ -311,10 +311,17 @@ class EngineNavir:
     def _run(self, part: str, x: np.ndarray) -> np.ndarray:
         return _engine_forward(self.parts.models[part], x, self.parts.layers[part][-1].kind == "dense")
 
+    def run_part(self, part: str, x: np.ndarray) -> np.ndarray:
+        """One part on the engine, in the layouts of :func:`~navir_avsr.model.nn.integer.run_parts`;
+        ``head`` gives float logits (its potentials scaled on the host)."""
+        if part not in self.parts.models:
+            raise ValueError(f"no part {part!r} in this {self.parts.modality!r} model")
+        out = self._run(part, x)
+        return out.astype(np.float64) * self._scale + self._bias if part == "head" else out
+
     def __call__(self, frames: np.ndarray | None = None, frame_index: np.ndarray | None = None,
                  spec: np.ndarray | None = None) -> np.ndarray:
-        potentials = run_parts(self._run, self.parts.models, self.parts.modality, frames, frame_index, spec)
-        return potentials.astype(np.float64) * self._scale + self._bias
+        return run_parts(self.run_part, self.parts.models, self.parts.modality, frames, frame_index, spec)
 
 
 @dataclass

@@ -55,6 +55,8 @@ ACT_STEP_FRACTION_BITS = 4
 
 #: The recognizer's parts in data-flow order (each a chain of layers).
 PARTS: tuple[str, ...] = ("image", "video", "spec", "head")
+#: The parts that read a raw uint8 stream, and what it is called in errors.
+_RAW_INPUTS = {"image": "frames", "spec": "spec"}
 
 
 def _same_pads(shape: tuple[int, ...], k: int, s: int) -> list[int]:
@@ -247,15 +249,19 @@ class IntegerNavir:
     def layers(self) -> list[IntLayer]:
         return [layer for part in (self.image, self.video, self.spec, self.head) if part for layer in part]
 
+    def run_part(self, part: str, x: np.ndarray, record: bool = False) -> np.ndarray:
+        """One part (:data:`PARTS`) on its input, in the layouts of :func:`run_parts`; ``head`` gives logits."""
+        layers = getattr(self, part, None) if part in PARTS else None
+        if not layers:
+            raise ValueError(f"no part {part!r} in this {self.modality!r} model")
+        if part in _RAW_INPUTS:
+            x = _as_uint8(x, _RAW_INPUTS[part])
+        return run_layers(layers, x, self.rates if record else None)
+
     def __call__(self, frames: np.ndarray | None = None, frame_index: np.ndarray | None = None,
                  spec: np.ndarray | None = None, record: bool = False) -> np.ndarray:
-        rates = self.rates if record else None
-        inputs = {"image": "frames", "spec": "spec"}  # the parts reading the raw uint8 streams
-
-        def run(part: str, x: np.ndarray) -> np.ndarray:
-            return run_layers(getattr(self, part), _as_uint8(x, inputs[part]) if part in inputs else x, rates)
-
-        return run_parts(run, [p for p in PARTS if getattr(self, p)], self.modality, frames, frame_index, spec)
+        return run_parts(lambda part, x: self.run_part(part, x, record), [p for p in PARTS if getattr(self, p)],
+                         self.modality, frames, frame_index, spec)
 
     _FORMAT = "navir-integer-v1"
 

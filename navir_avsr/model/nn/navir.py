@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Literal
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -25,8 +26,6 @@ from .akidanet import AkidaNet
 from .layers import AkidaBlock, AkidaConv, AkidaDense
 
 if TYPE_CHECKING:
-    import numpy as np
-
     from ..features import ClipFeatures
 
 __all__ = [
@@ -198,6 +197,33 @@ class NavirAVSR(nn.Module):
     @property
     def uses_audio(self) -> bool:
         return self.spec_encoder is not None
+
+    @torch.no_grad()
+    def run_part(self, part: str, x: np.ndarray) -> np.ndarray:
+        """One part of the flow (:data:`navir_avsr.model.nn.integer.PARTS`) on numpy input, in eval mode.
+
+        The layouts of :func:`navir_avsr.model.nn.integer.run_parts`: ``image`` (F, 1, H, W) uint8
+        -> (F, D); ``video`` (N, D, W, 1) gathered frame embeddings -> (N, Dv); ``spec``
+        (N, 1, n_mels, A) uint8 -> (N, Da); ``head`` (N, Dv + Da) -> (N, V) logits. So a caller
+        can run the windows of a clip a few at a time (streaming) and the head once.
+        """
+        was = self.training
+        self.eval()
+        try:
+            t = torch.from_numpy(np.ascontiguousarray(x))
+            if part == "image":
+                out = self.image_encoder(t.float())
+            elif part == "video":
+                out = self.video_encoder(t.float()[..., 0].transpose(1, 2))
+            elif part == "spec":
+                out = self.spec_encoder(t.float())
+            elif part == "head":
+                out = self.head(t.float())
+            else:
+                raise ValueError(f"unknown part {part!r}")
+            return out.numpy()
+        finally:
+            self.train(was)
 
     def encode_frames(self, frames: torch.Tensor) -> torch.Tensor:
         """(F, 1, H, W) -> (F, 128): run the image encoder once per frame."""
