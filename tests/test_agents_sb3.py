@@ -138,6 +138,35 @@ def test_tiny_ppo_run_oracle_reloads(tmp_path):
         policy.act({**obs, "command": {"audio": np.zeros(100)}})  # a clip is not a policy input
 
 
+def test_sigterm_saves_a_checkpoint_that_resume_continues(tmp_path):
+    """SIGTERM (``navir``'s exit_on_sigterm) long before the first periodic checkpoint: the run saves one and
+    records itself before it unwinds, so ``--resume`` goes on from there."""
+    import os
+    import signal
+
+    from navir_avsr.data.workers import Terminated, exit_on_sigterm
+
+    heard = []
+
+    def hears_then_sigterm(audio, frames):
+        heard.append(audio.size)
+        if len(heard) == 3:  # the third episode's reset, well inside learning
+            os.kill(os.getpid(), signal.SIGTERM)
+        return always_go_home(audio, frames)
+
+    out = tmp_path / "ppo"
+    kw = dict(modality="av", env_kwargs={"clip_source": SpyClips()}, algo_kwargs=TINY_PPO,
+              **{**RUN, "eval_freq": 0, "checkpoint_freq": 10 ** 6})
+    with exit_on_sigterm(), pytest.raises(Terminated):
+        sb3.train("ppo", ["goto"], 256, 1, out, recognizer=hears_then_sigterm, **kw)
+    ckpt = sb3.latest_checkpoint(out)
+    assert ckpt is not None and 0 < ckpt[2] < 256
+    assert _events(out)[-1]["event"] == "interrupted" and _events(out)[-1]["by"] == "SIGTERM"
+    card = sb3.train("ppo", ["goto"], 256, 1, out, resume=True, recognizer=always_go_home, **kw)
+    assert card["timesteps"] >= 256
+    assert [e for e in _events(out) if e["event"] == "resume"][0]["timesteps"] == ckpt[2]
+
+
 def test_training_env_seeds_never_overlap_evaluation_seeds(monkeypatch, tmp_path):
     """sb3 training envs (first run and resumed runs) are seeded from TRAIN_SEED0 up, above every eval seed."""
     span = 1_000_000  # evaluations of up to a million episodes from navir eval's default 0 and from EVAL_SEED0

@@ -28,8 +28,8 @@ A run folder ``out_dir`` holds::
     policy.json         its card
 
 Resume (``resume=True``) loads the newest checkpoint (and, for SAC, its replay
-buffer) and trains on to ``timesteps`` in total; an interrupted run (Ctrl-C)
-saves a checkpoint before it stops. Replay buffers and resumed checkpoints are
+buffer) and trains on to ``timesteps`` in total; an interrupted run (Ctrl-C, or SIGTERM
+under ``navir``) saves a checkpoint before it stops. Replay buffers and resumed checkpoints are
 read with SB3's plain loaders (pickle), so resume only your own runs.
 
 Modules, one job each: :mod:`.config` (settings, defaults, checks),

@@ -9,6 +9,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from navir_avsr.data.workers import Terminated
+
 from ..factory import RecognizerSpec, check_model, make_env, recognizer_name, resolve_recognizer
 from ..seeds import EVAL_SEED0, training_seed
 from ..timing import time_shares
@@ -55,6 +57,9 @@ def train(algo: str, verbs: Sequence[str], timesteps: int, envs: int, out_dir: s
     Raises:
         ValueError: bad settings, an occupied ``out_dir`` without ``resume``, or a
             resume with different settings, all before any env starts.
+        KeyboardInterrupt, navir_avsr.data.workers.Terminated: the run was stopped (Ctrl-C, or SIGTERM under
+            :func:`~navir_avsr.data.workers.exit_on_sigterm`); a checkpoint and ``run.json`` were saved
+            first, so ``resume=True`` continues from where it stopped.
     """
     import torch
     from stable_baselines3 import PPO, SAC
@@ -116,15 +121,15 @@ def train(algo: str, verbs: Sequence[str], timesteps: int, envs: int, out_dir: s
                      Checkpoints(max(checkpoint_freq // envs, 1), out / "checkpoints", algo == "sac", log)]
         if eval_freq:
             callbacks.append(evaluator)
-        interrupted = False
+        stopped: BaseException | None = None
         t_learn = time.perf_counter()  # time shares are of the learning loop, not of env start-up
         try:
             remaining = timesteps - model.num_timesteps
             if remaining > 0:
                 model.learn(remaining, callback=CallbackList(callbacks), reset_num_timesteps=False,
                             log_interval=1 if algo == "ppo" else 10)
-        except KeyboardInterrupt:
-            interrupted = True
+        except (KeyboardInterrupt, Terminated) as exc:  # Ctrl-C, or SIGTERM under navir's exit_on_sigterm
+            stopped = exc
         # Always, even if the callback saved this step: SB3 calls callbacks before it stores the
         # step's transition, so the callback's replay buffer lacks the last one.
         _save_checkpoint(model, out, algo, log)
@@ -134,10 +139,11 @@ def train(algo: str, verbs: Sequence[str], timesteps: int, envs: int, out_dir: s
             timing["setup_s"] = round(t_learn - t_start, 3)
         except Exception as exc:  # noqa: BLE001 - e.g. env processes already stopped by Ctrl-C
             timing = {"error": f"{type(exc).__name__}: {exc}", "wall_s": round(train_wall, 3)}
-        if interrupted:
+        if stopped is not None:  # checkpointed and recorded, so --resume continues from here
             record_run(out, settings, state, start_steps, model.num_timesteps, train_wall, timing, True)
-            log.write("interrupted", timesteps=model.num_timesteps, wall_s=round(train_wall, 3))
-            raise KeyboardInterrupt
+            log.write("interrupted", timesteps=model.num_timesteps, wall_s=round(train_wall, 3),
+                      by="SIGTERM" if isinstance(stopped, Terminated) else "Ctrl-C")
+            raise stopped
         if getattr(evaluator, "model", None) is None:
             evaluator.init_callback(model)
         # The card's figure is measured on the final weights (the callback may just have done it).
