@@ -1,4 +1,4 @@
-"""A picture of the cell (``navir snapshot out.png [--camera front] [--seed 0]`` writes one).
+"""A picture of the cell (``navir snapshot --out out.png [--camera front] [--seed 0]`` writes one).
 
 Used for the README picture; shadows are on here (slow on a CPU, fine for one frame).
 """

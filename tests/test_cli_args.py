@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 
 import pytest
 
@@ -105,7 +106,7 @@ def test_user_error_is_an_agents_error():
 def test_shared_types_and_checks():
     assert cli_args.positive_int("3") == 3 and cli_args.count("0") == 0
     for bad, fn, needle in (("0", cli_args.positive_int, "at least 1"), ("-1", cli_args.count, "at least 0"),
-                            ("x", cli_args.count, "whole number"), ("nan", cli_args.snr, "NaN"),
+                            ("x", cli_args.count, "whole number"), ("nan", cli_args.snr, "finite"),
                             ("loud", cli_args.snr, "number of dB")):
         with pytest.raises(argparse.ArgumentTypeError, match=needle):
             fn(bad)
@@ -163,3 +164,69 @@ def test_snapshot_bad_input_exits_2(tmp_path, capsys, argv, needle):
 def test_snapshot_reports_an_unwritable_path(tmp_path, capsys):
     assert navir("snapshot", str(tmp_path / "no" / "such" / "x.png"), "--width", "32", "--height", "32") == 2
     assert "cannot write" in capsys.readouterr().err
+
+
+# -- one reading of SNR values, one set of speaker pools, one spelling of the output (issue 24) ----------
+SINGLE_SNR_OPTIONS = [o for o in SNR_OPTIONS if o[1] in ("--snr-db", "--eval-snr-db") and "--sweep" not in o[0]]
+
+
+@pytest.mark.parametrize("command, option, dest, value", SINGLE_SNR_OPTIONS,
+                         ids=lambda v: v if isinstance(v, str) else None)
+def test_every_snr_option_reads_clean_and_refuses_other_words_alike(command, option, dest, value, capsys):
+    """``clean`` means no noise to every command, and a word that is no SNR gets one message everywhere,
+    whether argparse reads the option (a type) or the handler (a list, a range)."""
+    parser = build_parser()
+    got = getattr(parser.parse_args([*command, option, "clean"]), dest)
+    assert (cli_args.snr_value(got, option) if isinstance(got, str) else got) is None
+    try:
+        text = getattr(parser.parse_args([*command, option, "loud"]), dest)
+    except SystemExit:
+        said = capsys.readouterr().err
+    else:
+        with pytest.raises(UserError) as refused:
+            cli_args.snr_value(text, option)
+        said = str(refused.value)
+    assert f"{option}: expected a number of dB or 'clean', got 'loud'" in said
+
+
+def test_every_speakers_option_offers_the_envs_pools():
+    from navir_env.operator import SPEAKER_SPLITS
+
+    found = {}
+    for path, p in _parsers(build_parser()):
+        for action in p._actions:
+            if "--speakers" in action.option_strings:
+                found[path] = tuple(action.choices)
+    assert set(found) == {("eval",), ("render",), ("demos",), ("train-policy",)}
+    assert all(choices == SPEAKER_SPLITS for choices in found.values()), found
+    for command in (["eval"], ["render", "--out", "x.mp4"], ["demos", "--out", "d"],
+                    ["train-policy", "--algo", "sac", "--verbs", "goto"]):
+        for pool in SPEAKER_SPLITS:
+            assert build_parser().parse_args([*command, "--speakers", pool]).speakers == pool
+
+
+def test_navir_help_names_every_train_policy_algorithm(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--help"])
+    lines = capsys.readouterr().out.splitlines()
+    first = next(i for i, line in enumerate(lines) if line.split()[:1] == ["train-policy"])
+    indent = len(lines[first]) - len(lines[first].lstrip())
+    rest = itertools.takewhile(lambda line: len(line) - len(line.lstrip()) > indent, lines[first + 1:])
+    entry = " ".join(" ".join([lines[first], *rest]).split())  # its help runs on, indented deeper
+    assert all(word in entry for word in ("SAC", "PPO", "bc")), entry
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train-policy", "--help"])
+    assert "(default 20000)" in " ".join(capsys.readouterr().out.split())
+
+
+def test_snapshot_writes_to_out_and_keeps_the_old_positional(tmp_path, capsys):
+    out = tmp_path / "cell.png"
+    assert navir("snapshot", "--out", str(out), "--width", "64", "--height", "48") == 0
+    assert capsys.readouterr().out.startswith(f"wrote {out} (64x48") and out.is_file()
+    old = tmp_path / "old.png"
+    assert navir("snapshot", str(old), "--width", "32", "--height", "32") == 0
+    assert "deprecated; use --out" in capsys.readouterr().err and old.is_file()
+    assert navir("snapshot", str(old), "--out", str(out)) == 2
+    assert "give the output once" in capsys.readouterr().err
+    assert navir("snapshot") == 2
+    assert "--out FILE.png" in capsys.readouterr().err

@@ -30,13 +30,15 @@ from navir_avsr.speech.speakers import VOICE_SETS
 
 __all__ = [
     "UserError", "NavirParser", "SubCommands", "bind_number_values", "is_negative_number", "CLEAN",
-    "int_at_least", "positive_int", "count", "fraction", "snr", "snr_value", "snr_values", "snr_list", "names",
-    "noise_help", "rt60_arg", "add_condition_args", "add_corpus_args", "corpus_of", "add_backend_args", "backend_of",
+    "int_at_least", "positive_int", "count", "fraction", "parse_snr", "snr", "snr_value", "snr_values", "snr_list",
+    "names",
+    "noise_help", "rt60_arg", "add_condition_args", "add_speakers_arg", "add_corpus_args", "corpus_of",
+    "add_backend_args", "backend_of",
     "log_line",
     "check_noise", "check_verbs", "check_camera",
 ]
 
-#: The words an SNR option reads as "no noise" (:func:`snr_value`).
+#: The words an SNR option reads as "no noise" (:func:`parse_snr`).
 CLEAN: tuple[str, ...] = ("clean", "none", "inf")
 
 _NEGATIVE = re.compile(r"-\.?\d")
@@ -180,19 +182,35 @@ def fraction(text: str) -> float:
     return value
 
 
-def snr(text: str) -> float:
-    """argparse type: an SNR in dB (any float but NaN).
+def parse_snr(text: str) -> float | None:
+    """The one reading of an SNR value, for every option that takes one: a finite number of dB, or None
+    (no noise) for a :data:`CLEAN` word. ``inf`` is a CLEAN word: an infinite SNR is clean speech.
 
     Raises:
-        argparse.ArgumentTypeError: not a number, or NaN.
+        ValueError: anything else; the message says what was expected and what was given.
+    """
+    t = text.strip().lower()
+    if t in CLEAN:
+        return None
+    try:
+        value = float(t)
+    except ValueError:
+        raise ValueError(f"expected a number of dB or 'clean', got {text!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"expected a finite number of dB or 'clean', got {text!r}")
+    return value
+
+
+def snr(text: str) -> float | None:
+    """argparse type: an SNR in dB or a :data:`CLEAN` word (None), read by :func:`parse_snr`.
+
+    Raises:
+        argparse.ArgumentTypeError: what :func:`parse_snr` refuses.
     """
     try:
-        value = float(text)
+        return parse_snr(text)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"SNR must be a number of dB, got {text!r}") from exc
-    if math.isnan(value):
-        raise argparse.ArgumentTypeError("SNR must not be NaN")
-    return value
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def rt60_arg(text: str) -> float:
@@ -219,21 +237,15 @@ def names(text: str | None) -> list[str] | None:
 
 
 def snr_value(text: str, flag: str = "--snr-db") -> float | None:
-    """One SNR as the closed-loop commands read it: a finite number of dB, or None for a :data:`CLEAN` word.
+    """One SNR as :func:`parse_snr` reads it, for an option the handler checks (a comma list, a range).
 
     Raises:
-        UserError: anything else, the message led by ``flag``.
+        UserError: what :func:`parse_snr` refuses, the message led by ``flag``.
     """
-    t = text.strip().lower()
-    if t in CLEAN:
-        return None
     try:
-        value = float(t)
-    except ValueError:
-        raise UserError(f"{flag}: expected a number of dB or 'clean', got {text!r}") from None
-    if not math.isfinite(value):
-        raise UserError(f"{flag}: expected a finite number of dB, got {text!r}")
-    return value
+        return parse_snr(text)
+    except ValueError as exc:
+        raise UserError(f"{flag}: {exc}") from None
 
 
 def snr_values(text: str, flag: str = "--snr-db") -> list[float | None]:
@@ -242,15 +254,22 @@ def snr_values(text: str, flag: str = "--snr-db") -> list[float | None]:
 
 
 def snr_list(text: str, flag: str) -> tuple[float, ...]:
-    """A comma list of numbers of dB (:func:`snr`), in order; empty items are skipped.
+    """A comma list of numbers of dB (:func:`parse_snr`, no clean item), in order; empty items are skipped.
 
     Raises:
-        UserError: an item is not a number (or is NaN), the message led by ``flag``.
+        UserError: an item is not a finite number (a :data:`CLEAN` word included), the message led by ``flag``.
     """
-    try:
-        return tuple(snr(t) for t in names(text) or [])
-    except argparse.ArgumentTypeError as exc:
-        raise UserError(f"{flag}: {exc}") from exc
+    values = []
+    for item in names(text) or []:
+        try:
+            value = parse_snr(item)
+        except ValueError:
+            value = None
+        if value is None:
+            raise UserError(f"{flag}: SNR must be a number of dB, got {item!r} (a finite one: this list has no clean "
+                            f"item)")
+        values.append(value)
+    return tuple(values)
 
 
 def check_out_file(path: Path | None, flag: str, suffix: str | None = None) -> None:
@@ -345,6 +364,16 @@ def add_condition_args(p: argparse.ArgumentParser, *, video_degrade: bool = Fals
         p.add_argument("--video-degrade", choices=DEGRADATIONS, default=None, metavar="KIND",
                        help=f"camera fault on the lip frames of each clip: {', '.join(DEGRADATIONS)} "
                             f"(default: none)")
+
+
+def add_speakers_arg(p: argparse.ArgumentParser, *, default: str, what: str = "speaker pool") -> None:
+    """Add ``--speakers``: the env's speaker pools (:data:`navir_env.operator.SPEAKER_SPLITS`), the same choices
+    for every command; ``what`` leads the help, ``default`` ends it."""
+    from navir_env.operator import SPEAKER_SPLITS
+
+    p.add_argument("--speakers", default=default, choices=SPEAKER_SPLITS,
+                   help=f"{what}: seen (the recognizer's training speakers) or unseen (held-out accents and voices) "
+                        f"(default {default})")
 
 
 def add_corpus_args(p: argparse.ArgumentParser, *, other_corpora: bool = False) -> None:

@@ -59,7 +59,7 @@ def add_commands(sub: SubCommands) -> None:
     export.add_argument("--count", type=positive_int, required=True, help="number of clips")
     export.add_argument("--out", type=Path, required=True, help="output folder")
     export.add_argument("--snr-db", type=snr, default=None, numbers=True,
-                        help="mix noise at this SNR in dB (default: clean)")
+                        help="mix noise at this SNR in dB, or 'clean' (default: clean)")
     export.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(export)
     export.add_argument("--seed", type=int, default=0, help="which clips, and which noise realisations (default 0)")

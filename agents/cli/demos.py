@@ -15,6 +15,7 @@ from .args import (
     SubCommands,
     UserError,
     add_backend_args,
+    add_speakers_arg,
     backend_of,
     check_noise,
     check_verbs,
@@ -25,8 +26,6 @@ from .args import (
 )
 
 __all__ = ["add_commands"]
-
-_SPEAKERS = ("unseen", "train", "test")
 
 
 def add_commands(sub: SubCommands) -> None:
@@ -44,7 +43,7 @@ def add_commands(sub: SubCommands) -> None:
     d.add_argument("--modality", default="av", help="av, audio, video or oracle (default av)")
     d.add_argument("--snr-db", default="-10", numbers=True, help="noise SNR in dB, or 'clean' (default -10)")
     d.add_argument("--noise", default="machinery", help=noise_help())
-    d.add_argument("--speakers", default="unseen", choices=_SPEAKERS, help="speaker pool (default unseen)")
+    add_speakers_arg(d, default="unseen")
     d.add_argument("--verbs", default=None, help="comma list of verbs to cover (default all)")
     d.add_argument("--seed", type=int, default=0, help="episode i uses seed + i (default 0)")
     d.add_argument("--keep-clips", action="store_true",

@@ -1,4 +1,4 @@
-"""``navir train-policy``: train a stable-baselines3 SAC / PPO policy on decoded commands.
+"""``navir train-policy``: train a policy on decoded commands: stable-baselines3 SAC / PPO, or behaviour cloning.
 
 Heavy imports (torch, stable-baselines3, mujoco) happen inside the handler so
 ``navir --help`` stays fast. Every check of the input (algorithm, verbs,
@@ -25,7 +25,18 @@ import shlex
 import sys
 from pathlib import Path
 
-from .args import SubCommands, UserError, check_noise, check_verbs, count, names, noise_help, positive_int, snr_value
+from .args import (
+    SubCommands,
+    UserError,
+    add_speakers_arg,
+    check_noise,
+    check_verbs,
+    count,
+    names,
+    noise_help,
+    positive_int,
+    snr_value,
+)
 
 __all__ = ["add_commands"]
 
@@ -37,7 +48,8 @@ _MAX_ENVS = 64
 def add_commands(sub: SubCommands) -> None:
     """Register ``train-policy`` on the top-level ``navir`` parser."""
     t = sub.add_parser(
-        "train-policy", help="train a stable-baselines3 SAC/PPO policy on decoded commands (NavirCell-v0)",
+        "train-policy", help="train a policy on decoded commands (NavirCell-v0): SAC or PPO (stable-baselines3), "
+                             "or bc, behaviour cloning of the expert with DAgger",
         description="Train a policy on robot + object state + the recognizer's decoded command (never the clip), "
                     "with the tasks' dense shaping, in K parallel envs; checkpoints, --resume, held-out evaluation, "
                     "a JSONL log and a final policy.zip + policy.json card in --out.")
@@ -54,8 +66,7 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--snr-db", default="-15,0", numbers=True,
                    help="training noise: LO,HI (drawn per episode), one number, or 'clean' (default -15,0)")
     t.add_argument("--noise", default="machinery", help=noise_help())
-    t.add_argument("--speakers", default="seen", choices=("seen", "unseen"),
-                   help="training speaker pool (default seen: the recognizer's training speakers)")
+    add_speakers_arg(t, default="seen", what="training speaker pool")
     t.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<verbs>_<modality>)")
     t.add_argument("--resume", action="store_true",
                    help="continue the newest checkpoint in --out (bc: after its last finished DAgger iteration)")
@@ -66,7 +77,9 @@ def add_commands(sub: SubCommands) -> None:
                    help="env steps between held-out evaluations; 0 = only at the end (default 10000)")
     t.add_argument("--eval-episodes", type=positive_int, default=20, help="held-out episodes per evaluation")
     t.add_argument("--eval-snr-db", default="-10", numbers=True, help="evaluation SNR in dB or 'clean' (default -10)")
-    t.add_argument("--checkpoint-freq", type=positive_int, default=20_000, help="env steps between checkpoints")
+    t.add_argument("--checkpoint-freq", type=positive_int, default=20_000,
+                   help="sac/ppo: env steps between checkpoints; one is also saved when the run is stopped (Ctrl-C, "
+                        "SIGTERM), for --resume (default %(default)s)")
     b = t.add_argument_group("behaviour cloning (--algo bc)")
     b.add_argument("--bc-episodes", type=positive_int, default=200, help="expert episodes of iteration 0 (default 200)")
     b.add_argument("--dagger-iters", type=count, default=4,

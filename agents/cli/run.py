@@ -23,6 +23,7 @@ from .args import (
     UserError,
     add_backend_args,
     add_condition_args,
+    add_speakers_arg,
     backend_of,
     check_camera,
     check_noise,
@@ -38,8 +39,6 @@ from .args import (
 )
 
 __all__ = ["add_commands"]
-
-_SPEAKERS = ("unseen", "seen")
 
 
 def add_commands(sub: SubCommands) -> None:
@@ -61,7 +60,7 @@ def add_commands(sub: SubCommands) -> None:
                         "-20,-15,-10,-5,0,5,10)")
     e.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(e, video_degrade=True)
-    e.add_argument("--speakers", default="unseen", choices=_SPEAKERS, help="speaker pool (default unseen)")
+    add_speakers_arg(e, default="unseen")
     e.add_argument("--verbs", default=None,
                    help="comma list of verbs to cover (default all: move,pick,place,goto,rotate)")
     e.add_argument("--episodes", type=positive_int, default=50, help="episodes (per cell with --sweep; default 50)")
@@ -99,7 +98,7 @@ def add_commands(sub: SubCommands) -> None:
     r.add_argument("--snr-db", default="-10", numbers=True, help="noise SNR in dB, or 'clean' (default -10)")
     r.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(r, video_degrade=True)
-    r.add_argument("--speakers", default="unseen", choices=_SPEAKERS)
+    add_speakers_arg(r, default="unseen")
     r.add_argument("--camera", default="front", help="front, overhead or wrist (default front)")
     r.add_argument("--modality", default="av", help="av, audio, video or oracle (default av)")
     r.add_argument("--policy", default="scripted", help="scripted, reactive or sb3:NAME_OR_PATH (default scripted)")
