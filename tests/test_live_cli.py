@@ -97,6 +97,21 @@ def test_bad_combinations_are_refused_before_any_work(stream, capsys):
     assert "no such file" in capsys.readouterr().err
 
 
+@pytest.mark.skipif("video" not in shipped_models(), reason="the video model is not shipped here")
+def test_nothing_is_said_to_the_operator_before_the_recording_proves_readable(tmp_path, capsys):
+    """A recording that opens but whose sound cannot be read (a video without a sound track) is refused
+    before "speak a command" is said: the error is the only line."""
+    import numpy as np
+
+    from navir_avsr.media.io import write_video
+
+    silent = tmp_path / "silent.mp4"
+    write_video(silent, np.full((25, 44, 88), 120, np.uint8), 25)
+    assert navir(["listen", "--from", str(silent), "--model", "video"]) == 2
+    err = capsys.readouterr().err
+    assert "no sound track" in err and "listening to" not in err and "speak a command" not in err
+
+
 def test_listen_on_fake_devices_until_the_time_is_up(stream, monkeypatch, capsys):
     """The microphone and camera path end to end: sounddevice and cv2 replaced by fakes of their APIs."""
     root, truth = stream

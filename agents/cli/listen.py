@@ -19,6 +19,7 @@ from .args import SubCommands, UserError, log_line, positive_int
 from .listening import (
     ListenFlags,
     add_listen_args,
+    announced,
     check_listen_args,
     listen_settings,
     listening_line,
@@ -56,10 +57,9 @@ def _cmd_listen(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from exc
     source = open_listen_source(args, FLAGS, needs_video=rec.needs_video)
     try:
-        heard = listen(source, rec, listen_settings(args))
+        heard = listen(announced(source, listening_line(source, rec, args)), rec, listen_settings(args))
     except LiveError as exc:
         raise UserError(str(exc)) from exc
-    log_line(listening_line(source, rec, args))
     commands = unsure = 0
     code = 0
     try:

@@ -21,10 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .args import UserError
+from .args import UserError, log_line
 
 __all__ = ["ListenFlags", "add_listen_args", "is_listening", "check_listen_args", "open_listen_source",
-           "listen_settings", "listening_line"]
+           "listen_settings", "listening_line", "announced"]
 
 
 @dataclass(frozen=True)
@@ -153,3 +153,30 @@ def listening_line(source: Any, recognizer: Any, args: argparse.Namespace) -> st
     how = ("press Enter to start a command, Enter again to end it" if args.listen_mode == "push-to-talk"
            else "speak a command; Ctrl-C stops")
     return f"listening to {source.name} with the {recognizer.name!r} model ({recognizer.modality}): {how}"
+
+
+def announced(source: Any, line: str) -> Any:
+    """``source``, which says ``line`` (:func:`listening_line`) on stderr once its first item has arrived.
+
+    Opening a stream checks only what can be checked without reading it; a recording whose sound cannot be
+    decoded, or a device that fails at its first block, fails at the first item. Saying "speak a command"
+    after that item means such a failure is the only thing the operator sees. Every other attribute is the
+    source's own.
+    """
+    return _Announced(source, line)
+
+
+class _Announced:
+    def __init__(self, source: Any, line: str) -> None:
+        self._source, self._line = source, line
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._source, name)
+
+    def __iter__(self):
+        items = iter(self._source)
+        first = next(items, None)  # raises what reading the stream raises, before anything is said
+        log_line(self._line)
+        if first is not None:
+            yield first
+            yield from items
