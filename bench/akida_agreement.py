@@ -115,7 +115,10 @@ def run(model: str, count: int, snr_db: float | None, noise: str, seed: int, cor
     }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
+    """Run the bench; 0, or 2 with one line on stderr when the engine is not installed (before any work)."""
+    from navir_avsr.model.nn.akida_engine import AkidaUnavailable, require_akida
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="av", help="shipped name or QAT .pt (default av)")
     ap.add_argument("--count", type=int, default=200, help="unseen-speaker clips (default 200)")
@@ -128,7 +131,12 @@ def main() -> None:
     ap.add_argument("--train-sentences", type=int, default=46)
     ap.add_argument("--out", type=Path, default=None, help="write the JSON here too")
     ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    try:
+        require_akida()
+    except AkidaUnavailable as exc:
+        print(f"akida_agreement: error: {exc}", file=sys.stderr)
+        return 2
     corpus_kw = {"seed": 0, "train_speakers": args.train_speakers, "unseen_speakers": 8, "voices": args.voices,
                  "train_sentences": args.train_sentences}
     result = run(args.model, args.count, None if args.clean else args.snr_db, args.noise, args.seed, corpus_kw,
@@ -138,7 +146,8 @@ def main() -> None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text + "\n")
     print(text)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
