@@ -63,3 +63,14 @@ def test_navir_models_are_refused_on_grid(setup, capsys):
     assert navir(["avsr", "report", "--corpus", f"grid:{root / 'GRID'}", "--cache", str(root / "cache"),
                   "--out", str(root / "cli2")]) == 2  # the shipped NAVIR models do not decode GRID
     assert "GRID" in capsys.readouterr().err
+
+
+def test_a_model_path_not_trained_yet_is_reported_as_a_missing_file(setup, capsys, tmp_path, monkeypatch):
+    """The README's GRID report before its QAT run: the file is missing, and the message says so."""
+    root, _, _ = setup
+    monkeypatch.chdir(tmp_path)
+    assert navir(["avsr", "report", "--corpus", f"grid:{root / 'GRID'}", "--cache", str(root / "cache"),
+                  "--model", "av_noisy/qat=runs/grid_av_qat/last.pt", "--out", "out/grid"]) == 2
+    err = capsys.readouterr().err
+    assert "runs/grid_av_qat/last.pt: no such model file" in err and "no model named" not in err
+    assert not (tmp_path / "out").exists()

@@ -152,6 +152,11 @@ def test_weights_that_do_not_fit_the_config_are_refused(tmp_path, files):
 def test_unknown_names_and_missing_paths(tmp_path):
     with pytest.raises(ModelFileError, match="no model named"):
         Recognizer.load("lidar")
+    # A path is a file that is missing, not an unknown name (the GRID recipe's QAT model before it is trained).
+    with pytest.raises(ModelFileError, match=r"^runs/grid_av_qat/last.pt: no such model file \(there is no folder"):
+        Recognizer.load("runs/grid_av_qat/last.pt")
+    with pytest.raises(ModelFileError, match=r"^\S+/nope.pt: no such model file$"):
+        Recognizer.load(tmp_path / "nope.pt")
     with pytest.raises(ModelFileError, match="folder"):
         Recognizer.load(tmp_path)
 

@@ -54,7 +54,8 @@ def model_path(name_or_path: str | os.PathLike) -> Path:
     """The ``.pt`` a shipped name or a path refers to.
 
     Raises:
-        ModelFileError: a shipped name whose model is not in the package, or a missing path.
+        ModelFileError: a shipped name whose model is not in the package, a missing file (a path: anything
+            with a folder or a suffix in it), or an unknown name.
     """
     s = os.fspath(name_or_path)
     if s in SHIPPED:
@@ -65,6 +66,9 @@ def model_path(name_or_path: str | os.PathLike) -> Path:
         return p
     p = Path(s).expanduser()
     if not p.exists():
+        if len(p.parts) > 1 or p.suffix:  # a path, not a name: say which file is missing, not that names are wrong
+            raise ModelFileError(f"{s}: no such model file"
+                                 + ("" if p.parent.is_dir() else f" (there is no folder {p.parent})"))
         raise ModelFileError(f"no model named {s!r}: expected one of {', '.join(SHIPPED)} or a path to a .pt file")
     if p.is_dir():
         raise ModelFileError(f"{p} is a folder; give the model's .pt file")
@@ -249,8 +253,12 @@ class Recognizer:
             raise RecognitionError(str(exc)) from None
 
     def logits(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE,
-               frames: np.ndarray | None = None) -> np.ndarray:
-        """(windows, V) logits of one clip."""
+               frames: np.ndarray | None = None, use: str | None = None) -> np.ndarray:
+        """(windows, V) logits of one clip (a fusion model's: its log-probabilities, :meth:`combine`).
+
+        ``use``: a fusion model's one head to read (``audio``, ``video`` or ``av``), e.g. ``audio``
+        when the camera sees no face; None, the gate's mixture.
+        """
         feats = self.features_of(audio, sample_rate, frames)
         if self._integer is not None:
             from .nn.navir import model_inputs
@@ -261,7 +269,31 @@ class Recognizer:
             out = self.model.predict(feats)
         if not np.all(np.isfinite(out)):
             raise RecognitionError("the model produced non-finite logits on this input")
-        return out
+        return self.combine(out, use)
+
+    @property
+    def fused(self) -> bool:
+        """Whether the model has a fusion head (fused, audio-only and video-only heads and a gate)."""
+        return bool(getattr(self.model, "fused", False))
+
+    def combine(self, head_output: np.ndarray, use: str | None = None) -> np.ndarray:
+        """The head's raw output as the (windows, V) logits the decoder reads.
+
+        A single head's logits pass through; a fusion head's (windows, 3V + 3) become the gate's
+        mixture of its heads' log-probabilities, or one head's (``use``;
+        :func:`navir_avsr.model.nn.navir.fuse`).
+
+        Raises:
+            RecognitionError: ``use`` given for a model without a fusion head, or not a head's name.
+        """
+        if not self.fused:
+            if use is not None:
+                raise RecognitionError(f"the {self.name!r} model has one head; use={use!r} needs a fusion model")
+            return head_output
+        try:
+            return self.model.log_probs(np.asarray(head_output, dtype=np.float64), use)
+        except ValueError as exc:
+            raise RecognitionError(str(exc)) from None
 
     def run_part(self, part: str, x: np.ndarray) -> np.ndarray:
         """One part of the network (``image``, ``video``, ``spec``, ``head``) on this recognizer's backend.
@@ -291,20 +323,21 @@ class Recognizer:
                            d.fallback, g.sentence, n, self.modality)
 
     def recognize(self, audio: np.ndarray | None = None, sample_rate: int = SAMPLE_RATE,
-                  frames: np.ndarray | None = None) -> Recognition:
+                  frames: np.ndarray | None = None, use: str | None = None) -> Recognition:
         """Decode one spoken command.
 
         Args:
             audio: mono waveform (float in [-1, 1] or integer PCM), any rate.
             sample_rate: its rate in Hz (resampled to the model's 16 kHz).
             frames: (T, H, W) or (T, H, W, C) lip frames at 25 fps, any size (resized).
+            use: a fusion model's one head (``audio``, ``video``, ``av``); None: the gate's mixture.
 
         Raises:
             RecognitionError: a stream the model needs is missing; empty, silent,
                 NaN/inf or mis-shaped input; audio and frames of different durations;
                 a stream longer than :data:`MAX_RECOGNIZE_SECONDS`.
         """
-        return self.decode(self.logits(audio, sample_rate, frames))
+        return self.decode(self.logits(audio, sample_rate, frames, use))
 
     def __call__(self, audio: np.ndarray | None, frames: np.ndarray | None = None) -> str:
         """``(audio at 16 kHz, frames) -> sentence``, the callable ``DecodeCommand`` takes."""
