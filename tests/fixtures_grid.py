@@ -125,10 +125,13 @@ def write_align(path: Path, stem: str) -> None:
     path.write_text("".join(f"{s} {e} {w}\n" for s, e, w in ALIGNS[stem]))
 
 
-def write_grid_fixture(root: Path) -> dict[str, dict[str, Path]]:
-    """Write the fixture under ``root``; returns ``{"s1/bbaf2n": {"video": ..., "audio": ..., "align": ...}}``."""
+def write_grid_fixture(root: Path, speakers: tuple[str, ...] | None = None) -> dict[str, dict[str, Path]]:
+    """Write the fixture under ``root`` (only ``speakers`` of :data:`SPEAKERS`, if given); returns
+    ``{"s1/bbaf2n": {"video": ..., "audio": ..., "align": ...}}``."""
     out: dict[str, dict[str, Path]] = {}
     for k, (speaker, (stems, (h, w), rate, vdir, adir, ldir)) in enumerate(SPEAKERS.items()):
+        if speakers is not None and speaker not in speakers:
+            continue
         for j, stem in enumerate(stems):
             paths = {"video": root / vdir / f"{stem}.mpg", "audio": root / adir / f"{stem}.wav",
                      "align": root / ldir / f"{stem}.align"}
