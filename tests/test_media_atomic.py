@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 import navir_avsr.media as media
@@ -193,3 +195,107 @@ def test_jsonl_appender_loops_on_a_short_write_and_ends_a_torn_tail(tmp_path, mo
     # the fragment is ended, so it stays a line of its own (readers skip it) and the new line is whole
     assert p.read_bytes() == b'{"a": 1}\n{"b": \n{"c": 3}\n'
     assert b"".join(chunks) == b'\n{"c": 3}\n'
+
+
+def test_jsonl_appender_cuts_off_a_line_the_disk_has_no_room_for(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from navir_avsr.errors import WriteError
+    from navir_avsr.media import atomic
+    from navir_avsr.media.atomic import JsonlAppender
+
+    real_write = os.write
+    room = [None]  # bytes the disk still takes; None: no limit
+
+    def full_disk_write(fd, data):
+        if room[0] is None:
+            return real_write(fd, data)
+        if room[0] == 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        n = real_write(fd, data[:room[0]])
+        room[0] -= n
+        return n
+
+    p = tmp_path / "a.jsonl"
+    p.write_bytes(b'{"a": 1}\n{"b": ')  # a torn tail, ended by the first line that goes in
+    monkeypatch.setattr(atomic.os, "write", full_disk_write)
+    with JsonlAppender(p) as out:
+        room[0] = 5  # the newline ending the fragment and 4 bytes of the line, then the disk is full
+        with pytest.raises(WriteError) as info:
+            out.append({"c": 3})
+        assert p.read_bytes() == b'{"a": 1}\n{"b": '  # cut back to where the line began, fragment included
+        assert isinstance(info.value, OSError) and info.value.errno == errno.ENOSPC
+        assert str(info.value) == f"cannot write {p}: No space left on device"
+        room[0] = None  # space again: the fragment is still ended first
+        out.append({"d": 4})
+    assert p.read_bytes() == b'{"a": 1}\n{"b": \n{"d": 4}\n'
+
+
+def test_jsonl_appender_cuts_off_a_line_whose_fsync_fails(tmp_path, monkeypatch):
+    import errno
+
+    from navir_avsr.errors import WriteError
+    from navir_avsr.media import atomic
+    from navir_avsr.media.atomic import JsonlAppender
+
+    p = tmp_path / "a.jsonl"
+    with JsonlAppender(p, fsync=True) as out:
+        out.append({"a": 1})
+
+        def failing_fsync(fd):
+            raise OSError(errno.EIO, "Input/output error")
+
+        monkeypatch.setattr(atomic.os, "fsync", failing_fsync)
+        with pytest.raises(WriteError, match="Input/output error"):
+            out.append({"b": 2})
+    assert p.read_bytes() == b'{"a": 1}\n'
+
+
+def test_jsonl_appender_under_a_file_size_limit_leaves_only_whole_lines(tmp_path):
+    # A real short write: the kernel stops at RLIMIT_FSIZE, and the next call fails with EFBIG.
+    import subprocess
+    import sys
+
+    resource = pytest.importorskip("resource")
+    p = tmp_path / "a.jsonl"
+    code = ("import sys; from navir_avsr.media.atomic import JsonlAppender, WriteError\n"
+            "with JsonlAppender(sys.argv[1]) as out:\n"
+            "    try:\n"
+            "        for i in range(100): out.append({'i': i, 'pad': 'x' * 77})\n"
+            "    except WriteError as exc: print(exc)\n")
+
+    def limit():
+        import signal
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # so a write past the limit fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000))
+
+    done = subprocess.run([sys.executable, "-c", code, str(p)], preexec_fn=limit, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"cannot write {p}: File too large"
+    data = p.read_bytes()
+    assert 0 < len(data) < 1000 and data.endswith(b"\n")  # 10 lines of 97 bytes; the 11th was cut off
+    assert [json.loads(line)["i"] for line in data.splitlines()] == list(range(len(data.splitlines())))
+
+
+def test_a_failed_atomic_write_is_a_one_line_write_error_naming_the_target(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from navir_avsr.errors import NavirError, WriteError
+    from navir_avsr.media import atomic
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system", args[0])
+
+    monkeypatch.setattr(atomic.os, "replace", read_only)
+    with pytest.raises(WriteError) as info:
+        atomic_write(tmp_path / "a.json", lambda p: p.write_text("{}"))
+    assert isinstance(info.value, NavirError) and info.value.errno == errno.EROFS
+    assert str(info.value) == f"cannot write {tmp_path / 'a.json'}: Read-only file system"
+    assert not list(tmp_path.iterdir())  # the temporary is gone
+    monkeypatch.setattr(os, "open", read_only)
+    with pytest.raises(WriteError, match="Read-only"):
+        atomic.JsonlAppender(tmp_path / "b.jsonl")

@@ -20,6 +20,7 @@ import sys
 from collections.abc import Sequence
 
 from navir_avsr import __version__
+from navir_avsr.errors import WriteError
 
 from . import arm_run, avsr, corpus, demos, listen, policy, run, snapshot
 from .args import NavirParser, UserError
@@ -41,8 +42,9 @@ def build_parser() -> NavirParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``navir ARGV`` (default ``sys.argv[1:]``); its exit code: 0, 2 for bad input (argparse exits itself),
-    1 for a run past its ``--max-crash-rate``. After SIGTERM the process exits with 143 at once (``os._exit``,
+    """Run ``navir ARGV`` (default ``sys.argv[1:]``); its exit code: 0, 2 for bad input (argparse exits itself)
+    or an output that cannot be written (a full disk, a read-only folder: one line naming the file, and what is
+    kept), 1 for a run past its ``--max-crash-rate``. After SIGTERM the process exits with 143 at once (``os._exit``,
     once the command has unwound), so this does not return.
 
     SIGTERM unwinds the command (:func:`navir_avsr.data.workers.exit_on_sigterm`): worker pools are
@@ -55,7 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with exit_on_sigterm():
             return int(args.func(args) or 0)
-    except UserError as exc:
+    except (UserError, WriteError) as exc:
         print(f"navir: error: {exc}", file=sys.stderr)
         return 2
     except Terminated as exc:

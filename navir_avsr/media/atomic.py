@@ -20,23 +20,33 @@ of earlier versions, ``.<name>.<pid>.<token>.tmp`` and ``.<name>.<pid>.tmp``
 JSON-lines outputs are appended with :class:`JsonlAppender`: each line is
 encoded once and handed to the kernel in a single ``write`` on an ``O_APPEND``
 descriptor, so a kill of the writer leaves the file ending with a whole line
-(the rare exceptions the kernel allows are in its docstring).
+(the rare exceptions the kernel allows are in its docstring); a line the disk
+has no room for is cut back off, so a full disk never leaves part of one.
+
+A write that fails (a full disk, a file-size limit, a read-only folder) raises
+:class:`~navir_avsr.errors.WriteError`, an :class:`OSError` naming the target
+whose message is one line; :func:`writing` gives other writes (``mkdir``, a
+library's own file) the same error.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
 import socket
 import stat
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["AtomicFile", "atomic_write", "JsonlAppender", "STALE_TEMPORARY_AGE_S", "host_name", "temporary_owner",
-           "temporary_host", "is_stale_temporary", "remove_stale_temporaries"]
+from navir_avsr.errors import WriteError
+
+__all__ = ["AtomicFile", "atomic_write", "JsonlAppender", "WriteError", "writing", "STALE_TEMPORARY_AGE_S",
+           "host_name", "temporary_owner", "temporary_host", "is_stale_temporary", "remove_stale_temporaries"]
 
 #: Age (seconds since the last write) past which a temporary whose name carries no PID counts as stale.
 #: Generous: no writer of this project keeps one temporary open for that long.
@@ -63,6 +73,25 @@ def host_name() -> str:
     """
     name = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:_HOST_CHARS]
     return name or "localhost"
+
+
+@contextmanager
+def writing(path: str | os.PathLike, hint: str = "") -> Iterator[None]:
+    """Turn an :class:`OSError` raised in the block into a :class:`~navir_avsr.errors.WriteError` naming ``path``.
+
+    For the writes of an output that do not go through this module (creating its folder, a
+    library writing its own file format); a ``WriteError`` raised in the block passes unchanged.
+    ``hint`` (what is left and how to continue) is set on the error when it has none.
+    """
+    try:
+        yield
+    except OSError as exc:
+        err = WriteError.of(exc, path)
+        if hint and not err.hint:
+            err.hint = hint
+        if err is exc:
+            raise
+        raise err from exc
 
 
 class AtomicFile:
@@ -113,11 +142,16 @@ class JsonlAppender:
     descriptor: no signal handler or exception can run between two parts of a line, so the line
     is in the file whole or not at all, and lines of processes appending to one file on a local
     file system never interleave. Only a short write makes it write the rest in a second call:
-    a regular file gives one when the disk fills up (the error of the next call then propagates
-    and the line stays torn) or, on Linux, when a SIGKILL lands while a line that crosses a 4 KiB
-    page boundary of the file is being copied in (the process is gone; readers drop a last line
-    without its newline). No buffering: a line is in the file (the page cache) when
-    :meth:`append` returns, and on disk too with ``fsync=True``.
+    a regular file gives one when the disk fills up or a file-size limit (``ulimit -f``) is
+    reached, and the next call then fails; the part of the line already written is then cut
+    off again (:func:`os.ftruncate` to where the line began) before the error is raised, so the
+    file ends with the lines before it, whole. (Lines another process appended to the same file
+    between the two calls are cut with it: it is writing to the same full disk.) The other short
+    write is Linux's when a SIGKILL lands while a line that crosses a 4 KiB page boundary of the
+    file is being copied in: the process is gone before it can cut anything, and readers drop a
+    last line without its newline. No buffering: a line is in the file (the page cache) when
+    :meth:`append` returns, and on disk too with ``fsync=True`` (a failed ``fsync`` cuts the line
+    off too: the kernel may have dropped its pages).
 
     Opened without ``truncate`` on a file whose last line a killed writer tore (no final
     newline), the first line appended is preceded by a newline: the fragment stays a line of its
@@ -130,13 +164,18 @@ class JsonlAppender:
         path: the JSON-lines file (created when missing).
         truncate: empty the file first; otherwise append after its lines.
         fsync: :func:`os.fsync` after every line (durable across a power loss, slower).
+
+    Raises:
+        WriteError: the file cannot be opened for writing (e.g. a read-only folder).
     """
 
     def __init__(self, path: str | os.PathLike, *, truncate: bool = False, fsync: bool = False):
         self.path = Path(path)
         self.fsync = fsync
         flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | (os.O_TRUNC if truncate else 0)
-        self._fd: int | None = os.open(self.path, flags | getattr(os, "O_CLOEXEC", 0), 0o666)
+        self._fd: int | None = None
+        with writing(self.path):
+            self._fd = os.open(self.path, flags | getattr(os, "O_CLOEXEC", 0), 0o666)
         self._prefix = b"" if truncate else _torn_tail_prefix(self.path)
 
     @property
@@ -149,23 +188,39 @@ class JsonlAppender:
         Raises:
             ValueError: the appender is closed.
             TypeError, ValueError: ``obj`` cannot be encoded (nothing is written).
-            OSError: the write failed (e.g. the disk is full).
+            WriteError: the write failed (e.g. the disk is full); nothing of the line is left in the file.
         """
         if self._fd is None:
             raise ValueError(f"append to a closed JsonlAppender of {self.path}")
         data = self._prefix + (json.dumps(obj, default=str) + "\n").encode("utf-8")
         view = memoryview(data)
-        while view:
-            view = view[os.write(self._fd, view):]
-            self._prefix = b""  # its first byte went out with this write
-        if self.fsync:
-            os.fsync(self._fd)
+        start = None  # where this line began, once a part of it is in the file and may have to be cut off
+        try:
+            while view:
+                n = os.write(self._fd, view)
+                if n <= 0:  # no progress and no error: what a full disk does to some file systems
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                if start is None and (n < len(view) or self.fsync):
+                    start = _line_start(self._fd, n)
+                view = view[n:]
+            if self.fsync:
+                os.fsync(self._fd)
+        except OSError as exc:
+            if start is not None and not _cut(self._fd, start):
+                self._prefix = b"\n"  # the fragment stays: the next line must not be glued to it
+            raise WriteError.of(exc, self.path) from exc
+        self._prefix = b""  # it went out with this line
 
     def close(self) -> None:
-        """Close the file; a second call is a no-op."""
+        """Close the file; a second call is a no-op.
+
+        Raises:
+            WriteError: the close reported a failed write (e.g. a network file system's full disk).
+        """
         fd, self._fd = self._fd, None
         if fd is not None:
-            os.close(fd)
+            with writing(self.path):
+                os.close(fd)
 
     def __enter__(self) -> JsonlAppender:
         return self
@@ -177,6 +232,23 @@ class JsonlAppender:
     def __del__(self):
         if getattr(self, "_fd", None) is not None:
             self.close()
+
+
+def _line_start(fd: int, written: int) -> int | None:
+    """Where the ``written`` bytes just appended to ``fd`` began, or None when ``fd`` has no offset (a pipe)."""
+    try:
+        return os.lseek(fd, 0, os.SEEK_CUR) - written  # O_APPEND: the offset is the end of that write
+    except OSError:
+        return None
+
+
+def _cut(fd: int, size: int) -> bool:
+    """Truncate ``fd`` to ``size`` bytes; whether it worked (a failure leaves the file as it was)."""
+    try:
+        os.ftruncate(fd, size)
+    except OSError:
+        return False
+    return True
 
 
 def _torn_tail_prefix(path: Path) -> bytes:
@@ -195,11 +267,12 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> No
     """Call ``write(tmp_path)``, then rename the temporary file onto ``path``, so readers never see a partial file.
 
     If ``write`` raises, the temporary file is deleted, ``path`` is left as it was
-    and the exception propagates. ``write`` must create the file at the path it is
-    given (its name does not end in the target's suffix: pass a format explicitly
-    to writers that guess one from the name).
+    and the exception propagates, an :class:`OSError` (a full disk, a read-only
+    folder) as a :class:`~navir_avsr.errors.WriteError` naming ``path``. ``write``
+    must create the file at the path it is given (its name does not end in the
+    target's suffix: pass a format explicitly to writers that guess one from the name).
     """
-    with AtomicFile(path) as f:
+    with writing(path), AtomicFile(path) as f:
         write(f.tmp)
 
 

@@ -215,11 +215,20 @@ def resample_frames(frames: np.ndarray, fps: float, to_fps: float) -> np.ndarray
 
 
 def write_wav(path: str | os.PathLike, audio: np.ndarray, sample_rate: int) -> None:
-    """Write mono audio as 16-bit PCM WAV (clipped to [-1, 1])."""
+    """Write mono audio as 16-bit PCM WAV (clipped to [-1, 1]).
+
+    Raises:
+        OSError: the file cannot be written (a full disk: its errno, which libsndfile would hide).
+    """
+    import io
+
     import soundfile as sf
 
     a = to_mono_float(audio, source=str(path))
-    sf.write(str(path), np.clip(a, -1.0, 1.0), sample_rate, subtype="PCM_16", format="WAV")
+    # Encoded in memory, then written by Python: libsndfile reports a failed write as "System error."
+    buf = io.BytesIO()
+    sf.write(buf, np.clip(a, -1.0, 1.0), sample_rate, subtype="PCM_16", format="WAV")
+    Path(path).write_bytes(buf.getvalue())
 
 
 def write_video(
