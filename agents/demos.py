@@ -24,24 +24,29 @@ unpadded) is written to ``OUT/clips/episode_<id>.npz`` for learners that start f
 
 Nothing half-written: finished episodes go, one file each, into ``OUT.partial/``; the dataset is
 assembled there and renamed onto ``OUT`` once every episode is in. A killed run leaves no ``OUT``
-(only ``OUT.partial``, which ``resume=True`` continues from).
+(only ``OUT.partial``, which ``resume=True`` continues from); so does a run whose disk fills up or
+whose folder cannot be written (:class:`~navir_avsr.errors.WriteError`), even while the dataset is
+being assembled.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
+import re
 import shutil
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from navir_avsr.data.backends import Backend, JobFailure, LocalBackend, environment
-from navir_avsr.media.atomic import atomic_write, remove_stale_temporaries
+from navir_avsr.media.atomic import WriteError, atomic_write, remove_stale_temporaries, writing
 
 from .errors import AgentsError
 from .factory import ModelUnavailableError, check_modality, model_name, resolve_recognizer
@@ -51,6 +56,9 @@ __all__ = ["DemosError", "DEMO_INFO_KEYS", "ModelUnavailableError", "write_demos
 #: The per-step info keys a dataset keeps (see the module docstring).
 DEMO_INFO_KEYS: tuple[str, ...] = ("is_success",)
 _FORMAT = 1  # of the files in OUT.partial/episodes
+# The ids Minari 0.5 parses back (minari.dataset.minari_dataset.DATASET_ID_RE, without a namespace, since
+# the id is one folder name): its own pattern makes the version optional, then fails on a missing one.
+_DATASET_ID = re.compile(r"[-_\w]+?-v\d+")
 
 
 class DemosError(AgentsError, ValueError):
@@ -58,13 +66,28 @@ class DemosError(AgentsError, ValueError):
 
 
 def check_new_dataset(out: str | os.PathLike) -> None:
-    """Refuse ``out`` when something is there: a dataset is written once.
+    """Refuse ``out`` when it cannot become a new dataset folder: checked before any episode runs.
+
+    ``out``'s name is the dataset's Minari id (``minari.load_dataset(out.name)``), so it must be
+    one Minari reads back: a name of letters, digits, ``_`` and ``-``, then ``-v`` and a version
+    number (``navir-av-v0``). Something already at ``out`` is refused (a dataset is written once),
+    as is a parent path that runs through a file.
 
     Raises:
-        DemosError: ``out`` exists.
+        DemosError: one of those, the message saying the rule.
     """
-    if Path(out).exists():
+    out = Path(out)
+    if not _DATASET_ID.fullmatch(out.name):
+        stem = re.sub(r"-v\d*$", "", re.sub(r"[^-\w]+", "-", out.name)).strip("-") or "demos"
+        raise DemosError(f"{out}: the folder's name is the dataset's Minari id, which must be NAME-vVERSION "
+                         f"(NAME of letters, digits, '_' and '-'), e.g. {out.parent / (stem + '-v0')}")
+    if out.exists():
         raise DemosError(f"{out} exists; a dataset is written once: choose another folder, or delete it")
+    parent = out.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise DemosError(f"{out}: {parent} is a file, so the folder cannot be created")
 
 
 def partial_dir(out: str | os.PathLike) -> Path:
@@ -122,6 +145,19 @@ def _save_episode(path: Path, ep: Mapping[str, Any]) -> None:
     atomic_write(path, write)
 
 
+@contextmanager
+def _hdf5_errors(path: Path) -> Iterator[None]:
+    """Raise the write failures of h5py, which come as RuntimeError ("... errno = 28 ..."), as WriteError."""
+    try:
+        yield
+    except RuntimeError as exc:
+        m = re.search(r"errno = (\d+)", str(exc))
+        if m is None:
+            raise
+        code = int(m[1])
+        raise WriteError(code, os.strerror(code), str(path)) from exc
+
+
 def _load_episode(path: Path) -> dict:
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
@@ -157,8 +193,11 @@ def write_demos(out: str | os.PathLike, n_episodes: int, *, policy: str | Callab
         (``kept``: episodes taken from the partial folder).
 
     Raises:
-        DemosError: ``out`` exists; a partial folder without ``resume``, or of other settings; bad names.
+        DemosError: ``out`` exists or its name is no dataset id (:func:`check_new_dataset`); a partial
+            folder without ``resume``, or of other settings; bad names: all before any episode runs.
         ModelUnavailableError: the modality's model cannot be loaded, before any episode runs.
+        WriteError: a file cannot be written (a full disk, a read-only folder); the episodes finished
+            are kept in :func:`partial_dir`, and no ``out`` is left.
     """
     from . import evaluate as ev
 
@@ -184,14 +223,31 @@ def write_demos(out: str | os.PathLike, n_episodes: int, *, policy: str | Callab
     settings["keep_clips"] = bool(keep_clips)
 
     work = partial_dir(out)
-    episodes_dir = work / "episodes"
     if work.exists():
         if not resume:
             raise DemosError(f"{work} holds a partial run; pass resume to continue it, or delete it")
         theirs = json.loads((work / "settings.json").read_text()) if (work / "settings.json").is_file() else None
         if theirs != settings:
             raise DemosError(f"{work} holds a run with other settings ({theirs}); delete it, or write elsewhere")
-    episodes_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        return _record(out, work, n_episodes, settings, env_kwargs, probe, commands, policy=policy, modality=modality,
+                       seed=seed, keep_clips=keep_clips, backend=backend, progress=progress, log=log)
+    except WriteError as exc:
+        finished = len(list((work / "episodes").glob("[0-9]*.npz")))
+        if finished and not exc.hint:
+            exc.hint = f"the {finished} finished episodes are kept in {work} (--resume continues)"
+        raise
+
+
+def _record(out: Path, work: Path, n_episodes: int, settings: dict, env_kwargs: Mapping[str, Any], probe,
+            commands: Sequence, *, policy, modality: str, seed: int, keep_clips: bool, backend: Backend | None,
+            progress: bool, log: Callable[[str], None] | None) -> dict:
+    """The part of :func:`write_demos` that writes: the episodes missing from ``work``, then the dataset."""
+    from . import evaluate as ev
+
+    episodes_dir = work / "episodes"
+    with writing(episodes_dir):
+        episodes_dir.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(episodes_dir)  # what a killed run was writing
     blob = (json.dumps(settings, indent=2) + "\n").encode()
     atomic_write(work / "settings.json", lambda p: Path(p).write_bytes(blob))
@@ -221,7 +277,66 @@ def write_demos(out: str | os.PathLike, n_episodes: int, *, policy: str | Callab
 
 
 def _assemble(out: Path, work: Path, n: int, settings: dict, env_kwargs: Mapping[str, Any], env) -> dict:
-    """Build the Minari dataset from the finished episodes in ``work`` and rename it onto ``out``."""
+    """Build the Minari dataset from the finished episodes in ``work`` and rename it onto ``out``.
+
+    The HDF5 file is written by a child process (:func:`_build`): h5py ends its process with a
+    segmentation fault when a write fails (a full disk, ``ulimit -f``), so only the child is lost, its
+    output (h5py's tracebacks) goes to a log instead of the terminal, and this process reports the
+    failure as :class:`WriteError` naming ``out``. Any failure leaves ``work`` as it was, the staging
+    folder removed, for a resumed run to assemble again.
+    """
+    from concurrent.futures.process import BrokenProcessPool
+
+    from navir_avsr.data.workers import worker_pool
+
+    staging = work / "dataset"
+    shutil.rmtree(staging, ignore_errors=True)
+    log = work / "assemble.log"
+    try:
+        with worker_pool(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            summary = pool.submit(_build, out, work, staging, n, settings, dict(env_kwargs),
+                                  env.observation_space, env.action_space, log).result()
+        with writing(out):
+            os.replace(staging / out.name, out)
+    except BrokenProcessPool:
+        shutil.rmtree(staging, ignore_errors=True)  # what a full disk needs back; the episodes stay
+        raise _crash_error(out, work, log) from None
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    shutil.rmtree(work)
+    return summary
+
+
+def _crash_error(out: Path, work: Path, log: Path) -> Exception:
+    """What to raise when the child building the dataset died: the write error h5py logged, else a RuntimeError."""
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        text = ""
+    m = re.search(r"errno = (\d+)", text)  # h5py's "file write failed: ..., errno = 28, error message = ..."
+    if m is not None:
+        code = int(m[1])
+        return WriteError(code, os.strerror(code), str(out))
+    last = text.strip().splitlines()[-1] if text.strip() else "no output"
+    return RuntimeError(f"demos: the process assembling {out} died ({last}); the episodes are kept in {work} "
+                        f"(resume)")
+
+
+def _build(out: Path, work: Path, staging: Path, n: int, settings: dict, env_kwargs: Mapping[str, Any],
+           observation_space, action_space, log: Path) -> dict:
+    """Write the Minari dataset of ``work``'s episodes as ``staging/<out.name>`` (in :func:`_assemble`'s child).
+
+    Its stderr goes to ``log``. Returns the summary's counts; a failed write raises :class:`WriteError`
+    naming ``out``.
+    """
+    try:
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+    except OSError:  # a full disk may not even take the log
+        fd = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(fd, 2)
+    os.close(fd)
+
     import minari
     from minari.data_collector import EpisodeBuffer
 
@@ -229,9 +344,8 @@ def _assemble(out: Path, work: Path, n: int, settings: dict, env_kwargs: Mapping
 
     from .factory import command_env_spec
 
-    staging = work / "dataset"
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir()
+    with writing(out):
+        staging.mkdir()
     spec = command_env_spec(env_kwargs, settings["modality"])
     buffers, seeds, steps, successes = [], [], 0, 0
     for i in range(n):
@@ -245,27 +359,28 @@ def _assemble(out: Path, work: Path, n: int, settings: dict, env_kwargs: Mapping
         seeds.append(ep["seed"])
         if "clip" in ep:
             clips = staging / "clips"
-            clips.mkdir(parents=True, exist_ok=True)
-            with open(clips / f"episode_{i}.npz", "wb") as f:
-                np.savez_compressed(f, audio=ep["clip"]["audio"], frames=ep["clip"]["frames"])
+            with writing(out):
+                clips.mkdir(parents=True, exist_ok=True)
+                with open(clips / f"episode_{i}.npz", "wb") as f:
+                    np.savez_compressed(f, audio=ep["clip"]["audio"], frames=ep["clip"]["frames"])
     description = (f"{n} NavirCell-v0 episodes of the {settings['policy']} policy hearing the command through "
                    f"{settings['modality']} ({settings['model']}) at {settings['snr_db']} dB {settings['noise']} "
                    f"noise, {settings['speakers']} speakers; written by navir demos")
     software = versions("navir", "mujoco", "gymnasium", "minari")
-    # Minari writes under $MINARI_DATASETS_PATH/<dataset id>: point it at the staging folder meanwhile.
-    with environment({"MINARI_DATASETS_PATH": str(staging)}), warnings.catch_warnings():
+    # Minari writes under $MINARI_DATASETS_PATH/<dataset id>: point it at the staging folder meanwhile,
+    # absolute, since Minari joins a relative one to itself (rel/x/data/rel/x/data/main_data.hdf5).
+    with environment({"MINARI_DATASETS_PATH": str(staging.absolute())}), warnings.catch_warnings(), \
+            writing(out), _hdf5_errors(out):
         # Minari's advice to name a code permalink, an author e-mail and an evaluation env: none apply.
         warnings.filterwarnings("ignore", category=UserWarning, module="minari.utils")
         dataset = minari.create_dataset_from_buffers(
-            out.name, buffers, env=spec, observation_space=env.observation_space, action_space=env.action_space,
+            out.name, buffers, env=spec, observation_space=observation_space, action_space=action_space,
             algorithm_name=f"navir {settings['policy']} policy", author="navir", description=description,
             data_format="hdf5", requirements=[f"{k}=={software[k]}" for k in ("mujoco", "minari")])
-    dataset.storage.update_metadata({"navir": json.dumps({
-        "settings": settings, "seeds": seeds, "model": settings["model"], "versions": software})})
+        dataset.storage.update_metadata({"navir": json.dumps({
+            "settings": settings, "seeds": seeds, "model": settings["model"], "versions": software})})
     if (staging / "clips").is_dir():
-        os.replace(staging / "clips", staging / out.name / "clips")
-    staging = staging / out.name
-    os.replace(staging, out)
-    shutil.rmtree(work)
+        with writing(out):
+            os.replace(staging / "clips", staging / out.name / "clips")
     return {"out": str(out), "episodes": n, "steps": steps, "successes": successes,
             "success_rate": round(successes / n, 6)}

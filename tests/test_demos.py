@@ -132,10 +132,10 @@ def test_bad_input_is_refused_before_any_episode(dataset, tmp_path):
     with pytest.raises(demos.DemosError, match="exists"):
         demos.write_demos(out, 2, **KW)
     with pytest.raises(demos.DemosError, match="verb"):
-        demos.write_demos(tmp_path / "x", 2, **{**KW, "verbs": ("dance",)})
+        demos.write_demos(tmp_path / "x-v0", 2, **{**KW, "verbs": ("dance",)})
     with pytest.raises(demos.DemosError, match="n_episodes"):
-        demos.write_demos(tmp_path / "x", 0, **KW)
-    assert not (tmp_path / "x").exists() and not demos.partial_dir(tmp_path / "x").exists()
+        demos.write_demos(tmp_path / "x-v0", 0, **KW)
+    assert not (tmp_path / "x-v0").exists() and not demos.partial_dir(tmp_path / "x-v0").exists()
 
 
 def test_navir_demos_command(tmp_path, capsys):
@@ -147,6 +147,43 @@ def test_navir_demos_command(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["episodes"] == 2 and (out / "data" / "main_data.hdf5").is_file()
     assert main(argv) == 2 and "exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["mydemos", "navir-av-v", "navir av-v0", "-v0", ".navir-v0"])
+def test_an_out_name_that_is_no_minari_id_is_refused_before_any_episode(tmp_path, capsys, monkeypatch, name):
+    from agents.cli import main
+
+    monkeypatch.setattr(demos, "write_demos", None)  # it must not be reached: no episode runs
+    out = tmp_path / name
+    assert main(["demos", "--episodes", "2", "--modality", "oracle", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "NAME-vVERSION" in err and "-v0" in err, err
+    assert not out.exists() and not demos.partial_dir(out).exists()
+
+
+def test_the_dataset_id_rule_is_minaris():
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    for good in ("navir-av-v0", "a_b-c-v12", "x-v0"):
+        demos.check_new_dataset(good)  # no error
+        assert parse_dataset_id(good)[1:] == (good.rsplit("-v", 1)[0], int(good.rsplit("-v", 1)[1]))
+    with pytest.raises(demos.DemosError, match="mydemos-v0"):  # the message names a valid form
+        demos.check_new_dataset("somewhere/mydemos")
+
+
+def test_a_relative_out_as_the_readme_writes_it(tmp_path, capsys, monkeypatch):
+    import minari
+
+    from agents.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["demos", "--episodes", "2", "--modality", "oracle", "--verbs", "goto", "--out", "demos/navir-av-v0",
+            "--no-progress"]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out)["out"] == "demos/navir-av-v0"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", "demos")  # the README's load
+    assert minari.load_dataset("navir-av-v0").total_episodes == 2
+    assert sorted(p.name for p in (tmp_path / "demos").iterdir()) == ["navir-av-v0"]  # no partial folder left
 
 
 def test_a_policy_zip_of_another_observation_size_is_refused_before_any_episode(tmp_path):
