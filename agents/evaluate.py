@@ -53,7 +53,7 @@ import numpy as np
 from navir_avsr.data.backends import Backend, JobFailure, LocalBackend
 from navir_avsr.data.workers import trim_heap
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
-from navir_avsr.media.atomic import JsonlAppender, atomic_write
+from navir_avsr.media.atomic import JsonlAppender, atomic_write, writing
 from navir_env.wrappers import Recognize
 
 from .factory import (
@@ -304,6 +304,8 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
             with ``resume``, an ``out_jsonl`` written with other settings (:func:`run_settings`), or
             ``resume`` without ``out_jsonl``.
         ModelUnavailableError: the modality's model cannot be loaded, before any episode runs.
+        WriteError: ``out_jsonl`` cannot be written (a read-only folder: before any episode runs; a full
+            disk: its lines so far are whole, the one that did not fit is not there, so ``resume`` continues).
     """
     n = _check_count("n_episodes", n_episodes)
     workers = _check_count("workers", workers)
@@ -338,7 +340,8 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     sink = None
     if out_jsonl is not None:
         path = Path(out_jsonl)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        with writing(path):
+            path.parent.mkdir(parents=True, exist_ok=True)
         sink = JsonlAppender(path, truncate=not resume)
 
     from tqdm import tqdm
@@ -350,7 +353,11 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
     def done(rec: dict) -> None:
         records.append(rec)
         if sink is not None:
-            sink.append({**rec, "run": settings})  # one whole line, even under SIGKILL
+            # One whole line, even under SIGKILL; on a full disk none at all.
+            kept = len(records) - 1
+            with writing(sink.path, hint=f"the {kept} episodes written before are whole lines in it (--resume "
+                                         f"continues)" if kept else ""):
+                sink.append({**rec, "run": settings})
         bar.update(1)
         bar.set_postfix(success=f"{sum(r['success'] for r in records) / len(records):.3f}", refresh=False)
 

@@ -24,7 +24,10 @@ settings and model match, and runs each other cell on from the episodes its file
 already holds (:func:`agents.evaluate.evaluate` with ``resume``). A cell whose
 episodes file cannot be resumed (written with other settings, or not by
 ``evaluate``) is run afresh, its file overwritten: the file belongs to the results
-folder, and the cell's settings are those of this sweep.
+folder, and the cell's settings are those of this sweep. A folder that cannot take
+a write (a full disk, a read-only folder) stops the sweep with
+:class:`~navir_avsr.errors.WriteError`, not an error row per cell: every file it
+leaves is whole (lines are cut back, tables and figures replaced atomically).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from navir_avsr.data.backends import LocalBackend
-from navir_avsr.media.atomic import JsonlAppender, atomic_write
+from navir_avsr.media.atomic import JsonlAppender, WriteError, atomic_write, writing
 from navir_avsr.training.evaluate import versions as software_versions
 
 __all__ = ["run_sweep", "markdown_table", "plot_success", "success_figure", "wilson"]
@@ -103,6 +106,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
     Raises:
         ValueError: bad modalities, SNRs, counts, verbs, noise, RT60, camera fault or policy, before any
             episode runs.
+        WriteError: the folder cannot be written (read-only: before any episode runs; full: the sweep
+            stops at once, every file in it whole, so ``resume`` continues from its finished cells and episodes).
     """
     from . import evaluate as ev
 
@@ -145,7 +150,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
             models[m] = f"not available: {exc}"
 
     out = Path(out_dir)
-    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    with writing(out / "episodes"):
+        (out / "episodes").mkdir(parents=True, exist_ok=True)
     settings = {"snrs": snrs, "modalities": modalities, "episodes": episodes, "noise": noise, "speakers": speakers,
                 "verbs": verbs_list, "seed": seed, "policy": policy, "reverb": reverb, "video_degrade": video_degrade,
                 **backend.describe()}
@@ -213,6 +219,8 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                 episodes_path = out / "episodes" / f"{_cell_name(m, snr)}.jsonl"
                 try:
                     s = run_cell(m, snr, episodes_path)
+                except WriteError:
+                    raise  # the folder cannot take more: no other cell could be written either
                 except (ev.ModelUnavailableError, ValueError, OSError, RuntimeError) as exc:
                     emit({**base, "status": "error", "episodes": 0, "error": f"{type(exc).__name__}: {exc}"})
                     continue
@@ -223,10 +231,16 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                 if log:
                     log(f"sweep: {m} at {snr:g} dB: success {row['success_rate']}, command accuracy "
                         f"{row['command_accuracy']} ({episodes} episodes, {time.perf_counter() - t0:.1f} s)")
-    finally:
-        results.close()
-        if cells:
-            publish()
+    except WriteError as exc:
+        exc.hint = f"the finished cells and episodes are kept in {out} (--resume continues)"
+        _close_after_error(results, cells, publish)
+        raise
+    except BaseException:
+        _close_after_error(results, cells, publish)
+        raise
+    results.close()
+    if cells:
+        publish()
     # Crashed episodes over every finished cell (reused ones too): what --max-crash-rate judges.
     ran = [c for c in cells if c.get("status") == "ok"]
     episodes_run, crashed = sum(int(c["episodes"]) for c in ran), sum(int(c.get("errors") or 0) for c in ran)
@@ -240,6 +254,17 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
                                               "command_accuracy", "success_given_correct_decode", "errors",
                                               "crash_rate", "reason", "error")} for c in cells],
             "rows": cells}
+
+
+def _close_after_error(results: JsonlAppender, cells: list, publish) -> None:
+    """Close ``results`` and publish the finished ``cells`` as far as the disk lets: the error being raised is
+    the one to report, not a second one of the same full disk."""
+    for step in (results.close, publish if cells else None):
+        if step is not None:
+            try:
+                step()
+            except WriteError:
+                pass
 
 
 def _key(row: Mapping[str, Any]) -> tuple:

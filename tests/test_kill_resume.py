@@ -223,9 +223,10 @@ def test_killed_corpus_export_rerun_ends_as_an_uninterrupted_one(tmp_path, sig, 
     # callback; it must still stop the export (navir_avsr.speech.tts passes it on).
     cache = tmp_path / "c"
     argv = [*EXPORT, "--cache", str(cache), "--out", str(out)]
-    at = kill_after(argv, tmp_path, sig, lambda: lines(out / "manifest.jsonl"), 2, 18, f"export-{sig}")
-    written = complete_lines(out / "manifest.jsonl")
-    assert at <= len(written) < 24
+    partial = out / "manifest.jsonl.partial"  # the manifest's name until the export is complete
+    at = kill_after(argv, tmp_path, sig, lambda: lines(partial), 2, 18, f"export-{sig}")
+    written = complete_lines(partial)
+    assert at <= len(written) < 24 and not (out / "manifest.jsonl").exists()
     for line in written:  # a clip in the manifest is complete: its JSON record lands last
         assert all((out / f).is_file() for f in line["files"].values())
     # What a kill inside a file write leaves (a kill lands there only by chance): the rerun must remove it.
@@ -233,7 +234,8 @@ def test_killed_corpus_export_rerun_ends_as_an_uninterrupted_one(tmp_path, sig, 
 
     reaped = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     (out / f".{written[0]['id']}.wav.{int(reaped.stdout)}@{host_name()}.7f00ab.tmp").write_bytes(b"RIFF")
-    run_to_end(argv, tmp_path, "again")  # an export has no --resume: it starts over
+    # Rerun as it is (it starts over) or with --resume (it keeps the clips listed): the same folder.
+    run_to_end(argv + (["--resume"] if sig == signal.SIGKILL else []), tmp_path, "again")
     assert _folder(out) == baseline
 
 

@@ -63,6 +63,9 @@ def add_commands(sub: SubCommands) -> None:
     export.add_argument("--noise", default="machinery", help=noise_help())
     add_condition_args(export)
     export.add_argument("--seed", type=int, default=0, help="which clips, and which noise realisations (default 0)")
+    export.add_argument("--resume", action="store_true",
+                        help="keep the clips an unfinished export into --out listed (manifest.jsonl.partial) and "
+                             "export the rest")
     export.set_defaults(func=_cmd_export)
 
     _add_recording_commands(csub)
@@ -112,10 +115,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
         raise UserError(f"split {args.split!r} holds {len(items)} clips; cannot export {args.count}")
     if args.snr_db is not None:
         check_noise(args.noise, flag=None)  # before any work starts
-    manifest = export_split(
-        corpus, args.split, args.count, args.out, protocol=args.protocol,
-        snr_db=args.snr_db, noise=args.noise, seed=args.seed, reverb=args.reverb,
-    )
+    try:
+        manifest = export_split(
+            corpus, args.split, args.count, args.out, protocol=args.protocol,
+            snr_db=args.snr_db, noise=args.noise, seed=args.seed, reverb=args.reverb, resume=args.resume,
+        )
+    except ValueError as exc:  # --resume into a folder of another export
+        raise UserError(f"--resume: {exc}") from None
     print(json.dumps({"manifest": str(manifest), "clips": args.count,
                       "contact_sheet": str(args.out / "contact_sheet.png")}))
     return 0

@@ -3,34 +3,46 @@
 Output folder::
 
     <id>.wav  <id>.mp4  <id>.align  <id>.json   one clip (see navir_avsr.media.clip)
-    manifest.jsonl                              one line per clip, written as each clip lands
+    manifest.jsonl                              one line per clip: there only once the export is complete
     contact_sheet.png                           lip frames with the words under them
 
 Every file is written whole: clips and the contact sheet atomically
 (:mod:`navir_avsr.media.atomic`), each manifest line in one write
-(:class:`~navir_avsr.media.atomic.JsonlAppender`). An export that is killed
-leaves complete clips and manifest lines; running it again into the same folder
-starts over (the same seed gives the same bytes), rewriting the manifest and
-removing the temporaries the killed run left, so the folder ends as one
-uninterrupted run leaves it.
+(:class:`~navir_avsr.media.atomic.JsonlAppender`), a line the disk has no room
+for not at all. The lines go to ``manifest.jsonl.partial`` as each clip lands,
+renamed to ``manifest.jsonl`` once every clip and the contact sheet are in: a
+folder with a ``manifest.jsonl`` holds a complete export, one with only the
+``.partial`` an incomplete one (an export killed, or stopped by a full disk or a
+file-size limit with :class:`~navir_avsr.errors.WriteError`). Running it again
+into the same folder starts over (the same seed gives the same bytes), removing
+the manifest first and the temporaries a killed run left, so the folder ends as
+one uninterrupted run leaves it; with ``resume`` it keeps the clips the partial
+manifest lists, once each is checked to be the one this export would write, and
+exports the rest, to the same folder.
 """
 
 from __future__ import annotations
 
+import json
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from navir_avsr.lang.grammar import GrammarError, parse
-from navir_avsr.media.atomic import JsonlAppender, atomic_write, remove_stale_temporaries
+from navir_avsr.media.atomic import JsonlAppender, WriteError, atomic_write, remove_stale_temporaries, writing
 from navir_avsr.media.clip import Clip
 from navir_avsr.speech.room import REVERB_META, add_reverb, check_rt60
 
 from .corpus import Corpus
 
-__all__ = ["export_split", "contact_sheet"]
+__all__ = ["export_split", "contact_sheet", "MANIFEST", "PARTIAL_MANIFEST"]
+
+#: The manifest of a complete export.
+MANIFEST = "manifest.jsonl"
+#: The manifest while the export runs (and after one that did not finish).
+PARTIAL_MANIFEST = MANIFEST + ".partial"
 
 
 def export_split(
@@ -46,6 +58,7 @@ def export_split(
     progress: bool = True,
     sheet: bool = True,
     reverb: float | None = None,
+    resume: bool = False,
 ) -> Path:
     """Write ``count`` clips of ``split`` to ``out`` with noise at ``snr_db``.
 
@@ -55,17 +68,22 @@ def export_split(
     reverberated in a room drawn from the clip's generator
     (:func:`navir_avsr.speech.room.add_reverb`), then the noise is mixed.  Clips
     missing from the cache are synthesised (and cached) on the way. ``out`` may hold
-    an earlier export: its manifest is rewritten, its clips of the same names
-    replaced, and the temporaries of writers that are gone removed (see the module
-    docstring).
+    an earlier export: its manifest is removed first and rewritten, its clips of the
+    same names replaced, and the temporaries of writers that are gone removed (see the
+    module docstring). With ``resume``, the clips listed in ``out``'s
+    :data:`PARTIAL_MANIFEST` (an export that did not finish) are kept, not written
+    again; each is regenerated in memory and must give its line exactly.
 
     Returns:
-        the path of ``manifest.jsonl``.
+        the path of ``manifest.jsonl``, written last.
 
     Raises:
         ValueError: ``count`` is not positive or exceeds the split, the noise spec is
             unknown, or the RT60 is bad (:class:`~navir_avsr.speech.room.RoomError`),
-            before any clip is written.
+            before any clip is written; with ``resume``, a partial manifest of another
+            export (other settings), before any clip is written.
+        WriteError: a file cannot be written (a read-only folder, a full disk): the
+            clips listed in the partial manifest are complete, and ``resume`` continues.
     """
     from tqdm.auto import tqdm
 
@@ -87,23 +105,86 @@ def export_split(
     source = None if snr_db is None else noise_source(noise, split=family)
     order = np.random.default_rng(seed).permutation(len(items))[:count]
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out)  # a killed export's half-written files; a live writer's stay
-    manifest = out / "manifest.jsonl"
+    manifest, partial = out / MANIFEST, out / PARTIAL_MANIFEST
+
+    def make(n: int) -> Clip:
+        """The ``n``-th clip of this export (the same bytes every time: its generator is seeded by its index)."""
+        idx = int(order[n])
+        rng = np.random.default_rng([seed, idx])
+        clip = add_reverb(corpus.load(items[idx]), reverb, rng, split=family)
+        return add_noise(clip, source, snr_db, rng)
+
+    ids = [items[int(i)].clip_id for i in order]
     shown: list[Clip] = []
-    with JsonlAppender(manifest, truncate=True) as f:
-        for n, idx in enumerate(tqdm(order, desc=f"export {split}", unit="clip", disable=not progress)):
-            item = items[int(idx)]
-            rng = np.random.default_rng([seed, int(idx)])
-            clip = add_reverb(corpus.load(item), reverb, rng, split=family)
-            clip = add_noise(clip, source, snr_db, rng)
-            clip.save(out, item.clip_id)
-            f.append(_manifest_line(item.clip_id, clip))  # whole, at once: a crash later loses nothing written
-            if len(shown) < 6:
-                shown.append(clip)
-    if sheet:
-        contact_sheet(shown, out / "contact_sheet.png")
+    kept = _kept_lines(partial, out, ids, make, shown) if resume else []
+    with writing(out):
+        out.mkdir(parents=True, exist_ok=True)
+        manifest.unlink(missing_ok=True)  # the folder is being rewritten: only a complete export has one
+    remove_stale_temporaries(out)  # a killed export's half-written files; a live writer's stay
+    if resume:  # the partial manifest holds exactly the kept lines (a cut torn line or other clips' go)
+        blob = b"".join(kept)
+        if not partial.is_file() or partial.read_bytes() != blob:
+            atomic_write(partial, lambda p: Path(p).write_bytes(blob))
+    try:
+        with JsonlAppender(partial, truncate=not resume) as f:
+            for n in tqdm(range(len(kept), count), desc=f"export {split}", unit="clip", disable=not progress,
+                          initial=len(kept), total=count):
+                clip = make(n)
+                clip.save(out, ids[n])
+                f.append(_manifest_line(ids[n], clip))  # whole, at once: a crash later loses nothing written
+                if len(shown) < 6:
+                    shown.append(clip)
+        if sheet:
+            contact_sheet(shown, out / "contact_sheet.png")
+        with writing(manifest):
+            os.replace(partial, manifest)  # complete: every clip and the sheet are in
+    except WriteError as exc:
+        listed = len(_lines(partial))
+        if listed and not exc.hint:
+            exc.hint = f"the {listed} clips listed in {partial} are complete (--resume continues)"
+        raise
     return manifest
+
+
+def _lines(path: Path) -> list[bytes]:
+    """The whole lines (ending in a newline) of ``path``; none for a missing or unreadable file."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return []
+    return [line for line in data.splitlines(keepends=True) if line.endswith(b"\n")]
+
+
+def _kept_lines(partial: Path, out: Path, ids: Sequence[str], make: Callable[[int], Clip],
+                shown: list[Clip]) -> list[bytes]:
+    """The lines of ``partial`` a resumed export keeps: the longest prefix of ``ids`` whose clips are on disk.
+
+    Line ``n`` must be the one this export writes for clip ``ids[n]``, which ``make(n)`` regenerates in
+    memory; the first six clips kept are appended to ``shown`` for the contact sheet.
+
+    Raises:
+        ValueError: a line of another clip, or of the same clip with other conditions (another export).
+    """
+    kept: list[bytes] = []
+    for n, raw in enumerate(_lines(partial)[:len(ids)]):
+        try:
+            theirs = json.loads(raw)
+        except ValueError:
+            break  # a line torn by a kill: the clips from here are exported again
+        if not isinstance(theirs, dict) or theirs.get("id") != ids[n]:
+            raise ValueError(f"cannot resume the export in {out}: line {n + 1} of {partial} is not clip {ids[n]} "
+                             f"(another export: other split, protocol or seed); run it without resume to start over")
+        if not all((out / name).is_file() for name in (theirs.get("files") or {}).values()):
+            break  # its files were removed since: exported again from here
+        clip = make(n)
+        ours = json.loads(json.dumps(_manifest_line(ids[n], clip), default=str))
+        if theirs != ours:
+            raise ValueError(f"cannot resume the export in {out}: clip {ids[n]} was exported with other conditions "
+                             f"({theirs} there, {ours} now); run it without resume to start over")
+        kept.append(raw)
+        if len(shown) < 6:
+            shown.append(clip)
+    return kept
 
 
 def _manifest_line(clip_id: str, clip: Clip) -> dict:
