@@ -99,6 +99,16 @@ def add_commands(sub: SubCommands) -> None:
                    help="probability of a tempo change of 0.8-1.25x with pitch kept")
     t.add_argument("--video-fault-p", type=float, default=0.0, metavar="P",
                    help="av: probability of a camera fault (blur, occlusion, dropped frames, turned face, frozen lips)")
+    t.add_argument("--video-loss-p", type=float, default=0.0, metavar="P",
+                   help="av: probability that the lips are lost (grey, black, noise, occluded, no face), for a "
+                        "model that weighs its streams (--fusion)")
+    t.add_argument("--audio-fault-p", type=float, default=0.0, metavar="P",
+                   help="av: probability of a microphone fault (dead, clipped, drowned at -20 dB); never with a "
+                        "lost video in one clip")
+    t.add_argument("--fusion", action="store_true",
+                   help="a new av model gets a fusion head: fused, audio-only and video-only heads and a gate that "
+                        "weighs them per window (with --init-encoders, an audio or video model's head starts its "
+                        "head)")
     t.add_argument("--spec-norm", choices=SPEC_NORMS, default="clip",
                    help="log-mel normalisation of a new model: clip (whole log-mel), band (per-band mean removed "
                         "first) or sliding (band means and scale from the last 3 s: features that stream); "
@@ -256,6 +266,10 @@ def _cmd_train(args) -> int:
                     if v is not None}
     if any(not 0 < v <= 1 for v in model_kwargs.values()):
         raise UserError("--alpha-spec and --alpha-image must lie in (0, 1]")
+    if args.fusion:
+        if args.modality != "av":
+            raise UserError("--fusion is an av model's head: give --modality av")
+        model_kwargs["fusion"] = True
     try:
         cfg = TrainConfig(modality=args.modality, noise_train=args.noise_train, qat=args.qat, init=args.init,
                           out=str(args.out), epochs=args.epochs, epoch_clips=args.epoch_clips, batch=args.batch,
@@ -267,7 +281,8 @@ def _cmd_train(args) -> int:
                           train_sentences=args.train_sentences, init_encoders=tuple(args.init_encoders),
                           finetune=args.continue_from,
                           model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
-                          video_fault_p=args.video_fault_p, spec_norm=args.spec_norm, frame_norm=args.frame_norm,
+                          video_fault_p=args.video_fault_p, video_loss_p=args.video_loss_p,
+                          audio_fault_p=args.audio_fault_p, spec_norm=args.spec_norm, frame_norm=args.frame_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
                           sparsity=args.sparsity, threshold_lr=args.threshold_lr,

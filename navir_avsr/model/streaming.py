@@ -35,6 +35,7 @@ class StreamingDecode:
 
     Args:
         recognizer: the model and decoder (any backend).
+        use: a fusion model's one head to decode with (:meth:`Recognizer.combine`); None, the mixture.
 
     Audio is mono float at the model's sample rate (16 kHz); lip frames are (H, W) crops at
     the model's frame rate (25 fps), any size, as :meth:`Recognizer.recognize` takes them.
@@ -44,8 +45,9 @@ class StreamingDecode:
         late_windows: windows :meth:`finish` had to compute, the ones a person waits for.
     """
 
-    def __init__(self, recognizer: Recognizer):
+    def __init__(self, recognizer: Recognizer, use: str | None = None):
         self.rec = recognizer
+        self.use = use
         self.cfg = recognizer.features
         self._audio: list[np.ndarray] = []
         self._n_audio = 0
@@ -159,7 +161,7 @@ class StreamingDecode:
         audio = np.concatenate(self._audio) if self._audio else None
         frames = np.stack(self._frames) if self._frames else None
         if not self.cfg.streams:
-            return self.rec.recognize(audio, self.cfg.sample_rate, frames)
+            return self.rec.recognize(audio, self.cfg.sample_rate, frames, self.use)
         feats = self.rec.features_of(audio, self.cfg.sample_rate, frames)
         n = feats.n_windows
         stale = []
@@ -179,8 +181,8 @@ class StreamingDecode:
             parts.append(np.stack([self._emb["video"][w][1] for w in range(n)]))
         if self.rec.needs_audio:
             parts.append(np.stack([self._emb["spec"][w][1] for w in range(n)]))
-        logits = self.rec.run_part("head", parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1))
-        return self.rec.decode(np.asarray(logits, dtype=np.float64 if logits.dtype == np.float64 else np.float32))
+        out = self.rec.run_part("head", parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1))
+        return self.rec.decode(self.rec.combine(out, self.use))
 
 
 def _same(cached: tuple[np.ndarray, np.ndarray] | None, final: np.ndarray) -> bool:

@@ -18,6 +18,13 @@ Lip frames: the paper's flip and temporal jitter, a lip-appearance warp
 :mod:`navir_avsr.speech.camera`, of random strength, or the lips frozen on one
 frame) so the model learns to lean on the audio when the lips fail.
 
+Total loss of one stream, for models that must weigh their streams (a fusion head):
+``video_loss_p`` replaces the lips by what a camera gives when it sees no mouth
+(:data:`VIDEO_LOSSES`: a grey, black or noise picture, the whole crop occluded, a face-less
+patch of skin), over the whole clip or a stretch of it; ``audio_fault_p`` gives the
+microphone a fault (:data:`AUDIO_FAULTS`: a dead microphone's hiss, clipping, noise at
+-20 dB), and not both in one clip: the other stream must still carry the command.
+
 Features: a tempo change that keeps pitch and formants (``tempo_p``: the
 log-mel and the frames resampled in time by 0.8-1.25, see
 :func:`stretch_tempo`), then a vocal-tract-length warp of the log-mel and
@@ -33,13 +40,64 @@ import numpy as np
 from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel",
-           "spec_augment", "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60"]
+           "spec_augment", "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60",
+           "VIDEO_LOSSES", "AUDIO_FAULTS", "DROWNED_SNR_DB", "video_loss", "audio_fault"]
 
 TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
 #: Tempo factors of :func:`stretch_tempo` (> 1: faster).
 TEMPO_RANGE: tuple[float, float] = (0.8, 1.25)
 #: RT60 range of the training rooms, seconds.
 ROOM_RT60: tuple[float, float] = (0.15, 1.0)
+
+
+#: What a camera gives when it sees no mouth (``video_loss_p``).
+VIDEO_LOSSES: tuple[str, ...] = ("grey", "black", "noise", "occluded", "no_face")
+#: Microphone faults up to total loss (``audio_fault_p``).
+AUDIO_FAULTS: tuple[str, ...] = ("dead", "clipped", "drowned")
+#: SNR of a ``drowned`` clip, dB.
+DROWNED_SNR_DB = -20.0
+
+
+def video_loss(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The lips replaced by one of :data:`VIDEO_LOSSES`, over the whole clip or (half the time) a stretch of it."""
+    out = frames.copy()
+    t, h, w = frames.shape[:3]
+    kind = VIDEO_LOSSES[int(rng.integers(len(VIDEO_LOSSES)))]
+    if kind == "grey":
+        fill = np.full((h, w), int(rng.integers(90, 170)), np.uint8)
+    elif kind == "black":
+        fill = np.full((h, w), int(rng.integers(0, 12)), np.uint8)
+    elif kind == "noise":
+        fill = None
+    elif kind == "occluded":  # a hand or a mask over the whole crop: flat, with a little texture
+        fill = np.clip(rng.normal(rng.uniform(40, 220), 6, (h, w)), 0, 255).astype(np.uint8)
+    else:  # no face: skin-like texture without a mouth (a cheek, the neck), smooth and still
+        import cv2
+
+        base = rng.normal(rng.uniform(90, 200), 25, (max(h // 8, 2), max(w // 8, 2))).astype(np.float32)
+        fill = np.clip(cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC), 0, 255).astype(np.uint8)
+    a, b = 0, t
+    if rng.random() < 0.5 and t > 4:
+        a = int(rng.integers(0, t - 2))
+        b = int(rng.integers(a + 2, t + 1))
+    for i in range(a, b):
+        out[i] = rng.integers(0, 256, (h, w), dtype=np.uint8) if fill is None else fill
+    return out
+
+
+def audio_fault(audio: np.ndarray, rng: np.random.Generator, bank: NoiseBank | None) -> np.ndarray:
+    """One of :data:`AUDIO_FAULTS`: a dead microphone (its hiss alone, -70..-50 dBFS), hard clipping of
+    the speech amplified 10-40x, or noise from ``bank`` (white noise without one) at :data:`DROWNED_SNR_DB`."""
+    from navir_avsr.speech.noise import mix
+
+    kind = AUDIO_FAULTS[int(rng.integers(len(AUDIO_FAULTS)))]
+    if kind == "dead":
+        return (10 ** (rng.uniform(-70, -50) / 20) * rng.standard_normal(audio.size)).astype(np.float32)
+    if kind == "clipped":
+        limit = float(np.abs(audio).max()) / rng.uniform(10, 40)
+        return np.clip(audio, -limit, limit).astype(np.float32)
+    noise = bank.segment(audio.size, rng) if bank is not None else rng.standard_normal(audio.size).astype(np.float32)
+    return mix(audio, noise, DROWNED_SNR_DB)
 
 
 class NoiseBank:
@@ -180,6 +238,12 @@ def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg, rng: np.random.Gene
         audio = random_microphone(audio, sample_rate, rng)
     if cfg.video_fault_p > 0 and rng.random() < cfg.video_fault_p:
         frames = camera_fault(frames, rng)
+    # one stream lost at most: the other must still carry the command
+    loss = rng.random()
+    if cfg.video_loss_p > 0 and loss < cfg.video_loss_p:
+        frames = video_loss(frames, rng)
+    elif cfg.audio_fault_p > 0 and loss < cfg.video_loss_p + cfg.audio_fault_p:
+        audio = audio_fault(audio, rng, bank)
     if rng.random() < cfg.flip_p:
         frames = frames[:, :, ::-1]
     if cfg.geom_p > 0 and rng.random() < cfg.geom_p:

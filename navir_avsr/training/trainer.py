@@ -65,7 +65,7 @@ from navir_avsr.model.nn.quant import RANGE_FLOOR, ActivityMeter, range_paramete
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 
-__all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "model_config"]
+__all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "fusion_ctc_loss", "load_heads", "model_config"]
 
 
 @dataclass
@@ -93,6 +93,9 @@ class TrainConfig:
         room_p, mic_p, tempo_p, video_fault_p: probabilities of room reverberation,
             a random microphone, a tempo change and (audio-visual models) a
             camera fault (:mod:`navir_avsr.training.augment`; 0 disables each).
+        video_loss_p, audio_fault_p: ``av`` only: probabilities that the lips are lost
+            (grey, black, noise, occluded, no face) or the microphone fails (dead, clipped,
+            drowned at -20 dB); at most one of them per clip.
         room_bank: impulse responses precomputed for ``room_p``.
         spec_norm: the log-mel normalisation of a new model (``clip``, ``band`` or ``sliding``,
             :data:`navir_avsr.model.features.SPEC_NORMS`); QAT and resumed runs keep
@@ -162,6 +165,8 @@ class TrainConfig:
     mic_p: float = 0.0
     tempo_p: float = 0.0
     video_fault_p: float = 0.0
+    video_loss_p: float = 0.0
+    audio_fault_p: float = 0.0
     room_bank: int = 96
     spec_norm: str = "clip"
     frame_norm: str = "clip"
@@ -197,9 +202,13 @@ class TrainConfig:
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
         for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
-                     "video_fault_p"):
+                     "video_fault_p", "video_loss_p", "audio_fault_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} is a probability, got {getattr(self, name)}")
+        if self.video_loss_p + self.audio_fault_p > 1.0:
+            raise ValueError("video_loss_p + audio_fault_p is the chance that one stream is lost: at most 1")
+        if (self.video_loss_p or self.audio_fault_p) and self.modality != "av":
+            raise ValueError("video_loss_p and audio_fault_p train an av model to weigh its streams")
         self.snrs_db = tuple(float(s) for s in self.snrs_db)
         self.init_encoders = tuple(str(p) for p in self.init_encoders)
         if self.qat and self.init_encoders:
@@ -248,6 +257,53 @@ def model_config(model, fcfg, quant: str | None, grammar=None) -> dict:
 
 
 ENCODERS = ("image_encoder", "video_encoder", "spec_encoder")
+
+
+def fusion_ctc_loss(out: torch.Tensor, counts: Sequence[int], targets: Sequence[Sequence[int]],
+                    vocab_size: int, heads_weight: float = 1.0) -> torch.Tensor:
+    """A fusion head's loss: CTC of the gate's mixture plus ``heads_weight`` x the mean CTC of its three heads.
+
+    The heads' own losses keep the audio-only and video-only heads competent by themselves, so the
+    gate has a good head to lean on when the other stream fails (:class:`navir_avsr.model.nn.FusionHead`).
+    """
+    from navir_avsr.model.nn.navir import fuse
+
+    V = vocab_size
+    mixture = ctc_batch_loss(fuse(out, V), counts, targets)
+    own = sum(ctc_batch_loss(out[:, i * V:(i + 1) * V], counts, targets) for i in range(3)) / 3
+    return mixture + heads_weight * own
+
+
+def load_heads(model, path: str) -> list[str]:
+    """A fusion model's audio-only or video-only head from a float ``audio`` / ``video`` checkpoint's head.
+
+    Returns the heads copied (``audio``, ``video``, or none: ``model`` has no fusion head, the
+    checkpoint is not a single-stream model, or its head is of another size).
+    """
+    from navir_avsr.model.modelio import load_model_file
+    from navir_avsr.model.nn.navir import FUSION_HEADS
+
+    if not getattr(model, "fused", False):
+        return []
+    blob = load_model_file(path)
+    kind = blob["config"]["model"].get("modality")
+    if kind not in ("audio", "video"):
+        return []
+    src = blob["state_dict"]
+    first, second = model.head.layers[0].fc, model.head.layers[1].fc
+    H, V = model.head.hidden, model.vocab_size
+    if "head.layers.2.fc.weight" in src or tuple(src["head.layers.0.fc.weight"].shape)[0] != H \
+            or tuple(src["head.layers.1.fc.weight"].shape) != (V, H):
+        return []  # another head layout: the fusion head's block starts fresh
+    i = FUSION_HEADS.index(kind)
+    dv = model.video_encoder.dim
+    cols = slice(dv, None) if kind == "audio" else slice(0, dv)
+    with torch.no_grad():
+        first.weight[i * H:(i + 1) * H, cols] = src["head.layers.0.fc.weight"]
+        first.bias[i * H:(i + 1) * H] = src["head.layers.0.fc.bias"]
+        second.weight[i * V:(i + 1) * V, i * H:(i + 1) * H] = src["head.layers.1.fc.weight"]
+        second.bias[i * V:(i + 1) * V] = src["head.layers.1.fc.bias"]
+    return [kind]
 
 
 def load_encoders(model, path: str) -> list[str]:
@@ -350,6 +406,14 @@ class Trainer:
             resumed = load_model_file(last)
             if resumed["extra"].get("train_config", {}).get("modality") != cfg.modality:
                 raise ValueError(f"{last} was trained for another modality; not resuming from it")
+            built = resumed["config"]["model"]
+            for key, asked in cfg.model_kwargs.items():
+                had = built.get(key, False if key == "fusion" else None)
+                if (list(had) if isinstance(had, (list, tuple)) else had) != \
+                        (list(asked) if isinstance(asked, (list, tuple)) else asked):
+                    # Resuming would quietly go on with the checkpoint's model, not the one asked for.
+                    raise ValueError(f"{last} was built with {key}={had!r}; this run asks {key}={asked!r}: resume "
+                                     f"with the same setting, or train into another --out")
             self._start_from(resumed, last)
             self.quant = resumed["config"].get("quant")
         elif cfg.qat:
@@ -376,7 +440,8 @@ class Trainer:
         else:
             self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
             for path in cfg.init_encoders:
-                self._log(event="init_encoders", path=path, parts=load_encoders(self.model, path))
+                self._log(event="init_encoders", path=path,
+                          parts=load_encoders(self.model, path) + [f"{h} head" for h in load_heads(self.model, path)])
         if (cfg.sparsity or cfg.threshold_lr) and not self.quant:
             raise ValueError("sparsity and threshold_lr act on quantized activations: use them with qat, a finetune "
                              "of a QAT model, or a resumed quantized run")
@@ -490,8 +555,9 @@ class Trainer:
                     feats.append(_features(self.cfg.modality, audio, clip.sample_rate, clip.frames, self.fcfg))
                     targets.append(self.vocab.encode(it.sentence))
                 x, counts = model_inputs(self.model, feats)
-                logits = self.model(**x)
-                losses.append(float(ctc_batch_loss(logits, counts, targets)) * len(chunk))
+                out = self.model(**x)
+                losses.append(float(self._loss(out, counts, targets)) * len(chunk))
+                logits = self.model.log_probs(out) if self.model.fused else out
                 o = 0
                 for it, n in zip(chunk, counts):
                     d = self.decoder(logits[o:o + n].numpy())
@@ -503,6 +569,11 @@ class Trainer:
             self.model.train(was)
         return {"val_loss": sum(losses) / len(self.val_items), "val_wer": float(jiwer.wer(refs, hyps)),
                 "val_command_accuracy": correct / len(self.val_items), "val_snr_db": snr, "val_n": len(refs)}
+
+    def _loss(self, out: torch.Tensor, counts: Sequence[int], targets: Sequence[Sequence[int]]) -> torch.Tensor:
+        if self.model.fused:
+            return fusion_ctc_loss(out, counts, targets, self.model.vocab_size)
+        return ctc_batch_loss(out, counts, targets)
 
     # -- loop -------------------------------------------------------------------------
     def steps(self) -> Iterator[float]:
@@ -529,13 +600,13 @@ class Trainer:
                 for g in self.opt.param_groups:
                     g["lr"] = g["base_lr"] * scale
                 if meter is None:
-                    loss = ctc_batch_loss(self.model(**x), counts, targets)
+                    loss = self._loss(self.model(**x), counts, targets)
                 else:
                     meter.reset()
                     with meter:
                         logits = self.model(**x)
                     penalty = meter.penalty()
-                    loss = ctc_batch_loss(logits, counts, targets) + cfg.sparsity * penalty
+                    loss = self._loss(logits, counts, targets) + cfg.sparsity * penalty
                     rates.append(meter.rate())
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .akidanet import AkidaNet
@@ -36,6 +37,10 @@ __all__ = [
     "SpectrogramEncoder",
     "PredictorHead",
     "NavirAVSR",
+    "FusionHead",
+    "FUSION_HEADS",
+    "fuse",
+    "stream_weights",
     "collate",
     "model_inputs",
 ]
@@ -124,6 +129,91 @@ class PredictorHead(nn.Module):
         return self.layers(x)
 
 
+#: What a fusion head's outputs hold, in order: the fused head's V logits, the audio-only head's,
+#: the video-only head's, then the reliability gate's 3 (one per head, same order).
+FUSION_HEADS: tuple[str, ...] = ("av", "audio", "video")
+
+
+class FusionHead(nn.Module):
+    """A fused head beside an audio-only and a video-only head, and a gate that weighs them per window.
+
+    Two dense layers, as :class:`PredictorHead`, so the chip runs it as one sequence of two
+    FullyConnected layers; the heads are blocks of those layers whose other weights are held
+    at zero (masked at initialisation and in every gradient, so no optimiser step moves them):
+
+    - layer 1, (Dv + Da) -> 3H + G: hidden units 0..H-1 (fused) read both embeddings, H..2H-1
+      (audio) only the audio one, 2H..3H-1 (video) only the video one, the last G (gate) both;
+    - layer 2, 3H + G -> 3V + 3: each head's V logits read its own hidden units, the gate's 3
+      logits the gate's.
+
+    :func:`fuse` turns the output into log-probabilities: the gate's softmax weighs each head's
+    posterior in every window (a mixture), so a window whose lips are gone can lean on the
+    audio head, and one whose audio is drowned on the lips. The heads are trained by their own
+    CTC losses as well as the mixture's (:func:`navir_avsr.training.trainer.fusion_ctc_loss`).
+
+    Input (N, Dv + Da) with the video embedding first (as :class:`NavirAVSR` concatenates);
+    output (N, 3V + 3) (:data:`FUSION_HEADS`).
+    """
+
+    def __init__(self, video_dim: int, audio_dim: int, vocab_size: int, hidden: int = 256, gate_hidden: int = 32):
+        super().__init__()
+        H, G, V = hidden, gate_hidden, vocab_size
+        self.vocab_size, self.hidden = V, H
+        first, second = AkidaDense(video_dim + audio_dim, 3 * H + G, act="relu6"), AkidaDense(3 * H + G, 3 * V + 3,
+                                                                                                act="none")
+        self.layers = nn.Sequential(first, second)
+        m1 = torch.zeros(3 * H + G, video_dim + audio_dim)
+        m1[:H] = 1
+        m1[H:2 * H, video_dim:] = 1
+        m1[2 * H:3 * H, :video_dim] = 1
+        m1[3 * H:] = 1
+        m2 = torch.zeros(3 * V + 3, 3 * H + G)
+        for i in range(3):
+            m2[i * V:(i + 1) * V, i * H:(i + 1) * H] = 1
+        m2[3 * V:, 3 * H:] = 1
+        self.register_buffer("mask1", m1, persistent=False)
+        self.register_buffer("mask2", m2, persistent=False)
+        for layer, mask in ((first, m1), (second, m2)):
+            with torch.no_grad():
+                layer.fc.weight.mul_(mask)
+            layer.fc.weight.register_hook(lambda g, m=mask: g * m)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.layers(x)
+
+
+def fuse(out: torch.Tensor | np.ndarray, vocab_size: int, use: str | None = None) -> torch.Tensor | np.ndarray:
+    """A :class:`FusionHead`'s (N, 3V + 3) output -> (N, V) log-probabilities (numpy in, numpy out).
+
+    ``use`` None: the gate's mixture, ``log sum_i softmax(gate)_i softmax(head_i)``; ``av``,
+    ``audio`` or ``video``: that head alone (e.g. ``audio`` when the camera sees no face).
+
+    Raises:
+        ValueError: ``use`` not one of :data:`FUSION_HEADS`, or an output of the wrong width.
+    """
+    as_numpy = isinstance(out, np.ndarray)
+    t = torch.from_numpy(out) if as_numpy else out
+    V = vocab_size
+    if t.shape[-1] != 3 * V + 3:
+        raise ValueError(f"a fusion head gives 3V + 3 = {3 * V + 3} outputs per window, got {t.shape[-1]}")
+    heads = torch.stack([F.log_softmax(t[:, i * V:(i + 1) * V], dim=-1) for i in range(3)])  # (3, N, V)
+    if use is not None:
+        if use not in FUSION_HEADS:
+            raise ValueError(f"use must be one of {FUSION_HEADS} or None, got {use!r}")
+        r = heads[FUSION_HEADS.index(use)]
+    else:
+        w = F.log_softmax(t[:, 3 * V:], dim=-1).T  # (3, N)
+        r = torch.logsumexp(heads + w[:, :, None], dim=0)
+    return r.numpy() if as_numpy else r
+
+
+def stream_weights(out: np.ndarray, vocab_size: int) -> np.ndarray:
+    """(N, 3) the gate's weight of each head (:data:`FUSION_HEADS`) in each window, rows summing to 1."""
+    g = np.asarray(out, dtype=np.float64)[:, 3 * vocab_size:]
+    g = np.exp(g - g.max(axis=1, keepdims=True))
+    return g / g.sum(axis=1, keepdims=True)
+
+
 class NavirAVSR(nn.Module):
     """Windows -> logits for one modality (``audio``, ``video`` or ``av``).
 
@@ -138,26 +228,35 @@ class NavirAVSR(nn.Module):
         alpha_video: temporal encoder width multiplier; ``video_dim`` its D.
         audio_dim: spectrogram embedding size.
         head_hidden: hidden layer sizes of the head ((256,) NAVIR, (512, 256) GRID).
+        fusion: ``av`` only: a :class:`FusionHead` (fused, audio-only and video-only heads and a
+            gate weighing them per window) instead of one head over the concatenation; its
+            ``head_hidden`` is one size, each head's.
 
     ``forward(frames, frame_index, spec)``:
         frames: (F, 1, H, W) uint8 values, every frame of the batch once.
         frame_index: (N, W) long, the frames of each window (indices into
             ``frames``; edge windows repeat the edge frames).
         spec: (N, 1, n_mels, A) uint8 values, each window's spectrogram.
-    Returns (N, V) logits, one row per window.
+    Returns (N, V) logits, one row per window; a fusion model (N, 3V + 3), which :meth:`log_probs`
+    turns into (N, V).
     """
 
     def __init__(self, vocab_size: int, modality: Modality = "av", *, alpha_image: float = 0.25,
                  alpha_spec: float = 0.25, alpha_video: float = 0.5, video_dim: int = 128, audio_dim: int = 512,
-                 head_hidden: Sequence[int] = (256,)):
+                 head_hidden: Sequence[int] = (256,), fusion: bool = False):
         super().__init__()
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
+        if fusion and (modality != "av" or len(head_hidden) != 1):
+            raise ValueError("fusion=True is an av model's head with one hidden size per head")
         self.modality = modality
         self.vocab_size = vocab_size
+        self.fused = bool(fusion)
         self.config = dict(vocab_size=vocab_size, modality=modality, alpha_image=alpha_image, alpha_spec=alpha_spec,
                            alpha_video=alpha_video, video_dim=video_dim, audio_dim=audio_dim,
                            head_hidden=list(head_hidden))
+        if fusion:
+            self.config["fusion"] = True  # absent from older files, which then load as before
         in_dim = 0
         self.image_encoder = self.video_encoder = self.spec_encoder = None
         if modality in ("video", "av"):
@@ -167,7 +266,8 @@ class NavirAVSR(nn.Module):
         if modality in ("audio", "av"):
             self.spec_encoder = SpectrogramEncoder(alpha_spec, audio_dim)
             in_dim += audio_dim
-        self.head = PredictorHead(in_dim, vocab_size, head_hidden)
+        self.head = (FusionHead(video_dim, audio_dim, vocab_size, head_hidden[0]) if fusion
+                     else PredictorHead(in_dim, vocab_size, head_hidden))
 
     @classmethod
     def from_config(cls, config: dict) -> NavirAVSR:
@@ -177,7 +277,7 @@ class NavirAVSR(nn.Module):
 
     @torch.no_grad()
     def predict(self, clip: ClipFeatures) -> np.ndarray:
-        """(windows, V) float logits of one clip, in eval mode (restores the previous mode)."""
+        """The clip's :meth:`forward` output, (windows, V) logits (a fusion model: (windows, 3V + 3)), in eval mode."""
         was = self.training
         self.eval()
         try:
@@ -189,6 +289,19 @@ class NavirAVSR(nn.Module):
             return self(**x).numpy()
         finally:
             self.train(was)
+
+    def log_probs(self, out: torch.Tensor | np.ndarray, use: str | None = None) -> torch.Tensor | np.ndarray:
+        """(N, V) log-probabilities from :meth:`forward`'s output: :func:`fuse` for a fusion head, else a log-softmax.
+
+        ``use`` names one head of a fusion model (:func:`fuse`); other models refuse it.
+        """
+        if self.fused:
+            return fuse(out, self.vocab_size, use)
+        if use is not None:
+            raise ValueError(f"this {self.modality!r} model has one head; use={use!r} needs a fusion model")
+        t = torch.from_numpy(out) if isinstance(out, np.ndarray) else out
+        r = F.log_softmax(t, dim=-1)
+        return r.numpy() if isinstance(out, np.ndarray) else r
 
     @property
     def uses_video(self) -> bool:
