@@ -385,12 +385,12 @@ class RayBackend(Backend):
 
     Ray's token authentication (on by default since Ray 2.61) stays on. A private cluster uses the
     user's token where Ray finds one (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``, ``~/.ray/auth_token``),
-    else a random token of this process's, in a file of the cluster's private temporary folder (mode
-    0700) that goes with the cluster. Ray's driver keeps the token it first loads until the process
-    ends, so a process that used such a token cannot start a cluster with a bare ``ray.init()`` later
-    (its cluster would find no token): a machine that does both needs a token of its own first
-    (``ray get-auth-token --generate``). A cluster joined by ``address`` needs its token on this
-    machine; a missing or refused token is a :class:`BackendError` saying what to set.
+    else a random token of this process's, which only the environment of the cluster's processes (and
+    of this driver's ``ray.init``) holds: nothing on disk. Ray's driver keeps the token it first loads
+    until the process ends, so a process that used such a token cannot start a cluster with a bare
+    ``ray.init()`` later (its cluster would find no token): a machine that does both needs a token of
+    its own first (``ray get-auth-token --generate``). A cluster joined by ``address`` needs its token
+    on this machine; a missing or refused token is a :class:`BackendError` saying what to set.
     """
 
     name = "ray"
@@ -481,22 +481,16 @@ class RayBackend(Backend):
         cpus = self._requested or os.cpu_count() or 1
         port = _free_port()
         # Its own temporary folder: `ray start` leaves the address of its cluster in the folder's
-        # ray_current_cluster, which a later plain ray.init() of the user's would try to join. Ray opens
-        # the folder it is given to everyone (mode 0777), so it gets a subfolder of one that stays 0700.
+        # ray_current_cluster, which a later plain ray.init() of the user's would try to join.
         self._temp_dir = tempfile.mkdtemp(prefix="navir-ray-")
-        ray_dir = os.path.join(self._temp_dir, "ray")
-        self._auth_env = {}
-        if _token_source() is None:
-            # `ray start` (unlike a bare ray.init()) refuses to start with token authentication on and no
-            # token. Rather than leave a token in ~/.ray for good, the cluster gets one in the private folder,
-            # removed with it; its processes and this driver's ray.init find it through RAY_AUTH_TOKEN_PATH.
-            path = os.path.join(self._temp_dir, "auth_token")
-            with os.fdopen(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "w") as f:
-                f.write(_private_token())
-            self._auth_env = {"RAY_AUTH_TOKEN_PATH": path}
+        # `ray start` (unlike a bare ray.init()) refuses to start with token authentication on and no token.
+        # Rather than leave one in ~/.ray for good, or in a file that a SIGKILL would leave behind, the
+        # cluster gets this process's token in its environment (readable by this user alone, gone with
+        # the cluster's processes), and so does this driver's ray.init.
+        self._auth_env = {} if _token_source() is not None else {"RAY_AUTH_TOKEN": _private_token()}
         cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}",
                f"--num-cpus={cpus}", "--num-gpus=0", "--include-dashboard=false", "--disable-usage-stats",
-               f"--temp-dir={ray_dir}"]
+               f"--temp-dir={self._temp_dir}"]
         self._head = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                       stderr=subprocess.DEVNULL, preexec_fn=_die_with_this_process,
                                       env={**os.environ, **self._auth_env})
@@ -512,7 +506,7 @@ class RayBackend(Backend):
                 head.kill()
                 head.wait(5)
         if self._temp_dir is not None:
-            shutil.rmtree(self._temp_dir, ignore_errors=True)  # the cluster's token with it
+            shutil.rmtree(self._temp_dir, ignore_errors=True)
             self._temp_dir = None
         self._auth_env = {}
 
