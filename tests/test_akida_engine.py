@@ -237,3 +237,21 @@ def test_the_akida_backend_decodes_like_the_integer_one():
     b = Recognizer.load("audio", backend="akida")
     assert b.info()["backend"] == "akida"
     assert np.array_equal(a, b.logits(audio, 16000, None))
+
+
+@engine
+def test_a_fusion_head_runs_on_the_engine_as_on_the_integer_path():
+    """The fused, single-stream heads and gate are one pair of FullyConnected layers on the chip."""
+    from navir_avsr.model.nn.akida_engine import EngineNavir, map_part
+
+    torch.manual_seed(1)
+    gen = torch.Generator().manual_seed(1)
+    m = NavirAVSR(V, "av", fusion=True).eval()
+    prepare_qat(m, [_batch(gen) for _ in range(2)])
+    parts = export_model(m, FEATURES)
+    frames, idx, spec = _ints(_batch(torch.Generator().manual_seed(6)))
+    ours = IntegerNavir.from_model(m)(frames, idx, spec)
+    theirs = EngineNavir(parts)(frames, idx, spec)
+    assert theirs.shape == (N, 3 * V + 3) and np.array_equal(ours, theirs)
+    head = map_part(parts.models["head"], "head")
+    assert head.hw_only and [row[1] for row in head.layers] == ["FullyConnected", "FullyConnected"]
