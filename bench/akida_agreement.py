@@ -92,7 +92,7 @@ def run(model: str, count: int, snr_db: float | None, noise: str, seed: int, cor
         compare_layers(parts, x.get("frames"), x.get("frame_index"), x.get("spec"), agreement, single)
         t_layers += time.perf_counter() - t
         max_logit_diff = max(max_logit_diff, float(np.abs(ours - theirs).max()))
-        d_ours, d_theirs = rec.decoder(ours), rec.decoder(theirs)
+        d_ours, d_theirs = rec.decoder(rec.combine(ours)), rec.decoder(rec.combine(theirs))  # a fusion head: mixed
         truth = parse(it.sentence)
         correct["integer"] += int(d_ours.command == truth)
         correct["akida"] += int(d_theirs.command == truth)
