@@ -1,9 +1,9 @@
 """The operator: speaks the episode's command as a noisy audio-visual clip.
 
 The clean clip of a (speaker, sentence) pair comes from a :class:`navir_avsr.data.corpus.Corpus`
-cache (synthesised once, on first use, then read back from disk and kept in
-memory), so resets stay fast.  Per episode, from the episode's random generator
-(so the same seed gives the same clip): a speaker, the SNR, optionally a room of
+cache (synthesised once, on first use, then read back from disk), and the clips used last are
+kept in memory (:class:`ClipCache`, bounded in bytes), so resets stay fast.  Per episode, from the
+episode's random generator (so the same seed gives the same clip): a speaker, the SNR, optionally a room of
 the chosen RT60 (:func:`navir_avsr.speech.room.add_reverb`, on the clean speech),
 the noise (:func:`navir_avsr.speech.noise.add_noise`), optionally a camera fault on
 the lips (:func:`navir_avsr.speech.camera.degrade_clip`).  Without reverb or a camera
@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import os
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -41,7 +41,8 @@ if TYPE_CHECKING:  # the corpus (speech synthesis, cv2) loads only when an Opera
     from navir_avsr.data.corpus import CorpusItem, CorpusSpec
     from navir_avsr.data.folder import FolderCorpus
 
-__all__ = ["Operator", "Utterance", "SPEAKER_SPLITS", "MAX_AUDIO_SAMPLES", "MAX_VIDEO_FRAMES", "SnrSpec"]
+__all__ = ["Operator", "Utterance", "ClipCache", "CLIP_CACHE_BYTES", "SPEAKER_SPLITS", "MAX_AUDIO_SAMPLES",
+           "MAX_VIDEO_FRAMES", "SnrSpec"]
 
 SPEAKER_SPLITS = ("seen", "unseen")
 SnrSpec = float | tuple[float, float] | None
@@ -49,6 +50,64 @@ SnrSpec = float | tuple[float, float] | None
 
 MAX_AUDIO_SAMPLES = int(round(MAX_CLIP_SECONDS * SAMPLE_RATE))
 MAX_VIDEO_FRAMES = int(math.ceil(MAX_CLIP_SECONDS * FPS))
+
+#: Default bound of an operator's in-memory clean clips (:class:`ClipCache`), in bytes of arrays.
+#: A miss only reads the clip's ``.npz`` back from the corpus cache (about 1.6 ms, against 60-100 ms
+#: an episode), so the bound buys little speed and costs memory in every process that runs an env:
+#: 32 MiB holds about 110 synthesised clips (290 KB on average) and fills in the first ~120 episodes
+#: of a process, where the old 512-clip bound held ~150 MB and took ~650 episodes to fill.
+CLIP_CACHE_BYTES = 32 * 2**20
+
+
+class ClipCache:
+    """Clips by id, least recently used dropped first, never more than ``max_bytes`` of arrays in all.
+
+    A clip's size is its audio's and its frames' ``nbytes``. A clip larger than the whole bound is
+    returned but not kept; ``max_bytes`` 0 keeps nothing. ``evictions`` counts the clips dropped to
+    stay within the bound, so a reader can tell that the cache is full (it is once that is > 0).
+
+    Raises:
+        EnvValueError: ``max_bytes`` is not an integer >= 0.
+    """
+
+    def __init__(self, max_bytes: int = CLIP_CACHE_BYTES) -> None:
+        if isinstance(max_bytes, bool) or not isinstance(max_bytes, int) or max_bytes < 0:
+            raise EnvValueError(f"max_bytes must be an integer >= 0, got {max_bytes!r}")
+        self.max_bytes = max_bytes
+        self.evictions = 0
+        self._items: OrderedDict[str, Clip] = OrderedDict()
+        self._bytes = 0
+
+    @staticmethod
+    def size_of(clip: Clip) -> int:
+        """The bytes ``clip`` counts for: its audio's and frames' ``nbytes``."""
+        return int(clip.audio.nbytes) + int(clip.frames.nbytes)
+
+    def get(self, key: str, load: Callable[[], Clip]) -> Clip:
+        """The clip kept under ``key`` (now the most recently used), else ``load()``, kept if it fits."""
+        clip = self._items.get(key)
+        if clip is not None:
+            self._items.move_to_end(key)
+            return clip
+        clip = load()
+        self._items[key] = clip
+        self._bytes += self.size_of(clip)
+        while self._bytes > self.max_bytes:
+            _, old = self._items.popitem(last=False)
+            self._bytes -= self.size_of(old)
+            self.evictions += 1
+        return clip
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the clips held now (at most ``max_bytes``)."""
+        return self._bytes
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._items
 
 
 @dataclass(frozen=True)
@@ -79,7 +138,8 @@ class Operator:
         noise_split: noise and room seed family (``train``/``test``); default ``test`` for unseen speakers.
         corpus_spec: the corpus whose speakers and cache are used.
         cache_dir: corpus cache root (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
-        memory_clips: clean clips kept in memory per process.
+        memory_bytes: bound of the clean clips kept in memory (:attr:`clip_cache`), in bytes;
+            default :data:`CLIP_CACHE_BYTES`, 0 keeps none.
 
     Raises:
         ValueError: an unknown speaker split, noise spec (checked even when ``snr_db`` is None), camera
@@ -98,7 +158,7 @@ class Operator:
         noise_split: str | None = None,
         corpus_spec: CorpusSpec | None = None,
         cache_dir: str | None = None,
-        memory_clips: int = 512,
+        memory_bytes: int = CLIP_CACHE_BYTES,
     ):
         from navir_avsr.data.corpus import Corpus
         from navir_avsr.speech.camera import check_degradation
@@ -127,8 +187,8 @@ class Operator:
         source = noise_source(noise, split=self.noise_split)
         self.noise = None if self.snr_range is None else source
         self._pool = "unseen" if speakers == "unseen" else "train"
-        self._memory: OrderedDict[str, Clip] = OrderedDict()
-        self._memory_clips = memory_clips
+        #: The clean clips used last, read back by id instead of from disk (bounded: :class:`ClipCache`).
+        self.clip_cache = ClipCache(memory_bytes)
 
     @property
     def n_speakers(self) -> int:
@@ -144,16 +204,8 @@ class Operator:
         return self._remembered(self.item(sentence, speaker_index), self.corpus)
 
     def _remembered(self, item, corpus) -> Clip:
-        """``corpus.load(item)``, kept in the in-memory LRU of :attr:`_memory`."""
-        clip = self._memory.get(item.clip_id)
-        if clip is None:
-            clip = corpus.load(item)
-            self._memory[item.clip_id] = clip
-            if len(self._memory) > self._memory_clips:
-                self._memory.popitem(last=False)
-        else:
-            self._memory.move_to_end(item.clip_id)
-        return clip
+        """``corpus.load(item)``, through :attr:`clip_cache`."""
+        return self.clip_cache.get(item.clip_id, lambda: corpus.load(item))
 
     def say(self, sentence: str, rng: np.random.Generator) -> Utterance:
         """Draw a speaker, a room, an SNR and a camera fault from ``rng`` and return the clip of ``sentence``.
