@@ -10,10 +10,11 @@ operator's clip cache, noise and physics; ``av``, ``audio`` or ``video`` adds th
 ``navir eval`` runs it. For each entry of ``--workers``, 1 runs in this process and ``W > 1`` runs the
 same episodes split into ``W`` contiguous shares, one per spawned worker process
 (:func:`navir_avsr.data.workers.worker_pool`). Every process builds its env first, then records its
-RSS (``/proc/self/status`` VmRSS), on glibc the malloc heap in use and free (``mallinfo2``), and the
-operator's clip cache (:class:`navir_env.operator.ClipCache`: clips, bytes, evictions) before its
-first episode (sample ``episodes`` 0) and every ``--every`` of its episodes; episode records are not
-kept, only their wall times and errors, so the bench itself does not grow.
+RSS (``/proc/self/status`` VmRSS, and VmHWM, the peak so far), on glibc the malloc heap in use and
+free (``mallinfo2``), and the operator's clip cache (:class:`navir_env.operator.ClipCache`: clips,
+bytes, evictions) before its first episode (sample ``episodes`` 0) and every ``--every`` of its
+episodes; episode records are not kept, only their wall times and errors, so the bench itself does
+not grow.
 
 Prints JSON: per run, the episodes, the errors (count and the first few), per-episode wall time
 (mean, p50, p95, max), and per process its samples, its RSS growth from the first sample at or after
@@ -58,11 +59,11 @@ def _libc():
         return None
 
 
-def _rss_kb() -> int | None:
+def _rss_kb(field: str = "VmRSS") -> int | None:
     try:
         with open("/proc/self/status", encoding="ascii") as f:
             for line in f:
-                if line.startswith("VmRSS:"):
+                if line.startswith(field + ":"):
                     return int(line.split()[1])
     except OSError:
         pass
@@ -79,7 +80,9 @@ def _clip_cache(env_kwargs: dict, modality: str):
 
 def _sample(libc, episodes: int, cache) -> dict:
     gc.collect()  # so a sample counts what is referenced, not what the collector has yet to free
-    s: dict = {"episodes": episodes, "rss_kb": _rss_kb()}
+    # VmHWM, the peak RSS so far, also catches the heap's highs between two trims, which VmRSS
+    # sampled on a trim's episode would miss.
+    s: dict = {"episodes": episodes, "rss_kb": _rss_kb(), "peak_rss_kb": _rss_kb("VmHWM")}
     if libc is not None:
         m = libc.mallinfo2()
         s.update(heap_in_use_kb=m.uordblks >> 10, heap_free_kb=m.fordblks >> 10, mmapped_kb=m.hblkhd >> 10)

@@ -49,7 +49,7 @@ def test_short_in_process_soak_records_rss_and_no_errors(soak):
     (proc,) = out["processes"]
     assert [s["episodes"] for s in proc["rss"]] == [0, 2, 4]  # 0: the env built, before the first episode
     assert proc["rss_after_warmup"]["from_episode"] == 2
-    assert all(isinstance(s["rss_kb"], int) and s["rss_kb"] > 0 for s in proc["rss"])
+    assert all(isinstance(s["rss_kb"], int) and 0 < s["rss_kb"] <= s["peak_rss_kb"] for s in proc["rss"])
     assert all(s["clip_cache"]["kb"] <= s["clip_cache"]["max_kb"] for s in proc["rss"])
     assert out["episode_wall_s"]["max"] >= out["episode_wall_s"]["p50"] > 0
 
