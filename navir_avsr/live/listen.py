@@ -37,6 +37,13 @@ cuts of the utterance (``post_roll_s`` and ``probe_s`` of the silence after it);
 with 0.17 s of silence is not trusted. The price: fewer commands come out sure, and every answer
 waits for the ``hangover_s`` (the figures are in docs/listen.md).
 
+Streaming: with a model whose features stream (``Recognizer.features.streams``) and voice-activity
+detection, the recognizer's windows are computed while the operator speaks: from the onset on, each
+audio chunk extends a :class:`~navir_avsr.model.streaming.StreamingDecode` of the clip that will be
+cut (it starts ``pre_roll_s`` before the onset), and a decode at the end of speech reuses every window
+whose input is the clip's own, computing only the last few. The result is the one decoding the cut
+clip whole gives. Push-to-talk and models whose features need the whole clip decode at the end.
+
 Latency (``Heard.latency_ms``): from the end of the command (the last voiced frame; the key release
 with push-to-talk) to the result, on the host clock: the audio still to arrive after it (the
 segmenter's probe silence, the rest of the chunk) plus the time from the arrival of the chunk
@@ -217,6 +224,11 @@ class _Loop:
         self.heard = False  # any speech or sound at all (for the "no speech" of a silent stream)
         self.chunk: AudioChunk | None = None
         self.held: tuple[Utterance, _Cut, float] | None = None  # a sure probe, its cut, its latency when decoded
+        features = getattr(recognizer, "features", None)
+        self.streams = (settings.mode == "vad" and bool(getattr(features, "streams", False))
+                        and callable(getattr(recognizer, "run_part", None)))
+        self.stream: Any = None  # the StreamingDecode of the utterance in progress
+        self.stream_t0: float | None = None  # the instant its clip starts
 
     # -- the stream ------------------------------------------------------------------------
     def run(self) -> Iterator[Heard | Notice]:
@@ -257,6 +269,8 @@ class _Loop:
             for d in self.seg.step(voiced, self.frames_done * FRAME_SAMPLES / SAMPLE_RATE):
                 yield from self._decide(d)
         self.pending = x[n * FRAME_SAMPLES:].copy()
+        if self.streams:
+            self._stream_windows()
         if self.use_video and not self.camera_down:
             seen = self.lips.last_seen
             if self.audio.end - (0.0 if seen is None else seen) > self.s.max_video_gap_s:
@@ -338,14 +352,40 @@ class _Loop:
                     self._heard(second, Utterance(pe, d.end, d.at, True, d.over, mid, d.hi))]
         return None
 
-    def _decode(self, start: float, end: float, lo: float, hi: float) -> _Cut:
+    def _clip_start(self, start: float, lo: float) -> float:
+        """Where the clip of speech starting at ``start`` starts: ``pre_roll_s`` before it, on a video frame's
+        instant (so that its first lip frame and first sample are the same moment, as the features pair
+        them), and not before ``lo``, the last command's speech or the audio kept."""
         earliest = max(lo, self.after, self.audio.first)
-        # The clip starts on a video frame's instant, so that its first lip frame and first sample
-        # are the same moment (the features pair them so); it may end between two.
         fps = self.lips.fps
         t0 = math.floor(max(start - self.s.pre_roll_s, earliest) * fps + 1e-9) / fps
         if t0 < earliest - 1e-9:
             t0 = math.ceil(earliest * fps - 1e-9) / fps
+        return t0
+
+    def _stream_windows(self) -> None:
+        """Extend the utterance in progress's :class:`StreamingDecode` with what has arrived (module docstring)."""
+        start = self.seg.speech_start
+        if start is None:
+            self.stream = self.stream_t0 = None
+            return
+        t0 = self._clip_start(start, -math.inf)
+        if self.stream is None or self.stream_t0 != t0:
+            from navir_avsr.model.streaming import StreamingDecode
+
+            self.stream, self.stream_t0 = StreamingDecode(self.rec), t0
+        t1 = self.audio.end
+        lips = self.lips.slice(t0, min(t1, self.lips.end)) if self.use_video else None
+        if self.use_video and (lips is None or lips.frames is None):
+            return
+        try:
+            self.stream.update(self.audio.slice(t0, t1) if self.use_audio else None,
+                               None if lips is None else lips.frames)
+        except self.refused:
+            self.stream = self.stream_t0 = None  # decoded whole at the end instead
+
+    def _decode(self, start: float, end: float, lo: float, hi: float) -> _Cut:
+        t0 = self._clip_start(start, lo)
         t1 = min(end + self.s.post_roll_s, hi, self.audio.end)
         audio = self.audio.slice(t0, t1) if self.use_audio else None
         lips = None
@@ -354,8 +394,12 @@ class _Loop:
             if lips.frames is None or lips.seen < self.s.min_seen_share:
                 return _Cut(None, lips, f"the camera delivered lips for {100 * lips.seen:.0f} % of this command; "
                                         f"the {self.rec.name!r} model needs them")
+        frames = None if lips is None else lips.frames
         try:
-            r = self.rec.recognize(audio, SAMPLE_RATE, None if lips is None else lips.frames)
+            if self.stream is not None and self.stream_t0 == t0:
+                r = self.stream.decode(audio, frames)  # the windows computed while it was spoken, and the rest
+            else:
+                r = self.rec.recognize(audio, SAMPLE_RATE, frames)
         except self.refused as exc:
             return _Cut(None, lips, f"the recognizer refused it: {exc}")
         return _Cut(r, lips)

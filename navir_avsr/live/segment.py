@@ -177,6 +177,12 @@ class VadSegmenter:
     def in_speech(self) -> bool:
         return self._state != "idle"
 
+    @property
+    def speech_start(self) -> float | None:
+        """Audio time of the first voiced frame of the utterance in progress (None when idle or overlong):
+        where its clip will start, known from the onset on, so its windows can be computed as it goes."""
+        return self._start if self._state == "speech" else None
+
     def accept(self) -> None:
         """The loop took the utterance offered at ``quiet`` as a whole command: it is over."""
         self._reset()

@@ -81,6 +81,16 @@ class StreamingDecode:
             return 0
         return self._run_final_windows()
 
+    def update(self, audio: np.ndarray | None = None, frames: np.ndarray | None = None) -> int:
+        """Replace what has arrived by ``audio`` / ``frames`` (the whole recording so far, from the same start)
+        and run the windows now final; for a caller whose own buffers are the record (a live timeline, where a
+        late frame may fill an earlier gap). Returns how many windows ran.
+        """
+        if self._done:
+            raise RecognitionError("this recording is finished; start a new StreamingDecode")
+        self._audio, self._n_audio, self._frames = [], 0, []
+        return self.push(audio, frames)
+
     # -- the windows ready now ---------------------------------------------------------
     def _prefix_inputs(self) -> tuple[np.ndarray | None, np.ndarray | None, int, int]:
         """Normalised streams of what has arrived, and how many spectrogram bins / frames of them are final."""
@@ -149,19 +159,27 @@ class StreamingDecode:
                 self._emb["spec"][w] = (x, e)
 
     # -- the end -------------------------------------------------------------------------
-    def finish(self) -> Recognition:
-        """The decode of everything pushed, as :meth:`Recognizer.recognize` gives for the whole clip.
+    def decode(self, audio: np.ndarray | None = None, frames: np.ndarray | None = None,
+               use: str | None = None) -> Recognition:
+        """The decode of a clip that starts where the recording does, as :meth:`Recognizer.recognize` gives it.
+
+        ``audio`` / ``frames``: the clip (None: everything pushed), e.g. the recording cut at the end
+        of speech plus a margin. Windows computed earlier are reused where their input is the clip's
+        own; the others are computed now (:attr:`late_windows`) and kept. May be called again, for
+        another cut of the same recording. ``use``: a fusion model's one head (default: the one given
+        at construction).
 
         Raises:
-            RecognitionError: as :meth:`Recognizer.recognize` (nothing pushed, silent, mismatched streams).
+            RecognitionError: as :meth:`Recognizer.recognize` (nothing to decode, silent, mismatched streams).
         """
         if self._done:
             raise RecognitionError("this recording is already finished")
-        self._done = True
-        audio = np.concatenate(self._audio) if self._audio else None
-        frames = np.stack(self._frames) if self._frames else None
+        use = self.use if use is None else use
+        if audio is None and frames is None:
+            audio = np.concatenate(self._audio) if self._audio else None
+            frames = np.stack(self._frames) if self._frames else None
         if not self.cfg.streams:
-            return self.rec.recognize(audio, self.cfg.sample_rate, frames, self.use)
+            return self.rec.recognize(audio, self.cfg.sample_rate, frames, use)
         feats = self.rec.features_of(audio, self.cfg.sample_rate, frames)
         n = feats.n_windows
         stale = []
@@ -171,9 +189,10 @@ class StreamingDecode:
             elif self.rec.needs_audio and not _same(self._emb["spec"].get(w), feats.spec_windows[w]):
                 stale.append(w)
         if stale:
-            for f in {f for w in stale for f in feats.frame_index[w].tolist()} if feats.frames is not None else ():
-                if not _same(self._emb["image"].get(f), feats.frames[f]):
-                    self._emb["image"].pop(f, None)
+            if feats.frames is not None:
+                for f in {f for w in stale for f in feats.frame_index[w].tolist()}:
+                    if not _same(self._emb["image"].get(f), feats.frames[f]):
+                        self._emb["image"].pop(f, None)
             self._compute(stale, feats.spec, feats.frames)
         self.late_windows = len(stale)
         parts = []
@@ -182,7 +201,17 @@ class StreamingDecode:
         if self.rec.needs_audio:
             parts.append(np.stack([self._emb["spec"][w][1] for w in range(n)]))
         out = self.rec.run_part("head", parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1))
-        return self.rec.decode(self.rec.combine(out, self.use))
+        return self.rec.decode(self.rec.combine(out, use))
+
+    def finish(self, use: str | None = None) -> Recognition:
+        """:meth:`decode` everything pushed, and end the recording (no more :meth:`push`).
+
+        Raises:
+            RecognitionError: as :meth:`decode`, or the recording already finished.
+        """
+        result = self.decode(use=use)
+        self._done = True
+        return result
 
 
 def _same(cached: tuple[np.ndarray, np.ndarray] | None, final: np.ndarray) -> bool:
