@@ -99,6 +99,9 @@ def add_commands(sub: SubCommands) -> None:
                    help="probability of a tempo change of 0.8-1.25x with pitch kept")
     t.add_argument("--video-fault-p", type=float, default=0.0, metavar="P",
                    help="av: probability of a camera fault (blur, occlusion, dropped frames, turned face, frozen lips)")
+    t.add_argument("--codec-p", type=float, default=0.0, metavar="P",
+                   help="probability of a lossy channel: AAC, MP3 or Opus at a low bit-rate, half the time after a "
+                        "telephone band")
     t.add_argument("--video-loss-p", type=float, default=0.0, metavar="P",
                    help="av: probability that the lips are lost (grey, black, noise, occluded, no face), for a "
                         "model that weighs its streams (--fusion)")
@@ -282,7 +285,8 @@ def _cmd_train(args) -> int:
                           finetune=args.continue_from,
                           model_kwargs=model_kwargs, room_p=args.room_p, mic_p=args.mic_p, tempo_p=args.tempo_p,
                           video_fault_p=args.video_fault_p, video_loss_p=args.video_loss_p,
-                          audio_fault_p=args.audio_fault_p, spec_norm=args.spec_norm, frame_norm=args.frame_norm,
+                          audio_fault_p=args.audio_fault_p, codec_p=args.codec_p, spec_norm=args.spec_norm,
+                          frame_norm=args.frame_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
                           sparsity=args.sparsity, threshold_lr=args.threshold_lr,

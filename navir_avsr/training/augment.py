@@ -11,7 +11,10 @@ Waveform (before features), in this order:
 * a random microphone (``mic_p``): a smooth random response, a spectral tilt
   of -6..+6 dB per octave plus three peaks or dips of up to 9 dB, and for
   half of them a band limit (high-pass 80-400 Hz, low-pass 2.8-7.5 kHz, as a
-  telephone or a cheap headset).
+  telephone or a cheap headset);
+* a lossy channel (``codec_p``, :func:`codec_channel`): AAC, MP3 or Opus at a
+  low bit-rate (:mod:`navir_avsr.media.codec`), half the time after a telephone's
+  8 kHz band.
 
 Lip frames: the paper's flip and temporal jitter, a lip-appearance warp
 (``geom_p``), and for audio-visual models a camera fault (``video_fault_p``,
@@ -41,7 +44,8 @@ from navir_avsr.media.spec import SAMPLE_RATE
 
 __all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel",
            "spec_augment", "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60",
-           "VIDEO_LOSSES", "AUDIO_FAULTS", "DROWNED_SNR_DB", "video_loss", "audio_fault"]
+           "VIDEO_LOSSES", "AUDIO_FAULTS", "DROWNED_SNR_DB", "video_loss", "audio_fault", "codec_channel",
+           "PHONE_RATE"]
 
 TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
 #: Tempo factors of :func:`stretch_tempo` (> 1: faster).
@@ -98,6 +102,25 @@ def audio_fault(audio: np.ndarray, rng: np.random.Generator, bank: NoiseBank | N
         return np.clip(audio, -limit, limit).astype(np.float32)
     noise = bank.segment(audio.size, rng) if bank is not None else rng.standard_normal(audio.size).astype(np.float32)
     return mix(audio, noise, DROWNED_SNR_DB)
+
+
+#: Sample rate of the telephone band a lossy channel goes through half the time, Hz.
+PHONE_RATE = 8000
+
+
+def codec_channel(audio: np.ndarray, rng: np.random.Generator, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
+    """``audio`` through a random lossy codec of :data:`navir_avsr.media.codec.CODECS` at a random bit-rate in
+    its range, and half the time through the :data:`PHONE_RATE` telephone band first; same length and timing."""
+    from navir_avsr.media.codec import CODECS, round_trip
+    from navir_avsr.media.io import resample
+
+    name = sorted(CODECS)[int(rng.integers(len(CODECS)))]
+    lo, hi = CODECS[name][3]
+    x = np.asarray(audio, dtype=np.float32)
+    if rng.random() < 0.5:
+        x = resample(resample(x, sample_rate, PHONE_RATE), PHONE_RATE, sample_rate)[:audio.size]
+        x = np.pad(x, (0, audio.size - x.size))
+    return round_trip(x, sample_rate, name, int(rng.integers(lo, hi + 1)))
 
 
 class NoiseBank:
@@ -236,6 +259,8 @@ def augment_clip(audio: np.ndarray, frames: np.ndarray, cfg, rng: np.random.Gene
         audio = mix(audio, bank.segment(audio.size, rng), snr)
     if cfg.mic_p > 0 and rng.random() < cfg.mic_p:
         audio = random_microphone(audio, sample_rate, rng)
+    if cfg.codec_p > 0 and rng.random() < cfg.codec_p:
+        audio = codec_channel(audio, rng, sample_rate)
     if cfg.video_fault_p > 0 and rng.random() < cfg.video_fault_p:
         frames = camera_fault(frames, rng)
     # one stream lost at most: the other must still carry the command

@@ -93,6 +93,8 @@ class TrainConfig:
         room_p, mic_p, tempo_p, video_fault_p: probabilities of room reverberation,
             a random microphone, a tempo change and (audio-visual models) a
             camera fault (:mod:`navir_avsr.training.augment`; 0 disables each).
+        codec_p: probability of a lossy channel (AAC / MP3 / Opus at a low bit-rate, half the time
+            after a telephone band; :func:`navir_avsr.training.augment.codec_channel`).
         video_loss_p, audio_fault_p: ``av`` only: probabilities that the lips are lost
             (grey, black, noise, occluded, no face) or the microphone fails (dead, clipped,
             drowned at -20 dB); at most one of them per clip.
@@ -167,6 +169,7 @@ class TrainConfig:
     video_fault_p: float = 0.0
     video_loss_p: float = 0.0
     audio_fault_p: float = 0.0
+    codec_p: float = 0.0
     room_bank: int = 96
     spec_norm: str = "clip"
     frame_norm: str = "clip"
@@ -202,7 +205,7 @@ class TrainConfig:
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
         for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
-                     "video_fault_p", "video_loss_p", "audio_fault_p"):
+                     "video_fault_p", "video_loss_p", "audio_fault_p", "codec_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} is a probability, got {getattr(self, name)}")
         if self.video_loss_p + self.audio_fault_p > 1.0:
