@@ -344,3 +344,13 @@ def test_threshold_lr_learns_the_activation_biases_in_their_own_group(run, tmp_p
         Trainer(_cfg(tmp_path / "f", threshold_lr=0.01), corpus=corpus, progress=False)
     with pytest.raises(ValueError, match="threshold_lr"):
         TrainConfig(threshold_lr=-1.0)
+
+
+def test_the_sparsity_weight_ramps_up():
+    from navir_avsr.training.trainer import sparsity_weight
+
+    cfg = TrainConfig(sparsity=4.0, sparsity_ramp=100)
+    assert [sparsity_weight(s, cfg) for s in (0, 25, 100, 400)] == [0.0, 1.0, 4.0, 4.0]
+    assert sparsity_weight(0, TrainConfig(sparsity=4.0)) == 4.0  # no ramp: full weight at once
+    with pytest.raises(ValueError, match="sparsity_ramp"):
+        TrainConfig(sparsity_ramp=-1)

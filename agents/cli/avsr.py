@@ -64,6 +64,9 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
                    help="quantized runs (--qat, or --continue-from a QAT model): add LAMBDA x the firing rate "
                         "(straight-through at the threshold) to the loss, to make activations sparser (default 0: off)")
+    t.add_argument("--sparsity-ramp", type=int, default=0, metavar="STEPS",
+                   help="with --sparsity: raise its weight linearly from 0 over this many steps (default 0: full "
+                        "weight from the start)")
     t.add_argument("--threshold-lr", type=float, default=0.0, metavar="LR",
                    help="quantized runs: learn the activation blocks' biases (the chip's thresholds) at this rate, "
                         "e.g. with --sparsity (default 0: with the weights at --lr)")
@@ -289,7 +292,7 @@ def _cmd_train(args) -> int:
                           frame_norm=args.frame_norm,
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
-                          sparsity=args.sparsity, threshold_lr=args.threshold_lr,
+                          sparsity=args.sparsity, sparsity_ramp=args.sparsity_ramp, threshold_lr=args.threshold_lr,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=corpus_of(args, needs_video=args.modality != "audio"))

@@ -65,7 +65,8 @@ from navir_avsr.model.nn.quant import RANGE_FLOOR, ActivityMeter, range_paramete
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 
-__all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "fusion_ctc_loss", "load_heads", "model_config"]
+__all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "fusion_ctc_loss", "load_heads", "model_config",
+           "sparsity_weight"]
 
 
 @dataclass
@@ -130,6 +131,9 @@ class TrainConfig:
             straight-through gradient at the firing threshold
             (:class:`navir_avsr.model.nn.quant.ActivityMeter`); a lower firing rate is a
             lower energy on the chip.  0: no penalty.
+        sparsity_ramp: steps over which the penalty's weight rises linearly from 0 to ``sparsity``
+            (:func:`sparsity_weight`; 0: at full weight from the first step), so the thresholds move
+            once the quantized model has settled, not against its first gradients.
         threshold_lr: quantized runs only: learning rate of the biases of the blocks with an
             activation (BN shifts, folded into the chip's thresholds), in their own group
             without weight decay; moving a threshold is what silences an activation, and at
@@ -187,6 +191,7 @@ class TrainConfig:
     finetune: str | None = None
     range_lr: float = 0.0
     sparsity: float = 0.0
+    sparsity_ramp: int = 0
     threshold_lr: float = 0.0
 
     def __post_init__(self) -> None:
@@ -202,6 +207,8 @@ class TrainConfig:
             raise ValueError(f"sparsity must be a finite number >= 0, got {self.sparsity}")
         if not (self.threshold_lr >= 0 and math.isfinite(self.threshold_lr)):
             raise ValueError(f"threshold_lr must be a finite number >= 0, got {self.threshold_lr}")
+        if self.sparsity_ramp < 0:
+            raise ValueError(f"sparsity_ramp is a number of steps >= 0, got {self.sparsity_ramp}")
         if self.batch < 1 or self.epochs < 1:
             raise ValueError("batch and epochs must be at least 1")
         for name in ("geom_p", "spec_p", "aug_ratio", "flip_p", "jitter_p", "room_p", "mic_p", "tempo_p",
@@ -348,6 +355,13 @@ def _check_grammar(blob: dict, grammar, source) -> None:
     have, want = blob["config"].get("grammar", "navir"), grammar_key(grammar)
     if have != want:
         raise ValueError(f"{source} decodes the {have!r} grammar; this corpus speaks {want!r}")
+
+
+def sparsity_weight(step: int, cfg: TrainConfig) -> float:
+    """The sparsity penalty's weight at ``step``: ``cfg.sparsity``, ramped up over ``cfg.sparsity_ramp`` steps."""
+    if cfg.sparsity_ramp <= 0:
+        return cfg.sparsity
+    return cfg.sparsity * min(1.0, step / cfg.sparsity_ramp)
 
 
 def _lr_scale(step: int, total: int, cfg: TrainConfig) -> float:
@@ -609,7 +623,7 @@ class Trainer:
                     with meter:
                         logits = self.model(**x)
                     penalty = meter.penalty()
-                    loss = self._loss(logits, counts, targets) + cfg.sparsity * penalty
+                    loss = self._loss(logits, counts, targets) + sparsity_weight(self.step, cfg) * penalty
                     rates.append(meter.rate())
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
