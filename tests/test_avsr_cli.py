@@ -138,3 +138,19 @@ def test_conditions_table_flags_a_fusion_below_the_better_stream():
     assert set(rows) == {clean, babble}
     assert rows[clean].endswith("| yes |")
     assert "**no** (-10.0)" in rows[babble]
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--modality", "audio", "--fusion"], "--fusion is an av model's head"),
+    (["--modality", "audio", "--audio-fault-p", "0.2"], "av model"),
+    (["--modality", "av", "--video-loss-p", "0.7", "--audio-fault-p", "0.7"], "at most 1"),
+    (["--modality", "av", "--codec-p", "1.5"], "codec_p is a probability"),
+    (["--modality", "av", "--sparsity-ramp", "-3"], "sparsity_ramp"),
+])
+def test_train_refuses_bad_stream_settings_before_any_work(env, tmp_path, argv, says):
+    from agents.cli.args import UserError
+
+    root, *_ = env
+    with pytest.raises(UserError, match=says):
+        navir("avsr", "train", *argv, "--out", str(tmp_path / "run"), "--cache", str(root / "cache"), *CORPUS)
+    assert not (tmp_path / "run").exists()
