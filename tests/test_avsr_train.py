@@ -354,3 +354,26 @@ def test_the_sparsity_weight_ramps_up():
     assert sparsity_weight(0, TrainConfig(sparsity=4.0)) == 4.0  # no ramp: full weight at once
     with pytest.raises(ValueError, match="sparsity_ramp"):
         TrainConfig(sparsity_ramp=-1)
+
+
+def test_distillation_adds_the_teachers_posteriors(run, tmp_path):
+    """A student distilled from a teacher: the term is 0 against itself, and a wrong teacher is refused."""
+    from navir_avsr.training.trainer import distill_loss
+
+    root, corpus, _, _ = run
+    z = torch.randn(5, 7)
+    assert float(distill_loss(z, z, 2.0)) == pytest.approx(0.0, abs=1e-6)
+    assert float(distill_loss(z, torch.randn(5, 7), 2.0)) > 0
+    teacher = str(root / "run" / "last.pt")
+    torch.manual_seed(0)
+    t = Trainer(_cfg(tmp_path / "d", epochs=1, distill_from=teacher, distill_weight=1.0), corpus=corpus,
+                progress=False)
+    assert t.teacher is not None and not any(p.requires_grad for p in t.teacher.parameters())
+    assert all(np.isfinite(list(t.steps())))
+    events = [json.loads(line) for line in (tmp_path / "d" / "log.jsonl").read_text().splitlines()]
+    assert any(e.get("event") == "teacher" for e in events)
+    with pytest.raises(ValueError, match="other features"):
+        Trainer(_cfg(tmp_path / "e", epochs=1, distill_from=teacher, distill_weight=1.0, spec_norm="sliding",
+                     frame_norm="sliding"), corpus=corpus, progress=False)
+    with pytest.raises(ValueError, match="both distill_from"):
+        TrainConfig(distill_weight=1.0)

@@ -64,6 +64,13 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
                    help="quantized runs (--qat, or --continue-from a QAT model): add LAMBDA x the firing rate "
                         "(straight-through at the threshold) to the loss, to make activations sparser (default 0: off)")
+    t.add_argument("--distill-from", default=None, metavar="MODEL",
+                   help="a teacher model (shipped name or .pt) whose per-window posteriors the run also learns "
+                        "from, e.g. a wide float model; it must read the same features")
+    t.add_argument("--distill-weight", type=float, default=0.0, metavar="W",
+                   help="with --distill-from: weight of the distillation term (KL at --distill-temp)")
+    t.add_argument("--distill-temp", type=float, default=2.0, metavar="T",
+                   help="with --distill-from: temperature of both sides' posteriors (default 2)")
     t.add_argument("--sparsity-ramp", type=int, default=0, metavar="STEPS",
                    help="with --sparsity: raise its weight linearly from 0 over this many steps (default 0: full "
                         "weight from the start)")
@@ -293,6 +300,8 @@ def _cmd_train(args) -> int:
                           spec_lifter=args.spec_lifter, warp=args.warp, corpus=args.corpus,
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
                           sparsity=args.sparsity, sparsity_ramp=args.sparsity_ramp, threshold_lr=args.threshold_lr,
+                          distill_from=args.distill_from, distill_weight=args.distill_weight,
+                          distill_temp=args.distill_temp,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=corpus_of(args, needs_video=args.modality != "audio"))

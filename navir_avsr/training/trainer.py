@@ -66,7 +66,7 @@ from navir_avsr.model.nn.quant import RANGE_FLOOR, ActivityMeter, range_paramete
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
 
 __all__ = ["TrainConfig", "Trainer", "train", "ctc_batch_loss", "fusion_ctc_loss", "load_heads", "model_config",
-           "sparsity_weight"]
+           "sparsity_weight", "distill_loss"]
 
 
 @dataclass
@@ -134,6 +134,11 @@ class TrainConfig:
         sparsity_ramp: steps over which the penalty's weight rises linearly from 0 to ``sparsity``
             (:func:`sparsity_weight`; 0: at full weight from the first step), so the thresholds move
             once the quantized model has settled, not against its first gradients.
+        distill_from: a model file (a shipped name or a path) whose per-window posteriors this run also
+            learns from: its loss adds ``distill_weight x distill_temp**2 x KL(teacher || student)`` of
+            both sides' log-probabilities at temperature ``distill_temp``, per window, on the same
+            augmented batch (:func:`distill_loss`). The teacher must read the same features and no
+            stream the student lacks; a wide float model free of the chip's constraints, typically.
         threshold_lr: quantized runs only: learning rate of the biases of the blocks with an
             activation (BN shifts, folded into the chip's thresholds), in their own group
             without weight decay; moving a threshold is what silences an activation, and at
@@ -192,6 +197,9 @@ class TrainConfig:
     range_lr: float = 0.0
     sparsity: float = 0.0
     sparsity_ramp: int = 0
+    distill_from: str | None = None
+    distill_weight: float = 0.0
+    distill_temp: float = 2.0
     threshold_lr: float = 0.0
 
     def __post_init__(self) -> None:
@@ -207,6 +215,10 @@ class TrainConfig:
             raise ValueError(f"sparsity must be a finite number >= 0, got {self.sparsity}")
         if not (self.threshold_lr >= 0 and math.isfinite(self.threshold_lr)):
             raise ValueError(f"threshold_lr must be a finite number >= 0, got {self.threshold_lr}")
+        if self.distill_weight < 0 or not math.isfinite(self.distill_weight) or not self.distill_temp > 0:
+            raise ValueError("distill_weight must be >= 0 and distill_temp > 0")
+        if bool(self.distill_from) != bool(self.distill_weight):
+            raise ValueError("distillation needs both distill_from (the teacher) and distill_weight > 0")
         if self.sparsity_ramp < 0:
             raise ValueError(f"sparsity_ramp is a number of steps >= 0, got {self.sparsity_ramp}")
         if self.batch < 1 or self.epochs < 1:
@@ -357,6 +369,14 @@ def _check_grammar(blob: dict, grammar, source) -> None:
         raise ValueError(f"{source} decodes the {have!r} grammar; this corpus speaks {want!r}")
 
 
+def distill_loss(student_logp: torch.Tensor, teacher_logp: torch.Tensor, temp: float) -> torch.Tensor:
+    """``temp**2 x`` the mean over windows of KL(teacher || student), both (N, V) log-probabilities softened
+    by ``temp`` (Hinton et al.'s scaling, so the gradient's size does not depend on the temperature)."""
+    s = F.log_softmax(student_logp / temp, dim=-1)
+    t = F.log_softmax(teacher_logp / temp, dim=-1)
+    return temp * temp * (t.exp() * (t - s)).sum(dim=-1).mean()
+
+
 def sparsity_weight(step: int, cfg: TrainConfig) -> float:
     """The sparsity penalty's weight at ``step``: ``cfg.sparsity``, ramped up over ``cfg.sparsity_ramp`` steps."""
     if cfg.sparsity_ramp <= 0:
@@ -463,6 +483,7 @@ class Trainer:
             raise ValueError("sparsity and threshold_lr act on quantized activations: use them with qat, a finetune "
                              "of a QAT model, or a resumed quantized run")
         self.model.train()
+        self._load_teacher()
         self.opt = self._optimizer()
         if resumed is not None:
             ex = resumed["extra"]
@@ -587,10 +608,51 @@ class Trainer:
         return {"val_loss": sum(losses) / len(self.val_items), "val_wer": float(jiwer.wer(refs, hyps)),
                 "val_command_accuracy": correct / len(self.val_items), "val_snr_db": snr, "val_n": len(refs)}
 
-    def _loss(self, out: torch.Tensor, counts: Sequence[int], targets: Sequence[Sequence[int]]) -> torch.Tensor:
+    def _loss(self, out: torch.Tensor, counts: Sequence[int], targets: Sequence[Sequence[int]],
+              x: dict | None = None) -> torch.Tensor:
+        """The CTC loss of the model's output (a fusion head's, :func:`fusion_ctc_loss`), plus distillation
+        from the teacher on the same inputs ``x`` when the run has one."""
         if self.model.fused:
-            return fusion_ctc_loss(out, counts, targets, self.model.vocab_size)
-        return ctc_batch_loss(out, counts, targets)
+            loss = fusion_ctc_loss(out, counts, targets, self.model.vocab_size)
+        else:
+            loss = ctc_batch_loss(out, counts, targets)
+        if self.teacher is not None and x is not None:
+            with torch.no_grad():
+                t = self.teacher(**{k: v for k, v in x.items() if k in self.teacher_inputs})
+                t = self.teacher.log_probs(t)
+            loss = loss + self.cfg.distill_weight * distill_loss(self.model.log_probs(out), t, self.cfg.distill_temp)
+        return loss
+
+    def _load_teacher(self) -> None:
+        """The run's teacher (``distill_from``), checked against the student; None without distillation."""
+        from navir_avsr.model.modelio import build_model, load_model_file
+        from navir_avsr.model.recognizer import model_path
+
+        self.teacher, self.teacher_inputs = None, ()
+        if not self.cfg.distill_from:
+            return
+        path = model_path(self.cfg.distill_from)
+        blob = load_model_file(path)
+        _check_grammar(blob, self.corpus.grammar, path)
+        from navir_avsr.model.features import FeatureConfig
+
+        fc = dict(blob["config"].get("features") or {})
+        fc["frame_size"] = tuple(fc.get("frame_size", self.fcfg.frame_size))
+        if FeatureConfig(**fc) != self.fcfg:
+            raise ValueError(f"{path}: the teacher reads other features than this run ({fc} against "
+                             f"{self.fcfg.to_dict()}); distillation compares the same windows")
+        teacher = build_model(blob, source=str(path)).eval()
+        missing = [s for s, needs in (("video", teacher.uses_video), ("audio", teacher.uses_audio))
+                   if needs and not getattr(self.model, f"uses_{s}")]
+        if missing:
+            raise ValueError(f"{path}: the teacher reads {missing[0]}, which this {self.cfg.modality!r} student "
+                             f"does not")
+        for p in teacher.parameters():
+            p.requires_grad_(False)
+        self.teacher = teacher
+        self.teacher_inputs = (("frames", "frame_index") if teacher.uses_video else ()) + \
+            (("spec",) if teacher.uses_audio else ())
+        self._log(event="teacher", path=str(path), modality=teacher.modality)
 
     # -- loop -------------------------------------------------------------------------
     def steps(self) -> Iterator[float]:
@@ -617,13 +679,13 @@ class Trainer:
                 for g in self.opt.param_groups:
                     g["lr"] = g["base_lr"] * scale
                 if meter is None:
-                    loss = self._loss(self.model(**x), counts, targets)
+                    loss = self._loss(self.model(**x), counts, targets, x)
                 else:
                     meter.reset()
                     with meter:
                         logits = self.model(**x)
                     penalty = meter.penalty()
-                    loss = self._loss(logits, counts, targets) + sparsity_weight(self.step, cfg) * penalty
+                    loss = self._loss(logits, counts, targets, x) + sparsity_weight(self.step, cfg) * penalty
                     rates.append(meter.rate())
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
