@@ -242,3 +242,21 @@ def test_degrade_clip_changes_only_the_lips():
     assert not np.array_equal(out.frames, clip.frames) and out.meta[DEGRADE_META] == "occlusion"
     assert np.array_equal(out.frames, degrade_clip(clip, "occlusion", np.random.default_rng(0)).frames)
     assert degrade_clip(clip, None, np.random.default_rng(0)) is clip
+
+
+def test_frozen_and_lost_cameras_leave_nothing_of_the_lips():
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (20, 44, 88), dtype=np.uint8)
+    frozen = degrade(frames, "frozen", np.random.default_rng(1))
+    assert all(np.array_equal(f, frozen[0]) for f in frozen)
+    assert any(np.array_equal(frozen[0], f) for f in frames)  # one real frame, held
+    lost = degrade(frames, "lost", np.random.default_rng(1))
+    assert all(np.array_equal(f, lost[0]) for f in lost) and lost.std() < 5  # flat grey, the sensor's noise
+    assert not any(np.array_equal(lost[0], f) for f in frames)
+
+
+def test_training_faults_stay_the_partial_ones():
+    """A recipe's camera-fault augmentation does not change when evaluation conditions are added."""
+    from navir_avsr.training.augment import TRAINING_FAULTS
+
+    assert TRAINING_FAULTS == ("blur", "occlusion", "drop", "turn") and set(TRAINING_FAULTS) < set(DEGRADATIONS)

@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navir_avsr.speech.camera import DEGRADATIONS
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # One export per noise kind (the clean clips synthesised afresh: each process has its own cache),
@@ -74,8 +76,8 @@ def test_an_export_with_every_noise_reverb_and_camera_fault_is_byte_identical_in
         assert done.returncode == 0, done.stderr[-3000:]
         runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
     names = set(runs[0])
-    # 5 noise kinds x 2 clips and 4 camera faults, each clip as wav, mp4, align and json
-    assert len(names) == 4 * (5 * 2 + 4) + 5, sorted(names)  # + a manifest per export
+    # 5 noise kinds x 2 clips and a clip per camera fault, each clip as wav, mp4, align and json
+    assert len(names) == 4 * (5 * 2 + len(DEGRADATIONS)) + 5, sorted(names)  # + a manifest per export
     for i, run in enumerate(runs[1:], 1):
         assert set(run) == names
         differing = sorted(n for n in names if run[n] != runs[0][n])

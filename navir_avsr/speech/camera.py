@@ -10,9 +10,15 @@ their number and size, so audio and video stay aligned:
                that got through (runs of 1-5 frames).
 ``turn``       the face turned 30 degrees from the camera: the crop squeezed to
                cos(30 deg) of its width towards one side and darkened on the far side.
+``frozen``     a stream stalled for the whole command: every frame is the one at a
+               random instant of the clip.
+``lost``       the camera gives nothing: a flat grey picture (a random level 90-170)
+               with the sensor's noise (2 grey levels), the same in every frame.
 
 :data:`DEGRADATIONS` lists them; :func:`degrade` applies one, seeded, to frames and
-:func:`degrade_clip` to a :class:`~navir_avsr.media.clip.Clip`.
+:func:`degrade_clip` to a :class:`~navir_avsr.media.clip.Clip`. ``frozen`` and ``lost`` leave
+nothing of the lips to read: they test that an audio-visual model then hears as well as an
+audio-only one. ``strength`` does not scale them.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from navir_avsr.media.clip import Clip
 
 __all__ = ["DEGRADATIONS", "degrade", "check_degradation", "degrade_clip", "DEGRADE_META"]
 
-DEGRADATIONS: tuple[str, ...] = ("blur", "occlusion", "drop", "turn")
+DEGRADATIONS: tuple[str, ...] = ("blur", "occlusion", "drop", "turn", "frozen", "lost")
 #: Key of :attr:`Clip.meta <navir_avsr.media.clip.Clip.meta>` under which :func:`degrade_clip` notes the fault.
 DEGRADE_META = "video_degrade"
 
@@ -78,6 +84,11 @@ def degrade(frames: np.ndarray, kind: str, rng: np.random.Generator, strength: f
             t += 1
         idx = np.maximum.accumulate(np.where(keep, np.arange(T), 0))
         return f[idx]
+    if kind == "frozen":
+        return np.repeat(f[int(rng.integers(T))][None], T, axis=0)
+    if kind == "lost":
+        grey = np.clip(rng.normal(rng.uniform(90, 170), 2.0, (H, W)), 0, 255).astype(np.uint8)
+        return np.repeat(grey[None], T, axis=0)
     # turn
     angle = math.radians(30.0 * s)
     new_w = max(2, int(round(W * math.cos(angle))))

@@ -45,7 +45,7 @@ from navir_avsr.media.spec import SAMPLE_RATE
 __all__ = ["TRAIN_SNRS", "NoiseBank", "RoomBank", "augment_clip", "augment_features", "lip_appearance", "warp_mel",
            "spec_augment", "random_microphone", "stretch_tempo", "camera_fault", "TEMPO_RANGE", "ROOM_RT60",
            "VIDEO_LOSSES", "AUDIO_FAULTS", "DROWNED_SNR_DB", "video_loss", "audio_fault", "codec_channel",
-           "PHONE_RATE"]
+           "PHONE_RATE", "TRAINING_FAULTS"]
 
 TRAIN_SNRS: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0)
 #: Tempo factors of :func:`stretch_tempo` (> 1: faster).
@@ -54,6 +54,9 @@ TEMPO_RANGE: tuple[float, float] = (0.8, 1.25)
 ROOM_RT60: tuple[float, float] = (0.15, 1.0)
 
 
+#: The camera faults of ``video_fault_p`` (of :data:`navir_avsr.speech.camera.DEGRADATIONS`, those that
+#: leave part of the lips; a fixed list, so a recipe's augmentation stays what it was when faults are added).
+TRAINING_FAULTS: tuple[str, ...] = ("blur", "occlusion", "drop", "turn")
 #: What a camera gives when it sees no mouth (``video_loss_p``).
 VIDEO_LOSSES: tuple[str, ...] = ("grey", "black", "noise", "occluded", "no_face")
 #: Microphone faults up to total loss (``audio_fault_p``).
@@ -202,12 +205,12 @@ def random_microphone(audio: np.ndarray, sample_rate: int, rng: np.random.Genera
 
 def camera_fault(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One random camera fault of random strength (0.5-2x), or the lips frozen on one frame."""
-    from navir_avsr.speech.camera import DEGRADATIONS, degrade
+    from navir_avsr.speech.camera import degrade
 
-    choice = int(rng.integers(len(DEGRADATIONS) + 1))
-    if choice == len(DEGRADATIONS):
+    choice = int(rng.integers(len(TRAINING_FAULTS) + 1))
+    if choice == len(TRAINING_FAULTS):
         return np.repeat(frames[int(rng.integers(frames.shape[0])):][:1], frames.shape[0], axis=0)
-    return degrade(frames, DEGRADATIONS[choice], rng, strength=float(rng.uniform(0.5, 2.0)))
+    return degrade(frames, TRAINING_FAULTS[choice], rng, strength=float(rng.uniform(0.5, 2.0)))
 
 
 def stretch_tempo(features, factor: float):

@@ -77,6 +77,8 @@ CONDITIONS: tuple[tuple[str, str, float | None, float | None, str | None], ...] 
     ("lips occluded, clean audio", "machinery", None, None, "occlusion"),
     ("frames dropped, clean audio", "machinery", None, None, "drop"),
     ("face turned 30 deg, clean audio", "machinery", None, None, "turn"),
+    ("lips frozen, clean audio", "machinery", None, None, "frozen"),
+    ("camera lost, clean audio", "machinery", None, None, "lost"),
 )
 FUSION_ROWS: tuple[tuple[str, str], ...] = (("audio_noisy", "audio"), ("video", "video"), ("av_noisy", "av"))
 
