@@ -264,3 +264,42 @@ def test_the_cross_check_trusts_only_what_two_cuts_agree_on(tmp_path):
     assert h.sentence == "grab the mouse" and h.reliable and h.confirm and "'go up'" in h.why[0]
     (h,) = heard(hear(wav, mp4, Flipping(min_tail_s=0.0))[0])  # unchecked, the early answer is taken as it is
     assert h.sentence == "go up" and not h.confirm
+
+
+class FusedBursts(Bursts):
+    """The stand-in with a fusion head: it can be told to read its audio head alone."""
+
+    fused = True
+
+    class features:  # noqa: N801 - the attribute the loop reads for the frame size
+        frame_size = (32, 64)
+        streams = False
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.uses = []
+
+    def recognize(self, audio, sample_rate, frames=None, use=None):
+        self.uses.append(use)
+        return super().recognize(audio, sample_rate, frames)
+
+
+def test_a_fusion_model_hears_a_command_whose_face_left_with_its_audio_head(tmp_path):
+    wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 1.5), ("v", 0.9), ("s", 1.0)], face=True)
+    rec = FusedBursts()
+    out, _ = hear(wav, mp4, rec, settings=ListenSettings(crop="face"))
+    first, second = heard(out)
+    assert not first.confirm and rec.uses[0] is None  # the face was there: the gate's mixture
+    assert rec.uses[-1] == "audio" and second.lips < 0.5
+    assert not second.confirm and second.reliable and not second.why  # the lips were not needed
+    assert "no face" in notices(out)
+
+
+def test_a_fusion_model_decodes_from_the_audio_when_the_camera_gives_nothing(tmp_path):
+    wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 1.0)], video_s=0.2)
+    rec = FusedBursts()
+    out, _ = hear(wav, mp4, rec)
+    (h,) = heard(out)
+    assert h.sentence == "grab the mouse" and rec.uses[-1] == "audio"
+    audio, frames = rec.calls[-1]
+    assert frames is not None and abs(len(frames) / 25 - len(audio) / 16000) <= 0.5 / 25 + 1e-9

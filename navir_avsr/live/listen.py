@@ -15,8 +15,10 @@ own features and network.
 
 What is never done: executing a guess. A :class:`Heard` whose decoder was unsure
 (``Recognition.reliable`` False), or whose lips the camera did not see, has ``confirm`` True and
-says why; whoever acts on commands must ask the operator first. Sound that is not a command is
-reported as a :class:`Notice` and nothing is decoded from it:
+says why (a model with a fusion head, ``Recognizer.fused``, decodes a command whose face was not
+seen from its audio head alone, ``use="audio"``, and then needs no confirmation for the lips);
+whoever acts on commands must ask the operator first. Sound that is not a command is reported as a
+:class:`Notice` and nothing is decoded from it:
 
 ========================  =====================================================================
 ``too short``             speech shorter than a command (a cough, a knock)
@@ -188,6 +190,7 @@ class _Cut:
     lips: LipSlice | None
     error: str = ""
     doubt: str = ""  # why a cross-check doubts a decode the decoder was sure of
+    heard_only: bool = False  # a fusion model read its audio head alone: the lips were not there to read
 
 
 class _Loop:
@@ -227,6 +230,7 @@ class _Loop:
         features = getattr(recognizer, "features", None)
         self.streams = (settings.mode == "vad" and bool(getattr(features, "streams", False))
                         and callable(getattr(recognizer, "run_part", None)))
+        self.fused = bool(getattr(recognizer, "fused", False))  # a fusion head: its audio head reads alone
         self.stream: Any = None  # the StreamingDecode of the utterance in progress
         self.stream_t0: float | None = None  # the instant its clip starts
 
@@ -389,20 +393,29 @@ class _Loop:
         t1 = min(end + self.s.post_roll_s, hi, self.audio.end)
         audio = self.audio.slice(t0, t1) if self.use_audio else None
         lips = None
+        use = None
         if self.use_video:
             lips = self.lips.slice(t0, t1)
-            if lips.frames is None or lips.seen < self.s.min_seen_share:
+            unseen = lips.frames is None or lips.seen < self.s.min_seen_share
+            if self.fused and (unseen or lips.face < self.s.min_face_share):
+                use = "audio"  # no face to read: the fusion model's audio head alone decides
+                if lips.frames is None:  # the video encoder still runs; its output is not read
+                    n = max(int(round((t1 - t0) * self.lips.fps)), 1)
+                    lips = LipSlice(np.full((n, *self.rec.features.frame_size), 128, np.uint8), lips.seen, lips.face)
+            elif unseen:
                 return _Cut(None, lips, f"the camera delivered lips for {100 * lips.seen:.0f} % of this command; "
                                         f"the {self.rec.name!r} model needs them")
         frames = None if lips is None else lips.frames
         try:
             if self.stream is not None and self.stream_t0 == t0:
-                r = self.stream.decode(audio, frames)  # the windows computed while it was spoken, and the rest
+                r = self.stream.decode(audio, frames, use)  # the windows computed while it was spoken, and the rest
+            elif use is not None:
+                r = self.rec.recognize(audio, SAMPLE_RATE, frames, use=use)
             else:
                 r = self.rec.recognize(audio, SAMPLE_RATE, frames)
         except self.refused as exc:
             return _Cut(None, lips, f"the recognizer refused it: {exc}")
-        return _Cut(r, lips)
+        return _Cut(r, lips, heard_only=use == "audio")
 
     def _checked(self, start: float, end: float, lo: float, hi: float) -> _Cut:
         """:meth:`_decode`, and with ``cross_check`` a second decode with only ``probe_s`` of the silence after
@@ -422,7 +435,7 @@ class _Loop:
         return bool(cut.recognition.reliable) and not self._lip_doubt(cut) and not cut.doubt
 
     def _lip_doubt(self, cut: _Cut) -> str:
-        if cut.lips is None or cut.lips.face >= self.s.min_face_share:
+        if cut.lips is None or cut.heard_only or cut.lips.face >= self.s.min_face_share:
             return ""
         return f"the face was seen in {100 * cut.lips.face:.0f} % of the command's frames"
 
