@@ -175,7 +175,7 @@ class DeviceSource:
                     yield AudioChunk(t, x.astype(np.float32, copy=False), host)
                 if reader is not None:
                     for h in reader.poll():
-                        yield KeyPress(clock_map.to_audio(h), h)
+                        yield KeyPress(max(0.0, clock_map.to_audio(h)), h)  # pressed before the first sample: at 0
             elif not clock_map.ready:
                 continue  # before the first audio block nothing has a place on the audio clock
             elif kind == "frame":
