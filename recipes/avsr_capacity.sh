@@ -28,13 +28,7 @@ command -v flite > /dev/null || { echo "the corpus needs flite: apt-get install 
 mkdir -p "$RUNS"
 export OMP_NUM_THREADS=$THREADS
 
-train() {  # train NAME ARGS...: one resumable stage, its output in $RUNS/NAME.out
-    local name=$1; shift
-    local cmd=(navir avsr train --out "$RUNS/$name" --threads "$THREADS" --no-progress --resume "${SPK[@]}" "$@")
-    echo "[$(date +%T)] $name: ${cmd[*]}" | tee -a "$RUNS/stages.log"
-    "${cmd[@]}" >> "$RUNS/$name.out" 2>&1
-    echo "[$(date +%T)] $name: done" | tee -a "$RUNS/stages.log"
-}
+source "$(dirname "$0")/stages.sh"
 
 navir corpus build "${SPK[@]}" --workers "$THREADS"
 train audio_a0.25_band --modality audio --noise-train clean --epochs 2 --alpha-spec 0.25 --spec-norm band "${AUG[@]}"

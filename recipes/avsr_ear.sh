@@ -33,19 +33,7 @@ command -v flite > /dev/null || { echo "the recipe's corpus needs flite: apt-get
 mkdir -p "$RUNS"
 export OMP_NUM_THREADS=$THREADS
 
-run_all() {  # run_all 'CMD1' 'CMD2' ...: side by side; fails if any fails
-    local pids=() p
-    for c in "$@"; do eval "$c" & pids+=($!); done
-    for p in "${pids[@]}"; do wait "$p"; done
-}
-
-train() {  # train NAME ARGS...: one resumable stage, its output in $RUNS/NAME.out
-    local name=$1; shift
-    local cmd=(navir avsr train --out "$RUNS/$name" --threads "$THREADS" --no-progress --resume "${SPK[@]}" "$@")
-    echo "[$(date +%T)] $name: ${cmd[*]}" | tee -a "$RUNS/stages.log"
-    "${cmd[@]}" >> "$RUNS/$name.out" 2>&1
-    echo "[$(date +%T)] $name: done" | tee -a "$RUNS/stages.log"
-}
+source "$(dirname "$0")/stages.sh"
 
 navir corpus build "${SPK[@]}" --workers 2
 
@@ -83,16 +71,7 @@ THREADS=2 train av_qat --modality av --noise-train noisy --qat --init "$RUNS/av_
     --threshold-lr 1e-3 "${SPEAKER_AUG[@]}" "${HARD_NOISE[@]}" --room-p 0.3 "${LOSS[@]}"
 
 # 5. ship: the file + card with metrics measured on it
-ship() {  # ship NAME STAGE...: the last stage's checkpoint, the wall time of all of them
-    local name=$1; shift
-    local logs=() cmds=()
-    for s in "$@"; do
-        logs+=(--log "$RUNS/$s/log.jsonl")
-        cmds+=(--command "$(grep " $s: navir" "$RUNS/stages.log" | tail -n 1 | sed 's/^\[[^]]*\] [^:]*: //')")
-    done
-    navir avsr ship "$RUNS/${*: -1}/last.pt" "$name" "${logs[@]}" "${cmds[@]}" \
-        --recipe "ALPHA_SPEC=$ALPHA_SPEC bash recipes/avsr_ear.sh $RUNS"
-}
+RECIPE="ALPHA_SPEC=$ALPHA_SPEC bash recipes/avsr_ear.sh $RUNS"
 ship av audio_clean audio_more audio_noisy audio_noisy_more video_float video_more av_fusion av_fusion_hard av_qat
 ship video video_float video_more video_qat
 ship audio audio_clean audio_more audio_noisy audio_noisy_more audio_qat
