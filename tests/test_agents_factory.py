@@ -18,6 +18,7 @@ from navir_avsr.training.evaluate import AVSR_VERSIONS, versions
 from navir_env.wrappers import DecodeCommand
 
 from .agents_helpers import SpyClips, always_go_home
+from .script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -185,11 +186,8 @@ def test_packages_keep_their_public_names_and_import_no_private_ones():
     for name in ("train_bc", "check_bc", "collect", "ExpertLabeler", "augment_goto", "augment_distractors",
                  "episode_seed0", "SEED_STRIDE", "DISTRACTOR_CLEARANCE", "fit_actor", "new_model"):
         assert hasattr(bc, name), name
-    import importlib.util
 
-    spec = importlib.util.spec_from_file_location("private_imports", ROOT / ".ci" / "private_imports.py")
-    guard = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(guard)
+    guard = load_script(".ci/private_imports.py", "private_imports")
     files = [ROOT / "agents" / f for f in ("factory.py", "evaluate.py", "timing.py", "seeds.py", "oracle.py")]
     files += sorted((ROOT / "agents" / "sb3").glob("*.py")) + sorted((ROOT / "agents" / "bc").glob("*.py"))
     files += [ROOT / "navir_env" / "wrappers.py"]

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
+
+from .script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_without_the_engine_it_says_how_to_install_it_in_one_line(monkeypatch, capsys):
-    spec = importlib.util.spec_from_file_location("akida_agreement_bench", ROOT / "bench" / "akida_agreement.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("bench/akida_agreement.py", "akida_agreement_bench")
     monkeypatch.setitem(sys.modules, "akida", None)  # `import akida` raises ImportError, as when not installed
 
     def no_work(*a, **k):

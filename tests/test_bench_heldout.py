@@ -8,15 +8,15 @@ is missing.
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 
 from navir_avsr.lang.grammar import NAVIR, parse
 from navir_avsr.speech.festival import FESTIVAL_VOICES, festival_voices_installed
+
+from .script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 # Three different commands, so a mix-up of files or labels cannot go unnoticed.
@@ -27,10 +27,7 @@ VOICE = "ked_diphone"
 @pytest.fixture(scope="module")
 def bench():
     """The bench script as a module (bench/ is not a package)."""
-    spec = importlib.util.spec_from_file_location("heldout_engine", ROOT / "bench" / "heldout_engine.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up by name
-    spec.loader.exec_module(module)
+    module = load_script("bench/heldout_engine.py", "heldout_engine")
     return module
 
 

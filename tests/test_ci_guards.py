@@ -1,15 +1,14 @@
 """The CI guard against cross-module private imports (.ci/private_imports.py) flags what it promises."""
 
-import importlib.util
 from pathlib import Path
+
+from .script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _guard():
-    spec = importlib.util.spec_from_file_location("private_imports", ROOT / ".ci" / "private_imports.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script(".ci/private_imports.py", "private_imports")
     return mod
 
 

@@ -14,12 +14,12 @@ step of the arm is 2 cm; a contact that goes differently, millimetres).
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from .script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "data" / "env_golden.npz"
@@ -31,10 +31,7 @@ FLOAT_FIELDS = ("robot", "objects", "reward")
 @pytest.fixture(scope="module")
 def golden_bench():
     """bench/env_golden.py as a module (bench/ is not a package)."""
-    spec = importlib.util.spec_from_file_location("env_golden", ROOT / "bench" / "env_golden.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
+    module = load_script("bench/env_golden.py", "env_golden")
     return module
 
 

@@ -1,7 +1,6 @@
 """``navir listen``: the command line on exported clips played as one stream (the shipped model), on fake
 devices, and without devices; and the scoring of bench/listen.py."""
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -14,6 +13,7 @@ from navir_avsr.data.export import export_split
 from navir_avsr.model.recognizer import shipped_models
 
 from .record_fakes import FakeSoundDevice, FakeVideoCapture
+from .script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_av = pytest.mark.skipif("av" not in shipped_models(), reason="the av model is not shipped here")
@@ -22,10 +22,7 @@ needs_av = pytest.mark.skipif("av" not in shipped_models(), reason="the av model
 @pytest.fixture(scope="module")
 def bench():
     """bench/listen.py as a module (bench/ is not a package)."""
-    spec = importlib.util.spec_from_file_location("bench_listen", ROOT / "bench" / "listen.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
+    module = load_script("bench/listen.py", "bench_listen")
     return module
 
 
