@@ -57,6 +57,17 @@ def run_settings(run: Path) -> tuple[float, str]:
     return float(m.group(1)), "band" if m.group(2) else "sliding"
 
 
+def finished(run: Path) -> bool:
+    """Whether the run folder holds a finished run: its log's last event is ``done`` at the planned step count."""
+    log = run / "log.jsonl"
+    if not (run / "last.pt").is_file() or not log.is_file():
+        return False
+    events = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    starts = [e for e in events if e.get("event") == "start"]
+    return bool(starts and events[-1].get("event") == "done"
+                and events[-1].get("step") == starts[-1].get("total_steps"))
+
+
 def _heldout_module():
     spec = importlib.util.spec_from_file_location("heldout_engine", ROOT / "bench" / "heldout_engine.py")
     module = importlib.util.module_from_spec(spec)
@@ -252,7 +263,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
-    runs = sorted(p for p in args.runs.iterdir() if RUN_NAME.fullmatch(p.name) and (p / "last.pt").is_file())
+    runs = sorted(p for p in args.runs.iterdir() if RUN_NAME.fullmatch(p.name) and finished(p))
     if not runs:
         ap.error(f"{args.runs}: no finished run folders (audio_a<ALPHA>[_band]/last.pt)")
     corpus = Corpus(CorpusSpec(**CORPUS))

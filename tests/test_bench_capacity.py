@@ -49,3 +49,19 @@ def test_the_table_marks_a_decode_over_budget(bench, tmp_path):
     assert "| audio_a0.25 | 0.25 | sliding | 355k | 90.0 % | 45.0 % | - | 16 | True |" in md
     bench.plot(rows, tmp_path / "c.png")
     assert (tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_only_finished_runs_are_measured(bench, tmp_path):
+    import json
+
+    def run(name, events):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "last.pt").write_bytes(b"x")
+        (d / "log.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+        return d
+
+    start = {"event": "start", "step": 0, "total_steps": 100}
+    assert bench.finished(run("audio_a0.5", [start, {"step": 50}, {"event": "done", "step": 100}]))
+    assert not bench.finished(run("audio_a0.75", [start, {"step": 50}]))  # still training (a mid-run last.pt)
+    assert not bench.finished(run("audio_a1.0", [start, {"event": "done", "step": 60}]))  # stopped short
