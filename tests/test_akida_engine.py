@@ -255,3 +255,32 @@ def test_a_fusion_head_runs_on_the_engine_as_on_the_integer_path():
     assert theirs.shape == (N, 3 * V + 3) and np.array_equal(ours, theirs)
     head = map_part(parts.models["head"], "head")
     assert head.hw_only and [row[1] for row in head.layers] == ["FullyConnected", "FullyConnected"]
+
+
+@engine
+def test_an_encoder_too_big_for_the_chip_is_refused_at_export_with_its_layer(tmp_path, capsys):
+    """A spectrogram encoder at 1.5x AkidaNet's width needs more NPs than an AKD1000 has: nothing is written."""
+    from navir_avsr.lang.grammar import NAVIR
+    from navir_avsr.model.decode import Vocab
+    from navir_avsr.model.modelio import save_model_file
+    from navir_avsr.training.trainer import model_config
+
+    torch.manual_seed(0)
+    m = NavirAVSR(len(Vocab(NAVIR)), "audio", alpha_spec=1.5).eval()
+    with torch.no_grad():  # full-range weights and no bias: values the engine's formats hold, so the size decides
+        for mod in m.modules():
+            if isinstance(mod, (torch.nn.Conv2d, torch.nn.Linear)):
+                mod.weight.uniform_(-1, 1)
+                if mod.bias is not None:
+                    mod.bias.zero_()
+    prepare_qat(m, [{"spec": torch.randint(0, 256, (4, 1, FEATURES.n_mels, FEATURES.audio_window)).float()}])
+    with torch.no_grad():
+        for mod in m.modules():
+            if hasattr(mod, "act_max"):
+                mod.act_max.fill_(6.0)
+    path = save_model_file(tmp_path / "wide.pt", m, model_config(m, FEATURES, "hybrid"))
+    out = tmp_path / "akida"
+    assert navir_main(["avsr", "export-akida", "--model", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "the spec part does not fit an AKD1000 in hardware" in err and "spec_encoder.backbone.blocks." in err
+    assert "Not enough hardware components" in err and not out.exists()

@@ -472,8 +472,13 @@ def _cmd_export_akida(args) -> int:
         parts = export_model(rec.model, rec.features)
     except (AkidaIncompatible, EngineExportError, AkidaUnavailable) as exc:
         raise UserError(f"{rec.name}: {exc}") from exc
-    paths = parts.save(args.out)
     mappings = [map_part(parts.models[p], p) for p in parts.models]
+    unmapped = [m for m in mappings if not m.hw_only]
+    if unmapped:  # refused before anything is written: such a model does not run on the chip
+        m = unmapped[0]
+        raise UserError(f"{rec.name}: the {m.part} part does not fit an AKD1000 in hardware "
+                        f"({m.nps} of {m.device_nps} NPs in a minimal mapping): {m.hw_only_error}")
+    paths = parts.save(args.out)
     report = {"model": rec.info(), "akida": parts.meta.get("akida"), "files": {p: str(v) for p, v in paths.items()},
               "parts": [m.to_dict() for m in mappings]}
     from navir_avsr.media.atomic import atomic_write

@@ -408,7 +408,7 @@ class PartMapping:
         nps_all: NPs the default mapping (``AllNps``, spread for throughput) uses.
         device_nps: NPs the virtual device's mesh has (its HRC, the input-layer unit, apart).
         sequences: (backend, layer names) of each sequence of the minimal mapping.
-        hw_only: whether ``hw_only=True`` maps the part in one hardware sequence.
+        hw_only: whether ``hw_only=True`` maps the part, every sequence on the hardware (several are fine).
         hw_only_error: the mapper's message when it does not.
         layers: per layer of the minimal mapping, (name, engine layer type, NP types used, NP count).
     """
@@ -459,7 +459,8 @@ def map_part(model, part: str = "") -> PartMapping:
     try:
         try:
             model.map(device, hw_only=True)
-            hw_only, err = len(model.sequences) == 1 and _short(model.sequences[0].backend) == "Hardware", None
+            # several hardware sequences are fine (the chip runs them one after another); software is not
+            hw_only, err = all(_short(q.backend) == "Hardware" for q in model.sequences), None
         except RuntimeError as exc:
             hw_only, err = False, str(exc)
         model.map(device)
