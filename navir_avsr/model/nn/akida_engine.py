@@ -477,7 +477,7 @@ def mapping_table(mappings: list[PartMapping]) -> str:
     if not mappings:
         return "(no parts)"
     device = mappings[0].device_nps
-    rows = ["| part | layers | NPs (minimal) | NPs (default, spread) | sequences | one hardware sequence (hw_only) |",
+    rows = ["| part | layers | NPs (minimal) | NPs (default, spread) | sequences | on the hardware (hw_only) |",
             "|---|---|---|---|---|---|"]
     for m in mappings:
         seqs = ", ".join(f"{b} ({len(n)})" for b, n in m.sequences)
