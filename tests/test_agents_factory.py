@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -208,3 +209,41 @@ def test_closed_loop_decodes_quantized_models_on_the_integer_path(tmp_path):
     assert np.array_equal(rec.logits(audio, 16000, frames), reference.logits(audio, 16000, frames))
     float_rec = factory.load_recognizer(tiny_model_file(tmp_path / "float.pt"))
     assert float_rec.backend == "torch"
+
+
+def test_load_recognizer_bounds_onednn_primitive_cache_unless_set(monkeypatch):
+    monkeypatch.delenv("ONEDNN_PRIMITIVE_CACHE_CAPACITY", raising=False)
+    factory.load_recognizer("av")
+    assert factory.ONEDNN_PRIMITIVE_CACHE_CAPACITY > 1024  # above oneDNN's default, which evicts for good
+    assert int(os.environ["ONEDNN_PRIMITIVE_CACHE_CAPACITY"]) == factory.ONEDNN_PRIMITIVE_CACHE_CAPACITY
+    monkeypatch.setenv("ONEDNN_PRIMITIVE_CACHE_CAPACITY", "64")
+    factory.load_recognizer("av")
+    assert os.environ["ONEDNN_PRIMITIVE_CACHE_CAPACITY"] == "64"  # the caller's own setting kept
+
+
+_PRIMITIVES_SCRIPT = """
+import sys
+sys.path[:0] = [{root!r}, {tests!r}]
+from agents import factory
+from avsr_helpers import lips, speechlike
+rec = factory.load_recognizer("av")
+for n_pass in (1, 2):
+    print("pass", n_pass, flush=True)
+    for frames in range(10, 70):  # 60 short clip lengths: ~1300 primitives, more than the default 1024
+        rec(speechlike(frames / 25), lips(frames / 25))
+"""
+
+
+@pytest.mark.slow
+def test_a_recognizer_loaded_here_keeps_every_onednn_primitive_of_its_clip_lengths():
+    """Run twice over the same clip lengths, the second pass makes no primitive: the cache holds them all."""
+    env = {k: v for k, v in os.environ.items() if k != "ONEDNN_PRIMITIVE_CACHE_CAPACITY"}
+    env["ONEDNN_VERBOSE"] = "profile_create"  # one line per primitive made, cache_miss when it was new
+    script = _PRIMITIVES_SCRIPT.format(root=str(Path(__file__).resolve().parents[1]),
+                                       tests=str(Path(__file__).resolve().parent))
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300,
+                         check=True).stdout
+    first, second = out.split("pass 2")
+    misses = [part.count("create:cache_miss") for part in (first, second)]
+    assert misses[0] > 1024, misses  # the test is meaningful only past the default capacity
+    assert misses[1] == 0, misses
