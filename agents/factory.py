@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 
 from agents.errors import AgentsError
-from navir_avsr.model.shipped import SHIPPED, shipped_file
+from navir_avsr.model.shipped import ONEDNN_PRIMITIVE_CACHE_CAPACITY, SHIPPED, shipped_file
 from navir_env.wrappers import DecodeCommand, Recognize
 
 from .oracle import OracleCommand
@@ -64,13 +64,6 @@ MODALITIES: tuple[str, ...] = (ORACLE, *MODEL_MODALITIES)
 #: A recognizer in place of a modality's shipped model: a model name or path, a callable, or None (the shipped one).
 RecognizerSpec = Recognize | str | os.PathLike | None
 
-#: oneDNN's primitive cache bound (``ONEDNN_PRIMITIVE_CACHE_CAPACITY``) in a process that loads a model here.
-#: torch makes one primitive per layer and input shape, and a clip's frame and window counts vary with its
-#: length: the shipped av model (closed-loop backend) made 1757 distinct primitives on 2000 clips, about 24
-#: per frame count seen, and a clip of at most 4 s has at most 100 frames. At oneDNN's default of 1024 the
-#: cache evicts for good and its churn fragments the C heap: an av worker's RSS between two heap trims rose
-#: 10 % over 700 episodes with its heap in use flat. 4096 holds them all (a few KB each): it fills and stops.
-ONEDNN_PRIMITIVE_CACHE_CAPACITY = 4096
 
 
 class ModelUnavailableError(AgentsError, RuntimeError):
@@ -123,17 +116,14 @@ def load_recognizer(name_or_path: str | os.PathLike, *, threads: int | None = 1)
     The one place agents loads a model. A quantized (QAT) model, every shipped one, runs on
     :data:`CLOSED_LOOP_BACKEND`; a float model on torch. ``threads``: torch threads of this
     process (default 1, since evaluation and training parallelise over processes; None leaves
-    torch's setting alone). Sets ``ONEDNN_PRIMITIVE_CACHE_CAPACITY`` to
-    :data:`ONEDNN_PRIMITIVE_CACHE_CAPACITY` unless it is set already: oneDNN reads it once, at its
-    first primitive in the process, so it bounds the cache of a process (an eval worker) that
-    loads its model here before it decodes.
+    torch's setting alone). Loading bounds oneDNN's primitive cache of the process
+    (:data:`navir_avsr.model.recognizer.ONEDNN_PRIMITIVE_CACHE_CAPACITY`).
 
     Raises:
         navir_avsr.model.recognizer.ModelFileError: unknown name, missing, corrupt or foreign file.
     """
     import dataclasses
 
-    os.environ.setdefault("ONEDNN_PRIMITIVE_CACHE_CAPACITY", str(ONEDNN_PRIMITIVE_CACHE_CAPACITY))
     from navir_avsr.model.recognizer import Recognizer
 
     rec = Recognizer.load(name_or_path, threads=threads)

@@ -36,7 +36,7 @@ from navir_avsr.lang.grammar import NAVIR, Command, Grammar
 from navir_avsr.media.spec import FPS, MAX_CLIP_SECONDS, SAMPLE_RATE
 
 from .modelio import ModelFileError
-from .shipped import BACKENDS, SHIPPED, models_dir, shipped_models
+from .shipped import BACKENDS, ONEDNN_PRIMITIVE_CACHE_CAPACITY, SHIPPED, models_dir, shipped_models
 
 __all__ = ["Recognizer", "Recognition", "RecognitionError", "ModelFileError", "SHIPPED", "models_dir", "model_path",
            "MAX_RECOGNIZE_SECONDS", "BACKENDS"]
@@ -177,6 +177,9 @@ class Recognizer:
                 needs the ``akida`` extra).
             threads: torch threads to use (None leaves torch's setting alone).
 
+        Loading sets ``ONEDNN_PRIMITIVE_CACHE_CAPACITY`` to :data:`ONEDNN_PRIMITIVE_CACHE_CAPACITY` unless it is
+        set already, so that the process's oneDNN keeps every primitive the clip lengths make.
+
         Raises:
             ModelFileError: unknown name, missing, corrupt or foreign file.
         """
@@ -189,6 +192,8 @@ class Recognizer:
 
         if threads is not None:
             torch.set_num_threads(threads)
+        # oneDNN reads it once, at its first primitive in the process: set before this model decodes
+        os.environ.setdefault("ONEDNN_PRIMITIVE_CACHE_CAPACITY", str(ONEDNN_PRIMITIVE_CACHE_CAPACITY))
         path = model_path(name_or_path)
         blob = load_model_file(path)
         model = build_model(blob, source=str(path))
