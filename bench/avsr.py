@@ -7,11 +7,13 @@
 
 Figures are the minimum over repeats (the least disturbed by other processes
 on a shared machine); the median is printed beside it.  Targets: >= 150
-windows/s, <= 30 ms per 3 s command.  Uses a real unseen-speaker clip from
-the corpus cache if there is one, else synthetic input of the same shape
-(speed does not depend on the values).
+windows/s, <= 60 ms per 3 s command (issue 25's batch-decode budget, which
+replaced 30 ms). ``--backend integer`` times the whole command on the integer
+path, as closed loop decodes.  Uses a real unseen-speaker clip from the corpus
+cache if there is one, else synthetic input of the same shape (speed does not
+depend on the values).
 
-    python bench/avsr.py [--model av] [--repeats 20] [--threads 1]
+    python bench/avsr.py [--model av] [--repeats 20] [--threads 1] [--backend integer]
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ import time
 
 import numpy as np
 import torch
+
+#: Batch decode budget per 3 s command on one core, ms.
+RECOGNIZE_BUDGET_MS = 60
 
 
 def timed(fn, repeats: int) -> tuple[float, float]:
@@ -63,12 +68,16 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--batch", type=int, default=8, help="clips per model call for the throughput figure")
+    ap.add_argument("--backend", default="torch", choices=("torch", "integer"),
+                    help="what runs the network in the whole-command figure (closed loop decodes QAT models on "
+                         "integer); the model-only figures are torch's")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     from navir_avsr.model.nn.navir import model_inputs
     from navir_avsr.model.recognizer import Recognizer
 
     rec = Recognizer.load(args.model)
+    run = Recognizer.load(args.model, backend=args.backend) if args.backend != "torch" else rec
     audio, frames, source = clip_3s()
     feats = rec.features_of(audio, 16000, frames)
     x1, _ = model_inputs(rec.model, [feats])
@@ -80,20 +89,20 @@ def main() -> None:
     f, f_med = timed(lambda: rec.features_of(audio, 16000, frames), args.repeats)
     logits = rec.logits(audio, 16000, frames)
     d, d_med = timed(lambda: rec.decoder(logits), args.repeats)
-    e2e, e2e_med = timed(lambda: rec.recognize(audio, 16000, frames), args.repeats)
+    e2e, e2e_med = timed(lambda: run.recognize(audio, 16000, frames), args.repeats)
     n = feats.n_windows
     out = {
-        "model": rec.info(), "input": source, "clip_seconds": 3.0, "windows": n, "frames": int(frames.shape[0]),
+        "model": run.info(), "input": source, "clip_seconds": 3.0, "windows": n, "frames": int(frames.shape[0]),
         "threads": args.threads, "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
         "windows_per_s_one_clip": round(n / m1, 1),
         "windows_per_s_batched": round(sum(counts) / mb, 1), "batch_clips": args.batch,
         "model_ms_3s": round(1e3 * m1, 2), "features_ms_3s": round(1e3 * f, 2), "beam_decode_ms_3s": round(1e3 * d, 3),
         "recognize_ms_3s": round(1e3 * e2e, 2), "recognize_ms_3s_median": round(1e3 * e2e_med, 2),
         "model_ms_3s_median": round(1e3 * m1_med, 2),
-        "targets": {"windows_per_s": 150, "recognize_ms_3s": 30},
+        "targets": {"windows_per_s": 150, "recognize_ms_3s": RECOGNIZE_BUDGET_MS},
     }
     out["meets"] = {"windows_per_s": out["windows_per_s_one_clip"] >= 150,
-                    "recognize_ms_3s": out["recognize_ms_3s"] <= 30}
+                    "recognize_ms_3s": out["recognize_ms_3s"] <= RECOGNIZE_BUDGET_MS}
     print(json.dumps(out, indent=2))
 
 
