@@ -25,6 +25,12 @@ def _sliding(tmp_path, modality: str, backend: str = "torch") -> Recognizer:
     blob = load_model_file(path)
     config = {**blob["config"], "features": SLIDING.to_dict()}
     m = build_model(blob)
+    import torch
+
+    with torch.no_grad():  # a random net's activations are small beside BatchNorm's default variance of 1, and
+        for mod in m.modules():  # its embeddings would barely depend on the input: scale them up
+            if isinstance(mod, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)):
+                mod.running_var.fill_(1e-2)
     if backend == "integer":
         f = Recognizer.load(path).features_of(speechlike(), SR, lips())
         prepare_qat(m, [model_inputs(m, [f])[0]])
@@ -93,3 +99,18 @@ def test_finish_twice_or_push_after_finish_is_refused(tmp_path):
         s.push(speechlike(0.1))
     with pytest.raises(RecognitionError):
         StreamingDecode(rec).finish()  # nothing pushed
+
+
+def test_a_late_frame_that_fills_a_gap_is_embedded_again(tmp_path):
+    """update() with an earlier frame changed (the live timeline filled a gap): the result is the whole clip's."""
+    rec = _sliding(tmp_path, "video", "torch")
+    frames = lips(3.0, seed=4)
+    s = StreamingDecode(rec)
+    held = frames.copy()
+    held[20:24] = 0  # a gap, filled until the real frames arrive
+    s.update(None, held[:40])
+    s.update(None, frames[:60])  # the real frames 20-23 are in now
+    got, want = s.decode(None, frames), rec.decode(rec.logits(None, SR, frames))
+    assert got.sentence == want.sentence and got.score == pytest.approx(want.score, rel=1e-5, abs=1e-4)
+    emb = rec.run_part("image", rec.features_of(None, SR, frames).frames[:, None])
+    assert emb.std(axis=0).mean() > 0.01  # the embeddings depend on the frames: the check above can fail

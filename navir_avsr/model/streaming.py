@@ -142,7 +142,8 @@ class StreamingDecode:
         start, bin_start = window_starts(np.asarray(windows), cfg)
         if vid is not None:
             index = np.clip(start[:, None] + np.arange(W)[None, :], 0, vid.shape[0] - 1)
-            need = [f for f in np.unique(index).tolist() if f not in self._emb["image"]]
+            # a frame whose value changed (a late camera frame filled a gap) is embedded again
+            need = [f for f in np.unique(index).tolist() if not _same(self._emb["image"].get(f), vid[f])]
             if need:
                 out = self.rec.run_part("image", vid[need][:, None])
                 for f, e in zip(need, out):
