@@ -352,6 +352,7 @@ class Recognizer:
         """Name, modality, quantization, parameter count, file size (for reports)."""
         return {"name": self.name, "path": None if self.path is None else str(self.path), "modality": self.modality,
                 "grammar": self.grammar.name,
-                "quant": "hybrid" if self.quantized else None, "backend": self.backend,
+                "quant": "hybrid" if self.quantized else None, "backend": self.backend, "fusion": self.fused,
+                "streams": bool(self.features.streams),
                 "params": int(sum(p.numel() for p in self.model.parameters())),
                 "file_bytes": None if self.path is None else self.path.stat().st_size}
