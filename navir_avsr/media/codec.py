@@ -47,7 +47,7 @@ def round_trip(audio: np.ndarray, sample_rate: int, codec: str, bit_rate: int) -
     if not lo <= bit_rate <= hi:
         raise CodecError(f"{codec} at {bit_rate} bit/s: expected {lo}..{hi}")
     x = np.asarray(audio, dtype=np.float32)
-    y = resample(x, sample_rate, rate) if rate != sample_rate else x
+    y = resample(x, sample_rate, rate)
     buf = io.BytesIO()
     with av.open(buf, "w", format=fmt) as out:
         stream = out.add_stream(encoder, rate=rate, layout="mono")
@@ -72,8 +72,7 @@ def round_trip(audio: np.ndarray, sample_rate: int, codec: str, bit_rate: int) -
             for f in resampler.resample(frame):
                 chunks.append(f.to_ndarray().reshape(-1))
     decoded = np.concatenate(chunks) if chunks else np.zeros(0, np.float32)
-    back = resample(decoded.astype(np.float32), rate, sample_rate) if rate != sample_rate else decoded
-    return _align(x, back.astype(np.float32))
+    return _align(x, resample(decoded.astype(np.float32), rate, sample_rate))
 
 
 def _align(ref: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -75,6 +75,8 @@ __all__ = [
     "normalise_frames",
     "window_layout",
     "window_starts",
+    "window_frames",
+    "audio_windows",
     "extract",
     "with_spec",
 ]
@@ -414,9 +416,14 @@ def window_layout(n_frames: int, cfg: FeatureConfig = FeatureConfig()) -> tuple[
         raise FeatureError("a clip needs at least one frame")
     W, S = cfg.video_window, cfg.video_step
     start, bin_start = window_starts(np.arange(math.ceil(n_frames / S)), cfg)
-    frame_index = np.clip(start[:, None] + np.arange(W)[None, :], 0, n_frames - 1).astype(np.int64)
     centres = (start + W / 2) / cfg.fps
-    return frame_index, bin_start, centres
+    return window_frames(start, n_frames, cfg), bin_start, centres
+
+
+def window_frames(start: np.ndarray, n_frames: int, cfg: FeatureConfig = FeatureConfig()) -> np.ndarray:
+    """(N, W) int64 frame indices of windows whose first frames are ``start``, clamped to a clip of ``n_frames``
+    (edge frames repeat)."""
+    return np.clip(np.asarray(start)[:, None] + np.arange(cfg.video_window)[None, :], 0, n_frames - 1).astype(np.int64)
 
 
 def window_starts(windows: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> tuple[np.ndarray, np.ndarray]:
@@ -431,7 +438,8 @@ def window_starts(windows: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> 
     return start, bpf * start + (bpf * W) // 2 - cfg.audio_window // 2
 
 
-def _audio_windows(spec: np.ndarray, bin_start: np.ndarray, A: int) -> np.ndarray:
+def audio_windows(spec: np.ndarray, bin_start: np.ndarray, A: int) -> np.ndarray:
+    """(N, n_mels, A) windows of a (n_mels, n_bins) spectrogram from ``bin_start``; bins outside repeat the edge."""
     idx = np.clip(bin_start[:, None] + np.arange(A)[None, :], 0, spec.shape[1] - 1)
     return np.ascontiguousarray(spec[:, idx].transpose(1, 0, 2))  # (N, n_mels, A)
 
@@ -475,7 +483,7 @@ def assemble(spec: np.ndarray | None, frames: np.ndarray | None, cfg: FeatureCon
                                f"({vid.shape[0]} at {cfg.fps:g} fps); they must cover the same clip")
     n_frames = vid.shape[0] if vid is not None else math.ceil(spec.shape[1] / cfg.bins_per_frame)
     frame_index, bin_start, centres = window_layout(n_frames, cfg)
-    spec_windows = _audio_windows(spec, bin_start, cfg.audio_window) if spec is not None else None
+    spec_windows = audio_windows(spec, bin_start, cfg.audio_window) if spec is not None else None
     return ClipFeatures(vid, spec, frame_index, spec_windows, centres, cfg)
 
 
@@ -491,4 +499,4 @@ def with_spec(features: ClipFeatures, spec: np.ndarray) -> ClipFeatures:
     n_frames = (features.frames.shape[0] if features.frames is not None
                 else math.ceil(spec.shape[1] / cfg.bins_per_frame))
     _, bin_start, _ = window_layout(n_frames, cfg)
-    return replace(features, spec=spec, spec_windows=_audio_windows(spec, bin_start, cfg.audio_window))
+    return replace(features, spec=spec, spec_windows=audio_windows(spec, bin_start, cfg.audio_window))

@@ -24,7 +24,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .features import FeatureError, log_mel, normalise_frames, spec_to_uint8, window_starts
+from .features import (
+    FeatureError,
+    audio_windows,
+    log_mel,
+    normalise_frames,
+    spec_to_uint8,
+    window_frames,
+    window_starts,
+)
 from .recognizer import Recognition, RecognitionError, Recognizer
 
 __all__ = ["StreamingDecode"]
@@ -138,10 +146,9 @@ class StreamingDecode:
     def _compute(self, windows: list[int], spec: np.ndarray | None, vid: np.ndarray | None) -> None:
         """Run the encoders on ``windows`` (indices of the final layout) from normalised streams."""
         cfg = self.cfg
-        W, A = cfg.video_window, cfg.audio_window
         start, bin_start = window_starts(np.asarray(windows), cfg)
         if vid is not None:
-            index = np.clip(start[:, None] + np.arange(W)[None, :], 0, vid.shape[0] - 1)
+            index = window_frames(start, vid.shape[0], cfg)
             # a frame whose value changed (a late camera frame filled a gap) is embedded again
             need = [f for f in np.unique(index).tolist() if not _same(self._emb["image"].get(f), vid[f])]
             if need:
@@ -153,8 +160,7 @@ class StreamingDecode:
             for w, row, e in zip(windows, index, out):
                 self._emb["video"][w] = (vid[row], e)
         if spec is not None:
-            bins = np.clip(bin_start[:, None] + np.arange(A)[None, :], 0, spec.shape[1] - 1)
-            inputs = spec[:, bins].transpose(1, 0, 2)  # (N, n_mels, A)
+            inputs = audio_windows(spec, bin_start, cfg.audio_window)  # (N, n_mels, A)
             out = self.rec.run_part("spec", inputs[:, None])
             for w, x, e in zip(windows, inputs, out):
                 self._emb["spec"][w] = (x, e)
@@ -190,11 +196,7 @@ class StreamingDecode:
             elif self.rec.needs_audio and not _same(self._emb["spec"].get(w), feats.spec_windows[w]):
                 stale.append(w)
         if stale:
-            if feats.frames is not None:
-                for f in {f for w in stale for f in feats.frame_index[w].tolist()}:
-                    if not _same(self._emb["image"].get(f), feats.frames[f]):
-                        self._emb["image"].pop(f, None)
-            self._compute(stale, feats.spec, feats.frames)
+            self._compute(stale, feats.spec, feats.frames)  # re-embeds the frames whose value changed too
         self.late_windows = len(stale)
         parts = []
         if self.rec.needs_video:

@@ -209,7 +209,7 @@ def camera_fault(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
     choice = int(rng.integers(len(TRAINING_FAULTS) + 1))
     if choice == len(TRAINING_FAULTS):
-        return np.repeat(frames[int(rng.integers(frames.shape[0])):][:1], frames.shape[0], axis=0)
+        return degrade(frames, "frozen", rng)
     return degrade(frames, TRAINING_FAULTS[choice], rng, strength=float(rng.uniform(0.5, 2.0)))
 
 

@@ -60,7 +60,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from navir_avsr.model.nn.navir import model_inputs
+from navir_avsr.model.nn.navir import model_inputs, model_streams
 from navir_avsr.model.nn.quant import RANGE_FLOOR, ActivityMeter, range_parameters, threshold_parameters
 
 from .augment import TRAIN_SNRS, NoiseBank, RoomBank, augment_clip, augment_features
@@ -618,7 +618,7 @@ class Trainer:
             loss = ctc_batch_loss(out, counts, targets)
         if self.teacher is not None and x is not None:
             with torch.no_grad():
-                t = self.teacher(**{k: v for k, v in x.items() if k in self.teacher_inputs})
+                t = self.teacher(**model_streams(self.teacher, x))
                 t = self.teacher.log_probs(t)
             loss = loss + self.cfg.distill_weight * distill_loss(self.model.log_probs(out), t, self.cfg.distill_temp)
         return loss
@@ -628,7 +628,7 @@ class Trainer:
         from navir_avsr.model.modelio import build_model, load_model_file
         from navir_avsr.model.recognizer import model_path
 
-        self.teacher, self.teacher_inputs = None, ()
+        self.teacher = None
         if not self.cfg.distill_from:
             return
         path = model_path(self.cfg.distill_from)
@@ -636,10 +636,9 @@ class Trainer:
         _check_grammar(blob, self.corpus.grammar, path)
         from navir_avsr.model.features import FeatureConfig
 
-        fc = dict(blob["config"].get("features") or {})
-        fc["frame_size"] = tuple(fc.get("frame_size", self.fcfg.frame_size))
-        if FeatureConfig(**fc) != self.fcfg:
-            raise ValueError(f"{path}: the teacher reads other features than this run ({fc} against "
+        features = FeatureConfig(**(blob["config"].get("features") or {}))
+        if features != self.fcfg:
+            raise ValueError(f"{path}: the teacher reads other features than this run ({features.to_dict()} against "
                              f"{self.fcfg.to_dict()}); distillation compares the same windows")
         teacher = build_model(blob, source=str(path)).eval()
         missing = [s for s, needs in (("video", teacher.uses_video), ("audio", teacher.uses_audio))
@@ -650,8 +649,6 @@ class Trainer:
         for p in teacher.parameters():
             p.requires_grad_(False)
         self.teacher = teacher
-        self.teacher_inputs = (("frames", "frame_index") if teacher.uses_video else ()) + \
-            (("spec",) if teacher.uses_audio else ())
         self._log(event="teacher", path=str(path), modality=teacher.modality)
 
     # -- loop -------------------------------------------------------------------------

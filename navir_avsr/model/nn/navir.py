@@ -15,7 +15,7 @@ encoder sees one frame at a time.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -43,6 +43,7 @@ __all__ = [
     "stream_weights",
     "collate",
     "model_inputs",
+    "model_streams",
 ]
 
 Modality = Literal["audio", "video", "av"]
@@ -281,11 +282,7 @@ class NavirAVSR(nn.Module):
         was = self.training
         self.eval()
         try:
-            x, _ = collate([clip])
-            if not self.uses_video:
-                x.pop("frames", None), x.pop("frame_index", None)
-            if not self.uses_audio:
-                x.pop("spec", None)
+            x, _ = model_inputs(self, [clip])
             return self(**x).numpy()
         finally:
             self.train(was)
@@ -389,8 +386,10 @@ def collate(clips: Sequence[ClipFeatures]) -> tuple[dict[str, torch.Tensor], lis
 def model_inputs(model: NavirAVSR, feats: Sequence[ClipFeatures]) -> tuple[dict[str, torch.Tensor], list[int]]:
     """:func:`collate` the clips and keep only the streams ``model`` reads."""
     x, counts = collate(list(feats))
-    if not model.uses_video:
-        x.pop("frames", None), x.pop("frame_index", None)
-    if not model.uses_audio:
-        x.pop("spec", None)
-    return x, counts
+    return model_streams(model, x), counts
+
+
+def model_streams(model: NavirAVSR, x: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The entries of collated inputs ``x`` (:func:`collate`) that ``model`` reads: its streams' only."""
+    reads = (("frames", "frame_index") if model.uses_video else ()) + (("spec",) if model.uses_audio else ())
+    return {k: v for k, v in x.items() if k in reads}
