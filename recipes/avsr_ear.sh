@@ -11,7 +11,8 @@
 #
 #   corpus    1200 training voices of the `wide` set x 24 sentences (recipes/avsr_capacity.sh's)
 #   features  --spec-norm sliding --frame-norm sliding (docs/avsr/ear.md): the windows stream
-#   speaker   tempo, vocal-tract warp + SpecAugment, microphones, rooms, lossy codecs (--codec-p)
+#   speaker   tempo, vocal-tract warp + SpecAugment, microphones, rooms; lossy codecs (--codec-p) from
+#             audio_more on
 #   audio     clean pre-training (2 + 1 epochs), then noisy (60 %, then 70 % of clips), then QAT
 #   video     lip-appearance augmentation, 2 + 1 epochs, then QAT
 #   av        a fusion head (--fusion) over both encoders, its audio and video heads started from the
@@ -25,7 +26,8 @@ THREADS=${THREADS:-1}
 ALPHA_SPEC=${ALPHA_SPEC:-0.5}
 SPK=(--train-speakers 1200 --voices wide --train-sentences 24)
 FEAT=(--spec-norm sliding --frame-norm sliding)
-SPEAKER_AUG=(--tempo-p 0.5 --spec-aug 0.8 --mic-p 0.5 --codec-p 0.2)
+CLEAN_AUG=(--tempo-p 0.5 --spec-aug 0.8 --mic-p 0.5)
+SPEAKER_AUG=("${CLEAN_AUG[@]}" --codec-p 0.2)
 NOISE=(--noise machinery,babble,white,pink --train-snrs=-15,-10,-5,0,5,10)
 HARD_NOISE=(--noise machinery,babble,babble,white,pink --train-snrs=-20,-15,-10,-10,-5,-5,0,5,10)
 LOSS=(--video-fault-p 0.3 --video-loss-p 0.15 --audio-fault-p 0.15)
@@ -38,8 +40,10 @@ source "$(dirname "$0")/stages.sh"
 navir corpus build "${SPK[@]}" --workers 2
 
 # 1. single-stream float encoders
+# audio_clean is recipes/avsr_capacity.sh's stage at the same width, command for command: link that run
+# here (ln -s CAPACITY_RUNS/audio_a$ALPHA_SPEC RUNS/audio_clean) and its --resume finds it done.
 run_all "train audio_clean --modality audio --noise-train clean --epochs 2 --alpha-spec $ALPHA_SPEC ${FEAT[*]} \
-            ${SPEAKER_AUG[*]} --room-p 0.2" \
+            ${CLEAN_AUG[*]} --room-p 0.2" \
         "train video_float --modality video --epochs 2 ${FEAT[*]} --geom-p 0.8 --tempo-p 0.5"
 run_all "train audio_more --modality audio --noise-train clean --continue-from $RUNS/audio_clean/last.pt --epochs 1 \
             --seed 1 --lr 1e-3 --warmup 50 ${SPEAKER_AUG[*]} --room-p 0.2" \
