@@ -20,7 +20,8 @@ The streams (built by ``bench/listen_streams.py``, one folder each under ``--out
    and ``snr_db_per_clip`` measure it back (noise power within the spans, as ``mix_parts`` has it).
 3. **Noise alone** (``noise-alone``): ``--minutes`` of machinery noise (another draw, its own
    ``machine``) at the level the 0 dB condition uses (mean power that of the clips; scaled down only
-   if it peaks above 1, ``headroom_scale``), with a still face (the first frame of the first clip).
+   if it peaks above 1, ``headroom_scale``), with the first clip's face saying nothing (its frames
+   before the first word, looped).
 4. **Chatter** (``chatter``): ``--minutes`` of sentences outside the command language
    (``navir_avsr.lang.chatter.chatter("test")``: questions, remarks, half-commands, mostly in the
    command words) spoken, lips and all, by the same eight unseen speakers as the test export, in
@@ -72,7 +73,8 @@ docs. A listener that fails on a stream leaves ``error`` in its figures (a condi
 meets no target); the other streams still run.
 
     python bench/listen.py [--count 50] [--conditions clean,machinery:0,...] [--minutes 10] [--no-extra]
-        [--model av] [--seed 0] [--realtime] [--cross-check] [--push-to-talk] [--out DIR] [--table FILE]
+        [--model av] [--seed 0] [--realtime] [--cross-check] [--detector energy] [--lip-gate]
+        [--push-to-talk] [--out DIR] [--table FILE]
 """
 
 from __future__ import annotations
@@ -150,7 +152,8 @@ def listen_file(folder: Path, mp4: Path, args: argparse.Namespace) -> tuple[list
     t = time.perf_counter()
     out = navir("listen", "--from", str(folder / "stream.wav"), "--video", str(mp4), "--model", args.model,
                 "--threads", "1", *(["--realtime"] if args.realtime else []),
-                *(["--cross-check"] if args.cross_check else []), stderr=folder / "listen.stderr")
+                *(["--cross-check"] if args.cross_check else []), *(["--lip-gate"] if args.lip_gate else []),
+                *(["--detector", args.detector] if args.detector else []), stderr=folder / "listen.stderr")
     (folder / "listen.jsonl").write_text(out)
     return [json.loads(line) for line in out.splitlines() if line.strip()], time.perf_counter() - t
 
@@ -357,6 +360,9 @@ def main() -> None:
     ap.add_argument("--pauses", default="0.4,1.5", help="MIN,MAX seconds between utterances (default 0.4,1.5)")
     ap.add_argument("--realtime", action="store_true", help="play the streams at their own pace")
     ap.add_argument("--cross-check", action="store_true", help="navir listen --cross-check")
+    ap.add_argument("--detector", choices=("silero", "energy"), default=None,
+                    help="navir listen --detector (default: navir listen's)")
+    ap.add_argument("--lip-gate", action="store_true", help="navir listen --lip-gate")
     ap.add_argument("--push-to-talk", action="store_true", help="a scripted key instead of voice-activity detection")
     ap.add_argument("--key-lead", type=float, default=0.3,
                     help="with --push-to-talk: the key this long before and after the speech (default 0.3)")
@@ -393,7 +399,9 @@ def main() -> None:
 
     result: dict = {**versions(args.model), "seed": args.seed, "clips": args.count, "pauses_s": list(pause_range),
                     "how": "library, scripted push-to-talk" if args.push_to_talk else "navir listen --from",
-                    "realtime": args.realtime, "cross_check": args.cross_check, "stream_s": round(stream.seconds, 1),
+                    "realtime": args.realtime, "cross_check": args.cross_check,
+                    "detector": args.detector or "silero", "lip_gate": args.lip_gate,
+                    "stream_s": round(stream.seconds, 1),
                     "first_word_s": round(stream.truth[0]["speech_start"], 3),
                     "speech_rms": round(power ** 0.5, 5), "conditions": {}}
     for name, kind, snr in conditions:
@@ -436,7 +444,8 @@ def main() -> None:
     if extra:
         seconds = 60.0 * args.minutes
         folder = out / "noise-alone"
-        na, mixing = ls.noise_alone("machinery", power, seconds, pieces[0].frames[0], args.seed)
+        na, mixing = ls.noise_alone("machinery", power, seconds, ls.quiet_frames(pieces[0], before=True),
+                                    args.seed)
         ls.save(folder, na.audio, na.frames)
         print(f"noise alone: listening to {na.seconds:.0f} s", file=sys.stderr, flush=True)
         try:

@@ -109,6 +109,24 @@ def _room_tone(lead: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray
     return np.resize(np.roll(loop, -start), n).astype(np.float32)
 
 
+def _rest_lips(frames: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    # The face between words: the clip's own frames before its first word (or after its last), mirrored
+    # end to end and started at random. The head keeps swaying and the camera's grain keeps changing, as
+    # on a real face that says nothing; a frozen frame would make the mouth trivially still.
+    loop = np.concatenate([frames, frames[::-1]]) if len(frames) > 1 else frames
+    start = int(rng.integers(len(loop)))
+    return np.resize(np.roll(loop, -start, axis=0), (n, *frames.shape[1:]))
+
+
+def quiet_frames(p: Piece, before: bool) -> np.ndarray:
+    # The lip frames wholly before the first word (before) or after the last (not before), at least one.
+    if before:
+        k = max(1, int(p.words[0][1] * FPS) - 1)
+        return p.frames[:k]
+    k = min(len(p.frames) - 1, int(math.ceil(p.words[-1][2] * FPS)) + 1)
+    return p.frames[k:] if k < len(p.frames) else p.frames[-1:]
+
+
 def _lead(p: Piece) -> np.ndarray:
     # The clip's own lead-in, up to a frame before its first word.
     return p.audio[: max(SPF, int(p.words[0][1] * SAMPLE_RATE) - SPF)]
@@ -119,8 +137,8 @@ def join(pieces: list[Piece], rng: np.random.Generator, pause_range: tuple[float
     """The pieces back to back, the first at t = 0 (only its own lead-in before its first word).
 
     After each piece a pause drawn uniformly from ``pause_range`` (rounded to whole frames), after the last
-    ``tail_s``: room tone from the next piece's lead-in (the last piece's for the tail), the lips held on the
-    next piece's first frame (the last piece's last frame for the tail).
+    ``tail_s``: room tone from the next piece's lead-in (the last piece's for the tail), and the lips of the
+    next speaker's face before they speak (of the last piece's face after it spoke, for the tail), looped.
     """
     audio_parts, frame_parts, truth, pauses = [], [], [], []
     n = 0  # frames so far
@@ -141,7 +159,7 @@ def join(pieces: list[Piece], rng: np.random.Generator, pause_range: tuple[float
         k = max(1, int(round(pause_s * FPS)))
         nxt = p if last else pieces[i + 1]
         audio_parts.append(_room_tone(_lead(nxt), k * SPF, rng))
-        frame_parts.append(np.repeat(p.frames[-1:] if last else nxt.frames[:1], k, axis=0))
+        frame_parts.append(_rest_lips(quiet_frames(nxt, before=not last), k, rng))
         pauses.append(k / FPS)
         n += k
     return Stream(np.concatenate(audio_parts), np.concatenate(frame_parts), truth, pauses[:-1])
@@ -203,7 +221,8 @@ def add_noise(stream: Stream, kind: str, snr_db: float, seed: int) -> tuple[np.n
 
 
 def noise_alone(kind: str, power: float, seconds: float, face: np.ndarray, seed: int) -> tuple[Stream, dict]:
-    """``seconds`` of ``kind`` noise at mean square ``power`` (headroom as :func:`add_noise`), a still face."""
+    """``seconds`` of ``kind`` noise at mean square ``power`` (headroom as :func:`add_noise`), and ``face``
+    (lip frames of a face saying nothing, :func:`quiet_frames`) looped as between commands."""
     from navir_avsr.speech.noise.mixing import PEAK
 
     n_frames = int(round(seconds * FPS))
@@ -213,7 +232,8 @@ def noise_alone(kind: str, power: float, seconds: float, face: np.ndarray, seed:
     k = PEAK / peak if peak > 1.0 else 1.0
     info = {"noise": kind, "machine": machine, "power": round(power, 6), "noise_rms": round(math.sqrt(power) * k, 5),
             "headroom_scale": round(k, 4)}
-    return Stream((noise * k).astype(np.float32), np.repeat(face[None], n_frames, axis=0), []), info
+    lips = _rest_lips(face, n_frames, np.random.default_rng([seed, salt("face alone")]))
+    return Stream((noise * k).astype(np.float32), lips, []), info
 
 
 def save(folder: Path, audio: np.ndarray | None = None, frames: np.ndarray | None = None) -> None:

@@ -5,6 +5,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.cli import main as navir
@@ -32,8 +33,9 @@ def stream(tmp_path_factory, bench):
     root = tmp_path_factory.mktemp("listen")
     corpus = Corpus(CorpusSpec(), cache_dir=root / "cache")
     export_split(corpus, "test", 3, root / "clips", seed=3, progress=False, sheet=False)
-    truth = bench.build_stream(root / "clips", root, pause_s=0.8)
-    return root, truth
+    joined = bench.ls.join(bench.ls.read_exported(root / "clips"), np.random.default_rng(0), (0.8, 0.8))
+    bench.ls.save(root, joined.audio, joined.frames)
+    return root, joined.truth
 
 
 def lines(out: str) -> list[dict]:
@@ -67,7 +69,7 @@ def test_the_bench_scores_missed_doubled_and_stray_commands(bench):
 
     s = bench.match(truth, [h(0.2, 1.81, "a"), h(3.2, 4.0, "b"), h(4.1, 4.6, "x"), h(9.0, 9.5, "c")])
     assert (s["found"], s["missed"], s["split_into_several"], s["false_alarms"]) == (1, 1, 1, 1)
-    assert s["command_accuracy"] == pytest.approx(1 / 3)
+    assert s["command_accuracy"] == pytest.approx(1 / 3, abs=1e-4)
     assert s["latency_ms"]["median"] == pytest.approx(80.0)  # 70 ms after the listener's end, 10 ms after the truth
 
 

@@ -39,7 +39,7 @@ def test_streamed_windows_give_the_results_of_whole_clips(tmp_path, modality, mo
         return r
 
     monkeypatch.setattr(streaming.StreamingDecode, "decode", spy)
-    settings = ListenSettings()
+    settings = ListenSettings(vad="energy")
     streamed = [o for o in listen(FileSource(wav, video), rec, settings) if isinstance(o, Heard)]
     whole = [o for o in listen(FileSource(wav, video), WholeClips(rec), settings) if isinstance(o, Heard)]
     assert len(streamed) == len(whole) == 2

@@ -48,6 +48,7 @@ class ListenFlags:
 def add_listen_args(p: Any, flags: ListenFlags) -> None:
     """Add the listening options (module docstring) to ``p``, a parser or an argument group."""
     from navir_avsr.live import CROP_MODES
+    from navir_avsr.live.vad import VAD_KINDS
 
     devices = "the microphone and the webcam"
     source = p.add_mutually_exclusive_group() if flags.live else p
@@ -65,6 +66,12 @@ def add_listen_args(p: Any, flags: ListenFlags) -> None:
     how.add_argument("--push-to-talk", dest="listen_mode", action="store_const", const="push-to-talk",
                      help="the operator presses Enter to start a command and Enter again to end it (for loud "
                           "machinery, where the voice-activity detector hears the noise as speech)")
+    p.add_argument("--detector", choices=VAD_KINDS, default=None,
+                   help="with voice-activity detection: silero (a trained detector that hears speech through "
+                        "machinery noise) or energy (level above the noise floor) (default silero)")
+    p.add_argument("--lip-gate", action="store_true",
+                   help="with a model that reads lips: a frame is speech only while the mouth moves (keeps "
+                        "other talkers out; can cut into a command whose mouth it misses)")
     p.add_argument("--cross-check", action="store_true",
                    help="trust a command only if two cuts of it (with 0.03 s and 0.2 s of the silence after it) "
                         "decode to the same sure sentence: fewer sure commands, 0.35 s to each answer, but speech "
@@ -90,7 +97,8 @@ def _given(args: argparse.Namespace, flags: ListenFlags) -> list[str]:
     values = {flags.video: args.listen_video is not None, f"--{args.listen_mode}": args.listen_mode is not None,
               "--cross-check": args.cross_check, "--realtime": args.realtime, "--device": args.device is not None,
               flags.camera: args.webcam is not None, "--crop": args.crop is not None,
-              "--seconds": args.seconds is not None}
+              "--seconds": args.seconds is not None, "--detector": args.detector is not None,
+              "--lip-gate": args.lip_gate}
     return [flag for flag, given in values.items() if given]
 
 
@@ -112,6 +120,9 @@ def check_listen_args(args: argparse.Namespace, flags: ListenFlags, *, listening
         raise UserError(f"{flags.video} and --realtime go with {flags.file} FILE")
     if args.seconds is not None and not args.seconds > 0:
         raise UserError(f"--seconds must be positive, got {args.seconds}")
+    if args.listen_mode == "push-to-talk" and (args.detector is not None or args.lip_gate):
+        raise UserError("--detector and --lip-gate choose how voice-activity detection finds a command; "
+                        "with --push-to-talk the key does")
 
 
 def open_listen_source(args: argparse.Namespace, flags: ListenFlags, *, needs_video: bool) -> Any:
@@ -144,8 +155,8 @@ def listen_settings(args: argparse.Namespace) -> Any:
     """The :class:`navir_avsr.live.ListenSettings` of the options (a left-out option takes the loop's default)."""
     from navir_avsr.live import ListenSettings
 
-    return ListenSettings(mode=args.listen_mode or "vad", crop=args.crop or "auto", max_seconds=args.seconds,
-                          cross_check=args.cross_check)
+    return ListenSettings(mode=args.listen_mode or "vad", vad=args.detector or "silero", lips_gate=args.lip_gate,
+                          crop=args.crop or "auto", max_seconds=args.seconds, cross_check=args.cross_check)
 
 
 def listening_line(source: Any, recognizer: Any, args: argparse.Namespace) -> str:
