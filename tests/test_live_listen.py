@@ -1,5 +1,8 @@
 """navir_avsr.live.listen: the loop, on files played as live streams, with a stand-in recognizer whose
-certainty is known (sure of one whole burst of a known length, unsure of anything else)."""
+certainty is known (sure of one whole burst of a known length, unsure of anything else).
+
+The bursts are tones, not speech: the loop hears them with the energy detector and no lip gate
+(the trained detector and the gate have their own tests, tests/test_live_vad.py)."""
 
 from dataclasses import dataclass
 
@@ -30,6 +33,7 @@ class Said:
     reliable: bool
     fallback: str | None
     greedy: str
+    outside: bool = False
 
 
 class Bursts:
@@ -89,7 +93,7 @@ def write_stream(path, parts, *, video_s=None, face=False):
     return path.with_suffix(".wav"), path.with_suffix(".mp4")
 
 
-def hear(wav, mp4=None, rec=None, settings=ListenSettings(), **kw):
+def hear(wav, mp4=None, rec=None, settings=ListenSettings(vad="energy"), **kw):
     rec = rec or Bursts(needs_video=mp4 is not None)
     clock = kw.pop("clock", None)
     extra = {"clock": clock} if clock is not None else {}
@@ -140,6 +144,27 @@ def test_an_unsure_command_is_announced_for_confirmation_not_passed_as_sure(tmp_
     assert h.to_dict()["confirm"] is True
 
 
+class Outside(Bursts):
+    """A stand-in trained on chatter: a burst of 0.75 s is words outside the commands (the filler heard)."""
+
+    def recognize(self, audio, sample_rate, frames=None):
+        r = super().recognize(audio, sample_rate, frames)
+        on = np.flatnonzero(np.mean(audio[: len(audio) // 160 * 160].reshape(-1, 160) ** 2, axis=1) > 1e-4)
+        if on.size and abs((on[-1] - on[0] + 1) / 100 - 0.75) < 0.04:
+            return Said("grab the mouse", parse("grab the mouse"), -1.0, False, None, "<other> grab the mouse",
+                        outside=True)
+        return r
+
+
+def test_words_outside_the_commands_are_rejected_and_never_heard_as_one(tmp_path):
+    wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.75), ("s", 1.0), ("v", 0.9), ("s", 1.0)])
+    out, _ = hear(wav, mp4, Outside())
+    assert [h.sentence for h in heard(out)] == ["go home"]  # the command after it is heard as ever
+    (n,) = [o for o in out if isinstance(o, Notice)]
+    assert n.event == "rejected" and n.t == pytest.approx(0.5, abs=0.03)
+    assert "<other> grab the mouse" in n.detail and "'grab the mouse', is not taken" in n.detail
+
+
 def test_two_commands_run_together_are_split_at_their_pause(tmp_path):
     wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 0.22), ("v", 0.9), ("s", 1.0)])
     # A decoder that needs 0.1 s of quiet is never sure at the probe: the split of the whole must do it.
@@ -161,7 +186,8 @@ def test_silence_a_cough_and_endless_noise_decode_nothing(tmp_path):
     out, rec = hear(wav, mp4)
     assert notices(out) == ["too short"] and not heard(out) and not rec.calls
     wav, mp4 = write_stream(tmp_path / "c", [("s", 0.5), ("v", 3.5), ("s", 0.5), ("v", 0.6), ("s", 1.0)])
-    out, rec = hear(wav, mp4, settings=ListenSettings(max_speech_s=3.0, horizon_s=10.0))
+    out, rec = hear(wav, mp4, settings=ListenSettings(vad="energy", max_speech_s=3.0,
+                                                                horizon_s=10.0))
     assert notices(out) == ["too long"] and [h.sentence for h in heard(out)] == ["grab the mouse"]
     assert all(len(a) / SR < 3.0 for a, _ in rec.calls)  # the endless sound itself was never decoded
 
@@ -181,7 +207,7 @@ def test_a_camera_lost_mid_stream_is_reported_and_its_commands_are_not_guessed(t
 
 def test_a_face_that_leaves_makes_its_command_need_confirmation(tmp_path):
     wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 1.5), ("v", 0.9), ("s", 1.0)], face=True)
-    out, _ = hear(wav, mp4, settings=ListenSettings(crop="face"))
+    out, _ = hear(wav, mp4, settings=ListenSettings(vad="energy", crop="face"))
     first, second = heard(out)
     assert not first.confirm and first.lips == 1.0
     assert second.confirm and second.reliable and second.lips < 0.5 and "face" in second.why[0]
@@ -256,7 +282,7 @@ class Flipping(Bursts):
 
 def test_the_cross_check_trusts_only_what_two_cuts_agree_on(tmp_path):
     wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 1.0)])
-    checked = ListenSettings(cross_check=True)
+    checked = ListenSettings(vad="energy", cross_check=True)
     (h,) = heard(hear(wav, mp4, settings=checked)[0])
     assert h.sentence == "grab the mouse" and not h.confirm
     assert h.latency_ms >= 290  # no early answer: it waits for the hangover
@@ -287,7 +313,7 @@ class FusedBursts(Bursts):
 def test_a_fusion_model_hears_a_command_whose_face_left_with_its_audio_head(tmp_path):
     wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 1.5), ("v", 0.9), ("s", 1.0)], face=True)
     rec = FusedBursts()
-    out, _ = hear(wav, mp4, rec, settings=ListenSettings(crop="face"))
+    out, _ = hear(wav, mp4, rec, settings=ListenSettings(vad="energy", crop="face"))
     first, second = heard(out)
     assert not first.confirm and rec.uses[0] is None  # the face was there: the gate's mixture
     assert rec.uses[-1] == "audio" and second.lips < 0.5

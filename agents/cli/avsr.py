@@ -112,6 +112,10 @@ def add_commands(sub: SubCommands) -> None:
     t.add_argument("--codec-p", type=float, default=0.0, metavar="P",
                    help="probability of a lossy channel: AAC, MP3 or Opus at a low bit-rate, half the time after a "
                         "telephone band")
+    t.add_argument("--chatter-p", type=float, default=0.0, metavar="P",
+                   help="share of training clips that are chatter (sentences outside the commands, said by the "
+                        "training voices), their other words the filler token, so the model learns to say a "
+                        "sentence is not a command (the model gets the filler; default 0)")
     t.add_argument("--video-loss-p", type=float, default=0.0, metavar="P",
                    help="av: probability that the lips are lost (grey, black, noise, occluded, no face), for a "
                         "model that weighs its streams (--fusion)")
@@ -301,7 +305,7 @@ def _cmd_train(args) -> int:
                           protocol=args.protocol, range_lr=args.range_lr, aug_ratio=args.aug_ratio,
                           sparsity=args.sparsity, sparsity_ramp=args.sparsity_ramp, threshold_lr=args.threshold_lr,
                           distill_from=args.distill_from, distill_weight=args.distill_weight,
-                          distill_temp=args.distill_temp,
+                          distill_temp=args.distill_temp, chatter_p=args.chatter_p,
                           **({"snrs_db": snrs} if snrs else {}))
         result = train(cfg, resume=args.resume, progress=not args.no_progress,
                        corpus=corpus_of(args, needs_video=args.modality != "audio"))

@@ -32,10 +32,11 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import random
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -49,8 +50,8 @@ from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
 
 from .backends import Backend, JobFailure, LocalBackend
 
-__all__ = ["CorpusSpec", "Corpus", "CorpusItem", "PROTOCOLS", "SPLITS", "default_cache_dir", "resolve_split",
-           "write_clip_file", "read_clip_file", "clip_file_bytes"]
+__all__ = ["CorpusSpec", "Corpus", "CorpusItem", "chatter_corpus", "PROTOCOLS", "SPLITS", "default_cache_dir",
+           "resolve_split", "write_clip_file", "read_clip_file", "clip_file_bytes"]
 
 PROTOCOLS = ("unseen", "overlapped")
 #: Split names accepted by :meth:`Corpus.items`: ``train``/``test`` of a
@@ -168,7 +169,8 @@ class Corpus:
                  grammar: Grammar = NAVIR):
         self.spec = spec or CorpusSpec()
         self.grammar = grammar
-        self.root = Path(cache_dir or default_cache_dir()) / "corpus" / f"{self.spec.name}-{self.spec.fingerprint}"
+        self.cache_dir = Path(cache_dir or default_cache_dir())
+        self.root = self.cache_dir / "corpus" / f"{self.spec.name}-{self.spec.fingerprint}"
         self.clip_dir = self.root / "clips"
 
     # -- membership ----------------------------------------------------------
@@ -317,6 +319,7 @@ class Corpus:
             sample_rate=self.spec.sample_rate,
             fps=self.spec.fps,
             size=self.spec.frame_size,
+            grammar=self.grammar,
         )
 
     def _synthesise_and_store(self, item: CorpusItem) -> Clip:
@@ -401,3 +404,22 @@ def _worker_synthesise(item: CorpusItem) -> bytes:
     """The clip file of ``item`` (:func:`write_clip_file`'s bytes), from the worker's corpus."""
     assert _WORKER_CORPUS is not None
     return clip_file_bytes(_WORKER_CORPUS.synthesise(item))
+
+
+def chatter_corpus(spec: CorpusSpec, share: float, cache_dir: str | os.PathLike | None = None) -> Corpus:
+    """The chatter a training run with ``share`` of chatter draws from: the ``train`` chatter sentences
+    (:func:`navir_avsr.lang.chatter.chatter`) said by ``spec``'s training voices, each saying enough of
+    them that the chatter is about ``share`` of their clips (at least one each), cached as its own
+    corpus (``chatter-<fingerprint>``).
+
+    Raises:
+        ValueError: ``share`` not in (0, 1).
+    """
+    from navir_avsr.lang.chatter import chatter, chatter_grammar
+
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"share must lie in (0, 1), got {share}")
+    said = spec.train_sentences or len(NAVIR.sentences)
+    per_speaker = max(1, math.ceil(said * share / (1.0 - share)))
+    return Corpus(replace(spec, name="chatter", train_sentences=per_speaker), cache_dir,
+                  grammar=chatter_grammar(chatter("train")))

@@ -25,6 +25,8 @@ whoever acts on commands must ask the operator first. Sound that is not a comman
 ``too long``              speech longer than any command, or than two run together
 ``no speech``             a push-to-talk press with nothing said (quiet room); a silent stream
 ``not decoded``           the recognizer refused the clip, or the lips it needs were not there
+``rejected``              words outside the commands: a model trained on chatter heard them
+                          (``Recognition.outside``); the detail names the nearest command
 ``no face``/``face back`` the face left the picture / came back
 ``camera lost``/``back``  no frame for ``max_video_gap_s`` (unplugged, stalled) / frames again
 ``microphone lost``       the audio stopped: the loop ends (nothing can be placed without it)
@@ -71,13 +73,17 @@ from .lips import CROP_MODES, LipCropper
 from .segment import FRAME_SAMPLES, EnergyVad, PushToTalk, Rejected, Utterance, VadSegmenter
 from .stream import AudioChunk, DeviceBack, DeviceLost, KeyPress, LiveError, Source, VideoFrame
 from .timeline import AudioTimeline, LipSlice, LipTimeline
+from .vad import VAD_KINDS, LipActivity, SileroVad
 
-__all__ = ["listen", "Heard", "Notice", "ListenSettings", "NOTICES", "MODES"]
+__all__ = ["listen", "Heard", "Notice", "ListenSettings", "NOTICES", "MODES", "ENDPOINT_S"]
 
 #: How commands are found: voice-activity detection, or the push-to-talk key.
 MODES: tuple[str, ...] = ("vad", "push-to-talk")
+#: The segmenter's ``(probe_s, quiet_s)`` per detector when not given: Silero's decision already lags
+#: the end of speech by about 80 ms (docs/listen.md), the energy detector's by one frame.
+ENDPOINT_S: dict[str, tuple[float, float]] = {"silero": (0.01, 0.02), "energy": (0.03, 0.07)}
 #: The kinds of :class:`Notice` (see the module docstring).
-NOTICES: tuple[str, ...] = ("too short", "too long", "no speech", "not decoded", "no face", "face back",
+NOTICES: tuple[str, ...] = ("too short", "too long", "no speech", "not decoded", "rejected", "no face", "face back",
                             "camera lost", "camera back", "microphone lost")
 
 
@@ -87,8 +93,15 @@ class ListenSettings:
 
     Attributes:
         mode: one of :data:`MODES`.
+        vad: the acoustic voice-activity detector of ``vad`` mode, one of
+            :data:`~navir_avsr.live.vad.VAD_KINDS`: ``silero`` (a trained network) or ``energy``.
+        lips_gate: with a model that reads lips and a face in the picture, a frame is speech only
+            while the mouth moves (:class:`~navir_avsr.live.vad.LipActivity`): talk around the
+            operator is not theirs. Off by default: it can cut into a command whose mouth the
+            measure misses (docs/listen.md has the figures).
         crop: how video frames are read, one of :data:`~navir_avsr.live.lips.CROP_MODES`.
         pre_roll_s, post_roll_s: silence kept before and after the speech in the recognizer's clip.
+        probe_s, quiet_s: the segmenter's (:mod:`navir_avsr.live.segment`); None: :data:`ENDPOINT_S` of ``vad``.
         min_face_share: a command whose lip crops followed a detected face in less than this share
             of its frames needs confirmation.
         min_seen_share: a command with camera frames for less than this share of its instants is
@@ -102,12 +115,14 @@ class ListenSettings:
     """
 
     mode: str = "vad"
+    vad: str = "silero"
+    lips_gate: bool = False
     crop: str = "auto"
     pre_roll_s: float = 0.2
     post_roll_s: float = 0.2
     onset_s: float = 0.03
-    probe_s: float = 0.03
-    quiet_s: float = 0.07
+    probe_s: float | None = None
+    quiet_s: float | None = None
     hangover_s: float = 0.3
     min_speech_s: float = 0.25
     max_speech_s: float = 8.0
@@ -123,6 +138,11 @@ class ListenSettings:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.vad not in VAD_KINDS:
+            raise ValueError(f"vad must be one of {VAD_KINDS}, got {self.vad!r}")
+        probe, quiet = ENDPOINT_S[self.vad]
+        object.__setattr__(self, "probe_s", probe if self.probe_s is None else self.probe_s)
+        object.__setattr__(self, "quiet_s", quiet if self.quiet_s is None else self.quiet_s)
         if self.crop not in CROP_MODES:
             raise ValueError(f"crop must be one of {CROP_MODES}, got {self.crop!r}")
         if self.pre_roll_s < 0 or self.post_roll_s < 0:
@@ -210,7 +230,9 @@ class _Loop:
         self.lips = LipTimeline(settings.horizon_s)
         self.grid = FrameGrid()
         self.cropper = cropper or LipCropper(settings.crop)
-        self.vad = EnergyVad()
+        self.energy = EnergyVad()
+        self.vad = SileroVad() if settings.mode == "vad" and settings.vad == "silero" else self.energy
+        self.lip_motion = LipActivity(self.lips.fps) if self.use_video and settings.lips_gate else None
         if settings.mode == "vad":
             self.seg: VadSegmenter | PushToTalk = VadSegmenter(
                 onset_s=settings.onset_s, probe_s=settings.probe_s, quiet_s=settings.quiet_s,
@@ -218,7 +240,7 @@ class _Loop:
                 min_speech_s=settings.min_speech_s, max_speech_s=settings.max_speech_s,
                 split_gap_s=settings.split_gap_s)
         else:
-            self.seg = PushToTalk(self.vad, min_speech_s=settings.min_speech_s, max_speech_s=settings.max_speech_s)
+            self.seg = PushToTalk(self.energy, min_speech_s=settings.min_speech_s, max_speech_s=settings.max_speech_s)
         self.pending = np.zeros(0, np.float32)  # samples not yet making a whole VAD frame
         self.frames_done = 0
         self.after = 0.0  # end of the last command's speech: the next clip's margin starts no earlier
@@ -269,8 +291,11 @@ class _Loop:
         n = len(x) // FRAME_SAMPLES
         for i in range(n):
             self.frames_done += 1
+            t = self.frames_done * FRAME_SAMPLES / SAMPLE_RATE
             voiced = self.vad(x[i * FRAME_SAMPLES:(i + 1) * FRAME_SAMPLES])
-            for d in self.seg.step(voiced, self.frames_done * FRAME_SAMPLES / SAMPLE_RATE):
+            if voiced and self._lips_watched(t):
+                voiced = self.lip_motion.moving(t)
+            for d in self.seg.step(voiced, t):
                 yield from self._decide(d)
         self.pending = x[n * FRAME_SAMPLES:].copy()
         if self.streams:
@@ -282,12 +307,22 @@ class _Loop:
                 yield Notice("camera lost", self.audio.end,
                              f"no camera frame for more than {self.s.max_video_gap_s:g} s")
 
+    def _lips_watched(self, t: float) -> bool:
+        """Whether the lips can gate the voice at audio time ``t``: the gate is on, the camera gives
+        frames of a face, and they keep up with the audio."""
+        if self.lip_motion is None or self.camera_down or self.face_down or self.s.mode != "vad":
+            return False
+        seen = self.lips.last_seen
+        return seen is not None and t - seen <= self.s.max_video_gap_s
+
     def _frame(self, frame: VideoFrame) -> Iterator[Notice]:
         if not self.use_video:
             return
         crop, face = self.cropper(frame.image)
         for k, got in self.grid.push(frame.t, (crop, face)):
             self.lips.put(k, None if got is None else got[0], got is not None and got[1])
+            if self.lip_motion is not None:
+                self.lip_motion.put(k, got[0] if got is not None and got[1] else None)
         if self.camera_down:
             self.camera_down = False
             yield Notice("camera back", frame.t)
@@ -329,7 +364,12 @@ class _Loop:
         if split is not None:
             yield from split
             return
-        if whole is not None and whole.recognition is not None:
+        if whole is not None and whole.recognition is not None and whole.recognition.outside:
+            r = whole.recognition
+            yield Notice("rejected", d.start, f"{d.duration:.2f} s of speech with words outside the commands "
+                                              f"(heard {r.greedy!r}; the nearest command, {r.sentence!r}, is not "
+                                              f"taken)")
+        elif whole is not None and whole.recognition is not None:
             yield self._heard(whole, d)
         elif whole is None:
             yield Notice("too long", d.start, f"{d.duration:.1f} s of speech, longer than a command "
@@ -432,7 +472,8 @@ class _Loop:
         return cut
 
     def _sure(self, cut: _Cut) -> bool:
-        return bool(cut.recognition.reliable) and not self._lip_doubt(cut) and not cut.doubt
+        r = cut.recognition
+        return bool(r.reliable) and not r.outside and not self._lip_doubt(cut) and not cut.doubt
 
     def _lip_doubt(self, cut: _Cut) -> str:
         if cut.lips is None or cut.heard_only or cut.lips.face >= self.s.min_face_share:

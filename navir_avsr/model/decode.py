@@ -1,8 +1,11 @@
 """CTC decoding: greedy, and the paper's grammar-constrained beam search.
 
-Token ids: 0 is the CTC blank, then ``grammar.vocabulary`` in order
-(:class:`Vocab`).  Everything works on log-probabilities (a log-softmax of the
-logits is taken first).
+Token ids: 0 is the CTC blank, then ``grammar.vocabulary`` in order, then, for a
+model trained on chatter, the filler (:data:`FILLER`: any word outside the
+vocabulary) (:class:`Vocab`).  Everything works on log-probabilities (a
+log-softmax of the logits is taken first).  The beam search never emits the
+filler (no sentence holds it); the greedy reading does, and a reading with the
+filler in it says the speaker said words that are not the commands'.
 
 The beam search (paper Section III-G) is a CTC *prefix* beam search: each
 hypothesis is a word prefix with two log scores, ending in a blank and ending
@@ -38,32 +41,51 @@ import numpy as np
 
 from navir_avsr.lang.grammar import NAVIR, Command, Grammar, parse
 
-__all__ = ["Vocab", "Decoded", "log_softmax", "greedy_decode", "ctc_log_likelihood", "BeamDecoder", "beam_decode"]
+__all__ = ["FILLER", "Vocab", "Decoded", "log_softmax", "greedy_decode", "ctc_log_likelihood", "BeamDecoder",
+           "beam_decode"]
 
 _NEG = -math.inf
 
+#: The filler token's word: any word outside the grammar's vocabulary (a model trained on chatter).
+FILLER: str = "<other>"
+
 
 class Vocab:
-    """Words <-> token ids for a grammar: 0 = blank, then ``grammar.vocabulary`` in order."""
+    """Words <-> token ids for a grammar: 0 = blank, then ``grammar.vocabulary`` in order.
+
+    With ``filler``, one more token after them, :data:`FILLER`, that every word outside the
+    vocabulary encodes to (its id is :attr:`filler_id`).
+    """
 
     blank: int = 0
 
-    def __init__(self, grammar: Grammar = NAVIR):
+    def __init__(self, grammar: Grammar = NAVIR, filler: bool = False):
         self.grammar = grammar
         self.words: tuple[str, ...] = tuple(grammar.vocabulary)
         self._ids = {w: i + 1 for i, w in enumerate(self.words)}
+        self.filler_id: int | None = len(self.words) + 1 if filler else None
+
+    @property
+    def filler(self) -> bool:
+        """Whether the vocabulary has the filler token."""
+        return self.filler_id is not None
 
     def __len__(self) -> int:
-        """V, the number of logits the model emits (words + blank)."""
-        return len(self.words) + 1
+        """V, the number of logits the model emits (words + blank, + the filler)."""
+        return len(self.words) + 1 + self.filler
 
     def id(self, word: str) -> int:
+        """The word's token; with the filler, a word outside the vocabulary is the filler's."""
         try:
             return self._ids[word]
         except KeyError:
+            if self.filler_id is not None:
+                return self.filler_id
             raise KeyError(f"{word!r} is not in the {self.grammar.name} vocabulary") from None
 
     def word(self, token: int) -> str:
+        if self.filler_id is not None and token == self.filler_id:
+            return FILLER
         if not 1 <= token <= len(self.words):
             raise KeyError(f"token {token} is the blank or out of range (V={len(self)})")
         return self.words[token - 1]
@@ -174,13 +196,14 @@ class BeamDecoder:
     Args:
         grammar: the language (``NAVIR`` or ``GRID``).
         beam: B, hypotheses kept per window.
+        filler: the model emits the filler token too (:class:`Vocab`); no hypothesis takes it.
     """
 
-    def __init__(self, grammar: Grammar = NAVIR, beam: int = 8):
+    def __init__(self, grammar: Grammar = NAVIR, beam: int = 8, filler: bool = False):
         if beam < 1:
             raise ValueError("beam must be at least 1")
         self.grammar = grammar
-        self.vocab = Vocab(grammar)
+        self.vocab = Vocab(grammar, filler)
         self.beam = beam
         self._legal: dict[tuple[int, ...], tuple[int, ...]] = {}
         self._complete: dict[tuple[int, ...], bool] = {}

@@ -26,7 +26,8 @@ import torch
 from navir_avsr.errors import NavirError
 from navir_avsr.media.clip import atomic_write
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model_file", "load_model_file", "build_model"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model_file", "load_model_file", "build_model",
+           "with_filler"]
 
 FORMAT = "navir-avsr-model"
 FORMAT_VERSION = 1
@@ -107,3 +108,44 @@ def build_model(blob: dict, *, source: str = "model") -> torch.nn.Module:
             raise ModelFileError(f"{source}: weight {k!r} holds NaN or infinite values")
     model.eval()
     return model
+
+
+def with_filler(blob: dict, *, seed: int = 0) -> dict:
+    """A float model dict whose model emits the filler token too (one more logit, the last), the rest
+    unchanged: what a run that adds chatter (``--chatter-p``) starts from a model without it.
+
+    The filler's logit of each head is new: weights drawn like the head's other rows (normal, their
+    spread), bias the mean of the word biases. A fusion head gets one in each of its three heads,
+    inside the head's own block (:class:`~navir_avsr.model.nn.navir.FusionHead`). A model that has the
+    filler already comes back as it is.
+
+    Raises:
+        ModelFileError: a quantized model (its ranges were calibrated on the old head).
+    """
+    cfg = blob["config"]
+    model_cfg = dict(cfg["model"])
+    if model_cfg.get("filler"):
+        return blob
+    if cfg.get("quant"):
+        raise ModelFileError("a quantized model cannot grow the filler token: add chatter to its float run "
+                             "(--chatter-p), then quantize")
+    V = int(model_cfg["vocab_size"])
+    state = dict(blob["state_dict"])
+    last = max(int(k.split(".")[2]) for k in state if k.startswith("head.layers.") and k.endswith(".fc.weight"))
+    wk, bk = f"head.layers.{last}.fc.weight", f"head.layers.{last}.fc.bias"
+    w, b = state[wk].float(), state[bk].float()
+    gen = torch.Generator().manual_seed(seed)
+    blocks = 3 if model_cfg.get("fusion") else 1  # a fusion head: av, audio, video heads, then the gate
+    rows_w, rows_b = [], []
+    for i in range(blocks):
+        bw, bb = w[i * V:(i + 1) * V], b[i * V:(i + 1) * V]
+        live = bw.abs().sum(0) > 0  # the block's own hidden units (a fusion head masks the others)
+        new = torch.zeros(1, w.shape[1])
+        new[0, live] = torch.randn(int(live.sum()), generator=gen) * float(bw[:, live].std())
+        rows_w += [bw, new]
+        rows_b += [bb, bb[1:].mean().view(1)]
+    rows_w.append(w[blocks * V:])
+    rows_b.append(b[blocks * V:])
+    state[wk], state[bk] = torch.cat(rows_w), torch.cat(rows_b)
+    model_cfg.update(vocab_size=V + 1, filler=True)
+    return {**blob, "config": {**cfg, "model": model_cfg}, "state_dict": state}

@@ -105,10 +105,18 @@ class Recognition:
         """The beam completed the sentence on its own and the greedy reading agrees with it."""
         return self.fallback is None and self.greedy == self.sentence
 
+    @property
+    def outside(self) -> bool:
+        """The greedy reading holds the filler: words outside the commands were said (a model trained
+        on chatter; ``sentence`` is then only the nearest command, not what was said)."""
+        from .decode import FILLER
+
+        return FILLER in self.greedy.split()
+
     def to_dict(self) -> dict:
         return {"sentence": self.sentence, "command": None if self.command is None else self.command.to_dict(),
                 "score": self.score, "score_per_window": self.score_per_window, "fallback": self.fallback,
-                "greedy": self.greedy, "reliable": self.reliable, "n_windows": self.n_windows,
+                "greedy": self.greedy, "reliable": self.reliable, "outside": self.outside, "n_windows": self.n_windows,
                 "modality": self.modality}
 
 
@@ -141,7 +149,7 @@ class Recognizer:
     def __post_init__(self) -> None:
         from .decode import BeamDecoder
 
-        self.decoder = BeamDecoder(self.grammar, beam=self.beam)
+        self.decoder = BeamDecoder(self.grammar, beam=self.beam, filler=bool(self.model.config.get("filler")))
         self._integer = None
         if self.backend in ("integer", "akida"):
             from .nn.integer import IntegerNavir

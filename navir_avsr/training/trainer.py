@@ -139,6 +139,12 @@ class TrainConfig:
             both sides' log-probabilities at temperature ``distill_temp``, per window, on the same
             augmented batch (:func:`distill_loss`). The teacher must read the same features and no
             stream the student lacks; a wide float model free of the chip's constraints, typically.
+        chatter_p: the share of training clips that are chatter (:mod:`navir_avsr.lang.chatter`,
+            ``train`` split, spoken by the training voices), their words outside the grammar's
+            vocabulary the filler token (:data:`navir_avsr.model.decode.FILLER`), so the model learns
+            to say that what it hears is not a command. The model emits the filler (a model started
+            from one without it grows it, :func:`navir_avsr.model.modelio.with_filler`; float only).
+            Synthetic corpora only. 0: no chatter.
         threshold_lr: quantized runs only: learning rate of the biases of the blocks with an
             activation (BN shifts, folded into the chip's thresholds), in their own group
             without weight decay; moving a threshold is what silences an activation, and at
@@ -201,6 +207,7 @@ class TrainConfig:
     distill_weight: float = 0.0
     distill_temp: float = 2.0
     threshold_lr: float = 0.0
+    chatter_p: float = 0.0
 
     def __post_init__(self) -> None:
         if self.modality not in ("audio", "video", "av"):
@@ -227,6 +234,12 @@ class TrainConfig:
                      "video_fault_p", "video_loss_p", "audio_fault_p", "codec_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} is a probability, got {getattr(self, name)}")
+        if not 0.0 <= self.chatter_p <= 0.5:
+            raise ValueError(f"chatter_p is the share of chatter among the training clips, at most 0.5; "
+                             f"got {self.chatter_p}")
+        if self.chatter_p and self.corpus:
+            raise ValueError("chatter_p adds chatter spoken by the synthetic corpus's voices; it does not go "
+                             "with a corpus folder or GRID")
         if self.video_loss_p + self.audio_fault_p > 1.0:
             raise ValueError("video_loss_p + audio_fault_p is the chance that one stream is lost: at most 1")
         if (self.video_loss_p or self.audio_fault_p) and self.modality != "av":
@@ -398,8 +411,8 @@ class Trainer:
     """One run: data split, model, optimizer, loop, checkpoints, log (see the module docstring)."""
 
     def __init__(self, cfg: TrainConfig, *, corpus=None, progress: bool = True, resume: bool = False):
-        from navir_avsr.data.corpus import Corpus, CorpusSpec
-        from navir_avsr.model.decode import BeamDecoder
+        from navir_avsr.data.corpus import Corpus, CorpusSpec, chatter_corpus
+        from navir_avsr.model.decode import BeamDecoder, Vocab
         from navir_avsr.model.features import FeatureConfig
         from navir_avsr.model.modelio import load_model_file
         from navir_avsr.model.nn.navir import NavirAVSR
@@ -418,8 +431,7 @@ class Trainer:
                                                   unseen_speakers=cfg.unseen_speakers, voices=cfg.voices,
                                                   train_sentences=cfg.train_sentences))
         self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm, spec_lifter=cfg.spec_lifter, frame_norm=cfg.frame_norm)
-        self.decoder = BeamDecoder(self.corpus.grammar, beam=8)
-        self.vocab = self.decoder.vocab
+        self.vocab = Vocab(self.corpus.grammar, filler=cfg.chatter_p > 0)  # a new model's; see below
         items = self.corpus.items("train", cfg.protocol)
         if not items:
             raise ValueError(f"the corpus's {cfg.protocol}/train split is empty: nothing to train on")
@@ -429,6 +441,18 @@ class Trainer:
         self.train_items = [items[i] for i in order[n_val:]]
         if cfg.max_clips:
             self.train_items = self.train_items[:cfg.max_clips]
+        self.chatter, self._chatter_ids = None, frozenset()
+        if cfg.chatter_p:
+            if not isinstance(self.corpus, Corpus):
+                raise ValueError("chatter_p adds chatter spoken by the synthetic corpus's voices; this corpus "
+                                 "has none")
+            self.chatter = chatter_corpus(self.corpus.spec, cfg.chatter_p, self.corpus.cache_dir)
+            extra = self.chatter.items("train", "unseen")
+            n = int(round(len(self.train_items) * cfg.chatter_p / (1 - cfg.chatter_p)))
+            pick = np.random.default_rng([cfg.corpus_seed, 0xC4A7]).permutation(len(extra))[:n]
+            chat = [extra[i] for i in sorted(pick)]
+            self._chatter_ids = frozenset(it.clip_id for it in chat)
+            self.train_items = self.train_items + chat
         self.bank = (NoiseBank(cfg.noise, "train", cfg.noise_bank, seed=cfg.seed)
                      if cfg.noise_train == "noisy" and cfg.modality != "video" else None)
         self.rooms = (RoomBank(cfg.room_bank, seed=cfg.seed)
@@ -451,7 +475,7 @@ class Trainer:
                     # Resuming would quietly go on with the checkpoint's model, not the one asked for.
                     raise ValueError(f"{last} was built with {key}={had!r}; this run asks {key}={asked!r}: resume "
                                      f"with the same setting, or train into another --out")
-            self._start_from(resumed, last)
+            self._start_from(resumed, last, grow_filler=False)
             self.quant = resumed["config"].get("quant")
         elif cfg.qat:
             init = load_model_file(cfg.init)
@@ -475,13 +499,20 @@ class Trainer:
             self._start_from(start, cfg.finetune)
             self.quant = start["config"].get("quant")
         else:
-            self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs)
+            self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs,
+                                   **({"filler": True} if self.vocab.filler else {}))
             for path in cfg.init_encoders:
                 self._log(event="init_encoders", path=path,
                           parts=load_encoders(self.model, path) + [f"{h} head" for h in load_heads(self.model, path)])
         if (cfg.sparsity or cfg.threshold_lr) and not self.quant:
             raise ValueError("sparsity and threshold_lr act on quantized activations: use them with qat, a finetune "
                              "of a QAT model, or a resumed quantized run")
+        # The vocabulary is the model's: with the filler if it emits one (trained on chatter before or now).
+        self.decoder = BeamDecoder(self.corpus.grammar, beam=8, filler=bool(self.model.config.get("filler")))
+        self.vocab = self.decoder.vocab
+        if cfg.chatter_p and not self.vocab.filler:
+            raise ValueError(f"{self.out / 'last.pt'} has no filler token; a run with chatter_p trains one: "
+                             f"train into another --out")
         self.model.train()
         self._load_teacher()
         self.opt = self._optimizer()
@@ -521,12 +552,21 @@ class Trainer:
         self.clipped = weights + thresholds
         return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
-    def _start_from(self, blob: dict, source) -> None:
-        """The model of a loaded model file, with the features it was trained on; it must speak the corpus's grammar."""
+    def _start_from(self, blob: dict, source, grow_filler: bool = True) -> None:
+        """The model of a loaded model file, with the features it was trained on; it must speak the corpus's grammar.
+
+        ``grow_filler``: a run with chatter gives a model without the filler token one (not a resumed run's).
+        """
         from navir_avsr.model.features import FeatureConfig
-        from navir_avsr.model.modelio import build_model
+        from navir_avsr.model.modelio import ModelFileError, build_model, with_filler
 
         _check_grammar(blob, self.corpus.grammar, source)
+        if grow_filler and self.cfg.chatter_p and not blob["config"]["model"].get("filler"):
+            try:
+                blob = with_filler(blob, seed=self.cfg.seed)
+            except ModelFileError as exc:
+                raise ValueError(f"{source}: {exc}") from None
+            self._log(event="filler_added", source=str(source))
         self.model = build_model(blob, source=str(source))
         self.fcfg = FeatureConfig(**blob["config"]["features"])
 
@@ -539,7 +579,7 @@ class Trainer:
     def _batch(self, items, rng: np.random.Generator):
         feats, targets = [], []
         for it in items:
-            clip = self.corpus.load(it)
+            clip = (self.chatter if it.clip_id in self._chatter_ids else self.corpus).load(it)
             audio, frames, _ = augment_clip(clip.audio, clip.frames, self.cfg, rng, self.bank, self.rooms,
                                             clip.sample_rate)
             f = _features(self.cfg.modality, audio, clip.sample_rate, frames, self.fcfg)

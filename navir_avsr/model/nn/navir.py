@@ -232,6 +232,8 @@ class NavirAVSR(nn.Module):
         fusion: ``av`` only: a :class:`FusionHead` (fused, audio-only and video-only heads and a
             gate weighing them per window) instead of one head over the concatenation; its
             ``head_hidden`` is one size, each head's.
+        filler: the last of the V logits is the filler token (words outside the grammar,
+            :class:`navir_avsr.model.decode.Vocab`); recorded in :attr:`config`.
 
     ``forward(frames, frame_index, spec)``:
         frames: (F, 1, H, W) uint8 values, every frame of the batch once.
@@ -244,7 +246,7 @@ class NavirAVSR(nn.Module):
 
     def __init__(self, vocab_size: int, modality: Modality = "av", *, alpha_image: float = 0.25,
                  alpha_spec: float = 0.25, alpha_video: float = 0.5, video_dim: int = 128, audio_dim: int = 512,
-                 head_hidden: Sequence[int] = (256,), fusion: bool = False):
+                 head_hidden: Sequence[int] = (256,), fusion: bool = False, filler: bool = False):
         super().__init__()
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
@@ -258,6 +260,8 @@ class NavirAVSR(nn.Module):
                            head_hidden=list(head_hidden))
         if fusion:
             self.config["fusion"] = True  # absent from older files, which then load as before
+        if filler:
+            self.config["filler"] = True  # the last of the V logits is the filler (decode.Vocab)
         in_dim = 0
         self.image_encoder = self.video_encoder = self.spec_encoder = None
         if modality in ("video", "av"):
