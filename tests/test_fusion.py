@@ -165,3 +165,22 @@ def test_lost_streams_and_their_settings():
         TrainConfig(video_loss_p=0.6, audio_fault_p=0.6)
     with pytest.raises(ValueError, match="av model"):
         TrainConfig(modality="audio", audio_fault_p=0.1)
+
+
+def test_a_fusion_run_with_chatter_starts_its_audio_head_from_an_audio_model_without_the_filler(fusion_run, tmp_path):
+    from navir_avsr.model.modelio import load_model_file
+    from navir_avsr.training.trainer import Trainer
+
+    root, corpus, *_ = fusion_run
+    cfg = tiny_train_config(tmp_path / "av", model_kwargs=FUSED, epochs=1, chatter_p=0.2,
+                            init_encoders=(str(root / "audio" / "last.pt"),))
+    t = Trainer(cfg, corpus=corpus, progress=False)
+    src = load_model_file(root / "audio" / "last.pt")["state_dict"]
+    H, W = t.model.head.hidden, t.model.vocab_size
+    assert W == V + 1
+    second = t.model.head.layers[1].fc
+    a = FUSION_HEADS.index("audio")
+    # The audio head's words are the audio model's; its filler row is new.
+    words = second.weight[a * W:a * W + V, a * H:(a + 1) * H].detach()
+    torch.testing.assert_close(words, src["head.layers.1.fc.weight"])
+    torch.testing.assert_close(second.bias[a * W:a * W + V].detach(), src["head.layers.1.fc.bias"])

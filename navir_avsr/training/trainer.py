@@ -327,8 +327,10 @@ def load_heads(model, path: str) -> list[str]:
     src = blob["state_dict"]
     first, second = model.head.layers[0].fc, model.head.layers[1].fc
     H, V = model.head.hidden, model.vocab_size
+    # A head without the filler starts a fusion head with it: its words are copied, the filler's row stays new.
+    Vs = V - 1 if model.config.get("filler") and not blob["config"]["model"].get("filler") else V
     if "head.layers.2.fc.weight" in src or tuple(src["head.layers.0.fc.weight"].shape)[0] != H \
-            or tuple(src["head.layers.1.fc.weight"].shape) != (V, H):
+            or tuple(src["head.layers.1.fc.weight"].shape) != (Vs, H):
         return []  # another head layout: the fusion head's block starts fresh
     i = FUSION_HEADS.index(kind)
     dv = model.video_encoder.dim
@@ -336,8 +338,8 @@ def load_heads(model, path: str) -> list[str]:
     with torch.no_grad():
         first.weight[i * H:(i + 1) * H, cols] = src["head.layers.0.fc.weight"]
         first.bias[i * H:(i + 1) * H] = src["head.layers.0.fc.bias"]
-        second.weight[i * V:(i + 1) * V, i * H:(i + 1) * H] = src["head.layers.1.fc.weight"]
-        second.bias[i * V:(i + 1) * V] = src["head.layers.1.fc.bias"]
+        second.weight[i * V:i * V + Vs, i * H:(i + 1) * H] = src["head.layers.1.fc.weight"]
+        second.bias[i * V:i * V + Vs] = src["head.layers.1.fc.bias"]
     return [kind]
 
 
