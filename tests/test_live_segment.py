@@ -139,3 +139,28 @@ def test_settings_that_cannot_work_are_refused():
         VadSegmenter(quiet_s=0.3, hangover_s=0.3)
     with pytest.raises(ValueError):
         EnergyVad(on_db=3, off_db=6)
+
+
+def test_a_settled_silence_brings_the_probe_and_quiet_sooner_and_an_unsettled_one_does_not():
+    def run(settled_after: int | None) -> list:
+        """1 s of speech, then silence the slower detector confirms ``settled_after`` frames in (None: never)."""
+        seg = VadSegmenter(settled_probe_s=0.01, settled_quiet_s=0.02)
+        out, j = [], 0
+        for voiced in [True] * 100 + [False] * 40:
+            j += 1
+            quiet = j - 100
+            out += seg.step(voiced, j * FRAME_S, settled_after is not None and quiet > settled_after)
+        return out
+
+    plain = run(None)
+    assert [d.stage for d in plain] == ["probe", "quiet", "final"]
+    assert [round(d.at, 2) for d in plain[:2]] == [1.03, 1.07]  # probe_s and quiet_s of silence
+    fast = run(0)
+    assert [d.stage for d in fast] == ["probe", "quiet", "final"]
+    assert [round(d.at, 2) for d in fast[:2]] == [1.01, 1.02]
+    # The slower detector lets go 4 frames in: each stage comes at whichever count is reached first, once.
+    late = run(4)
+    assert [d.stage for d in late] == ["probe", "quiet", "final"]
+    assert [round(d.at, 2) for d in late[:2]] == [1.03, 1.06]
+    with pytest.raises(ValueError):
+        VadSegmenter(settled_probe_s=0.05, settled_quiet_s=0.02)

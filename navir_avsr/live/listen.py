@@ -70,18 +70,15 @@ from navir_avsr.media.spec import MAX_CLIP_SECONDS, SAMPLE_RATE
 
 from .align import FrameGrid
 from .lips import CROP_MODES, LipCropper
-from .segment import FRAME_SAMPLES, EnergyVad, PushToTalk, Rejected, Utterance, VadSegmenter
+from .segment import FRAME_SAMPLES, QUIET_FLOOR_DB, EnergyVad, PushToTalk, Rejected, Utterance, VadSegmenter
 from .stream import AudioChunk, DeviceBack, DeviceLost, KeyPress, LiveError, Source, VideoFrame
 from .timeline import AudioTimeline, LipSlice, LipTimeline
 from .vad import VAD_KINDS, LipActivity, SileroVad
 
-__all__ = ["listen", "Heard", "Notice", "ListenSettings", "NOTICES", "MODES", "ENDPOINT_S"]
+__all__ = ["listen", "Heard", "Notice", "ListenSettings", "NOTICES", "MODES"]
 
 #: How commands are found: voice-activity detection, or the push-to-talk key.
 MODES: tuple[str, ...] = ("vad", "push-to-talk")
-#: The segmenter's ``(probe_s, quiet_s)`` per detector when not given: Silero's decision already lags
-#: the end of speech by about 80 ms (docs/listen.md), the energy detector's by one frame.
-ENDPOINT_S: dict[str, tuple[float, float]] = {"silero": (0.01, 0.02), "energy": (0.03, 0.07)}
 #: The kinds of :class:`Notice` (see the module docstring).
 NOTICES: tuple[str, ...] = ("too short", "too long", "no speech", "not decoded", "rejected", "no face", "face back",
                             "camera lost", "camera back", "microphone lost")
@@ -94,14 +91,19 @@ class ListenSettings:
     Attributes:
         mode: one of :data:`MODES`.
         vad: the acoustic voice-activity detector of ``vad`` mode, one of
-            :data:`~navir_avsr.live.vad.VAD_KINDS`: ``silero`` (a trained network) or ``energy``.
+            :data:`~navir_avsr.live.vad.VAD_KINDS`: ``silero`` (a trained network; in a quiet room,
+            its floor below :data:`~navir_avsr.live.segment.QUIET_FLOOR_DB`, speech also needs the
+            energy detector, which ends it sooner) or ``energy``.
         lips_gate: with a model that reads lips and a face in the picture, a frame is speech only
             while the mouth moves (:class:`~navir_avsr.live.vad.LipActivity`): talk around the
             operator is not theirs. Off by default: it can cut into a command whose mouth the
             measure misses (docs/listen.md has the figures).
         crop: how video frames are read, one of :data:`~navir_avsr.live.lips.CROP_MODES`.
         pre_roll_s, post_roll_s: silence kept before and after the speech in the recognizer's clip.
-        probe_s, quiet_s: the segmenter's (:mod:`navir_avsr.live.segment`); None: :data:`ENDPOINT_S` of ``vad``.
+        probe_s, quiet_s, settled_probe_s, settled_quiet_s: the segmenter's
+            (:class:`~navir_avsr.live.segment.VadSegmenter`); the settled ones count the silence the
+            trained detector hears too (it lags the end of speech by about 80 ms, and no pause inside a
+            word silences it, docs/listen.md).
         min_face_share: a command whose lip crops followed a detected face in less than this share
             of its frames needs confirmation.
         min_seen_share: a command with camera frames for less than this share of its instants is
@@ -121,8 +123,10 @@ class ListenSettings:
     pre_roll_s: float = 0.2
     post_roll_s: float = 0.2
     onset_s: float = 0.03
-    probe_s: float | None = None
-    quiet_s: float | None = None
+    probe_s: float = 0.03
+    quiet_s: float = 0.07
+    settled_probe_s: float = 0.01
+    settled_quiet_s: float = 0.02
     hangover_s: float = 0.3
     min_speech_s: float = 0.25
     max_speech_s: float = 8.0
@@ -140,9 +144,6 @@ class ListenSettings:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.vad not in VAD_KINDS:
             raise ValueError(f"vad must be one of {VAD_KINDS}, got {self.vad!r}")
-        probe, quiet = ENDPOINT_S[self.vad]
-        object.__setattr__(self, "probe_s", probe if self.probe_s is None else self.probe_s)
-        object.__setattr__(self, "quiet_s", quiet if self.quiet_s is None else self.quiet_s)
         if self.crop not in CROP_MODES:
             raise ValueError(f"crop must be one of {CROP_MODES}, got {self.crop!r}")
         if self.pre_roll_s < 0 or self.post_roll_s < 0:
@@ -236,6 +237,7 @@ class _Loop:
         if settings.mode == "vad":
             self.seg: VadSegmenter | PushToTalk = VadSegmenter(
                 onset_s=settings.onset_s, probe_s=settings.probe_s, quiet_s=settings.quiet_s,
+                settled_probe_s=settings.settled_probe_s, settled_quiet_s=settings.settled_quiet_s,
                 hangover_s=settings.hangover_s,
                 min_speech_s=settings.min_speech_s, max_speech_s=settings.max_speech_s,
                 split_gap_s=settings.split_gap_s)
@@ -292,10 +294,19 @@ class _Loop:
         for i in range(n):
             self.frames_done += 1
             t = self.frames_done * FRAME_SAMPLES / SAMPLE_RATE
-            voiced = self.vad(x[i * FRAME_SAMPLES:(i + 1) * FRAME_SAMPLES])
+            frame = x[i * FRAME_SAMPLES:(i + 1) * FRAME_SAMPLES]
+            voiced = self.vad(frame)
+            settled = False
+            if self.vad is not self.energy:
+                # In a quiet room the energy detector hears the end of speech to the frame, some 70 ms before
+                # the trained one lets go of it; in a loud one only the trained detector can tell. The trained
+                # one's silence is settled: no pause inside a word reaches it.
+                settled = not voiced
+                loud = self.energy(frame)
+                voiced = voiced and (loud or self.energy.floor_db > QUIET_FLOOR_DB)
             if voiced and self._lips_watched(t):
                 voiced = self.lip_motion.moving(t)
-            for d in self.seg.step(voiced, t):
+            for d in self.seg.step(voiced, t, settled):
                 yield from self._decide(d)
         self.pending = x[n * FRAME_SAMPLES:].copy()
         if self.streams:

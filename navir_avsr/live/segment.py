@@ -48,14 +48,17 @@ import numpy as np
 
 from navir_avsr.media.spec import SAMPLE_RATE
 
-__all__ = ["FRAME_S", "FRAME_SAMPLES", "EnergyVad", "Utterance", "Rejected", "Decision", "VadSegmenter",
-           "PushToTalk", "REJECTIONS", "STAGES"]
+__all__ = ["FRAME_S", "FRAME_SAMPLES", "QUIET_FLOOR_DB", "EnergyVad", "Utterance", "Rejected", "Decision",
+           "VadSegmenter", "PushToTalk", "REJECTIONS", "STAGES"]
 
 #: Length of one VAD frame in seconds, and in samples.
 FRAME_S: float = 0.01
 FRAME_SAMPLES: int = int(round(FRAME_S * SAMPLE_RATE))
 #: The stages at which an utterance is offered (see the module docstring).
 STAGES: tuple[str, ...] = ("probe", "quiet", "final")
+#: An :class:`EnergyVad` floor (dBFS, after pre-emphasis) below which the room is quiet: the energy
+#: detector hears the voice there, to the frame (louder rooms drown it).
+QUIET_FLOOR_DB: float = -50.0
 #: Why heard sound is not a command.
 REJECTIONS: tuple[str, ...] = ("too short", "too long", "no speech")
 
@@ -155,21 +158,30 @@ class VadSegmenter:
 
     def __init__(self, *, onset_s: float = 0.03, probe_s: float = 0.03, quiet_s: float = 0.07,
                  hangover_s: float = 0.3, min_speech_s: float = 0.25, max_speech_s: float = 8.0,
-                 split_gap_s: float = 0.16) -> None:
+                 split_gap_s: float = 0.16, settled_probe_s: float | None = None,
+                 settled_quiet_s: float | None = None) -> None:
         if not 0 < probe_s <= quiet_s < hangover_s:
             raise ValueError("need 0 < probe_s <= quiet_s < hangover_s")
+        settled_probe_s = probe_s if settled_probe_s is None else settled_probe_s
+        settled_quiet_s = quiet_s if settled_quiet_s is None else settled_quiet_s
+        if not 0 < settled_probe_s <= settled_quiet_s <= quiet_s:
+            raise ValueError("need 0 < settled_probe_s <= settled_quiet_s <= quiet_s")
         if not 0 < min_speech_s < max_speech_s:
             raise ValueError("need 0 < min_speech_s < max_speech_s")
         self.onset = max(1, int(round(onset_s / FRAME_S)))
         self.probe = max(1, int(round(probe_s / FRAME_S)))
         self.quiet = max(self.probe, int(round(quiet_s / FRAME_S)))
         self.hangover = max(self.quiet + 1, int(round(hangover_s / FRAME_S)))
+        self.settled_probe = max(1, int(round(settled_probe_s / FRAME_S)))
+        self.settled_quiet = max(self.settled_probe, int(round(settled_quiet_s / FRAME_S)))
         self.min_speech_s, self.max_speech_s, self.split_gap_s = min_speech_s, max_speech_s, split_gap_s
         self._reset()
 
     def _reset(self) -> None:
         self._state = "idle"  # idle | speech | overlong
         self._run = 0  # voiced frames in a row (idle), silent frames in a row (speech, overlong)
+        self._settled = 0  # silent frames in a row that the slower detector calls silent too
+        self._offered: set[str] = set()  # the stages offered in this silence
         self._start = self._end = 0.0
         self._pauses: list[tuple[float, float]] = []
 
@@ -187,8 +199,14 @@ class VadSegmenter:
         """The loop took the utterance offered at ``quiet`` as a whole command: it is over."""
         self._reset()
 
-    def step(self, voiced: bool, t: float) -> list[Decision]:
-        """One frame ending at audio time ``t``; returns what it decides (mostly nothing)."""
+    def step(self, voiced: bool, t: float, settled: bool = False) -> list[Decision]:
+        """One frame ending at audio time ``t``; returns what it decides (mostly nothing).
+
+        ``settled``: a slower detector, one that no pause inside a word silences (a trained one that
+        lags the end of speech), says this silent frame is silent too; after ``settled_probe_s`` and
+        ``settled_quiet_s`` of such frames the probe and quiet stages come at once, not waiting for
+        ``probe_s`` and ``quiet_s``.
+        """
         frame_start = t - FRAME_S
         if self._state == "idle":
             if not voiced:
@@ -202,12 +220,14 @@ class VadSegmenter:
         if voiced:
             if self._state == "speech" and self._run * FRAME_S >= self.split_gap_s:
                 self._pauses.append((self._end, frame_start))
-            self._run, self._end = 0, t
+            self._run, self._settled, self._end = 0, 0, t
+            self._offered = set()
             if self._state == "speech" and self._end - self._start > self.max_speech_s:
                 self._state = "overlong"
                 return [Rejected("too long", self._start, self._end, t)]
             return []
         self._run += 1
+        self._settled = self._settled + 1 if settled else 0
         if self._state == "overlong":
             if self._run >= self.hangover:
                 self._reset()
@@ -215,10 +235,11 @@ class VadSegmenter:
         dur = self._end - self._start
         out: list[Decision] = []
         if dur >= self.min_speech_s:
-            if self._run == self.probe:
-                out.append(self._utterance("probe", t))
-            if self._run == self.quiet:
-                out.append(self._utterance("quiet", t))
+            for stage, plain, fast in (("probe", self.probe, self.settled_probe), ("quiet", self.quiet,
+                                                                                   self.settled_quiet)):
+                if stage not in self._offered and (self._run >= plain or self._settled >= fast):
+                    self._offered.add(stage)
+                    out.append(self._utterance(stage, t))
         if self._run >= self.hangover:
             out.append(self._utterance("final", t) if dur >= self.min_speech_s
                        else Rejected("too short", self._start, self._end, t))
@@ -254,7 +275,7 @@ class PushToTalk:
     """
 
     def __init__(self, vad: EnergyVad, *, min_speech_s: float = 0.25, max_speech_s: float = 8.0,
-                 quiet_db: float = -50.0) -> None:
+                 quiet_db: float = QUIET_FLOOR_DB) -> None:
         if not 0 < min_speech_s < max_speech_s:
             raise ValueError("need 0 < min_speech_s < max_speech_s")
         self.vad, self.quiet_db = vad, float(quiet_db)
@@ -272,8 +293,8 @@ class PushToTalk:
         """The key was pressed at audio time ``t``."""
         self._presses.append(float(t))
 
-    def step(self, voiced: bool, t: float) -> list[Decision]:
-        """One frame ending at audio time ``t``."""
+    def step(self, voiced: bool, t: float, settled: bool = False) -> list[Decision]:
+        """One frame ending at audio time ``t`` (``settled`` as :meth:`VadSegmenter.step`'s: the key decides)."""
         out: list[Decision] = []
         while self._presses and self._presses[0] <= t:
             press = self._presses.popleft()
