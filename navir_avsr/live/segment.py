@@ -8,11 +8,9 @@ The voice-activity detector, :class:`EnergyVad`: the frame's energy after pre-em
 noise floor tracked as the minimum of the 50 ms smoothed energy over the last ``floor_window_s``
 (minimum statistics: speech always has pauses, so the floor follows the background, and a
 machine that starts running becomes the new floor within that window). Speech begins ``on_db``
-above the floor and goes on while frames stay ``off_db`` above it (hysteresis). Why energy and
-not a trained detector: ``webrtcvad`` 1.0.1 is a source package needing a C compiler (the
-``webrtcvad-wheels`` fork has wheels), and a trained detector would add a model file; an
-energy detector needs neither and endpoints a clean or moderately noisy stream to the frame. It
-does not work with loud machinery (-10 dB): there the operator uses the push-to-talk key.
+above the floor and goes on while frames stay ``off_db`` above it (hysteresis). It endpoints clean or
+moderately noisy speech to the frame, and cannot hear speech under loud machinery: there the
+listening loop relies on the trained detector of :mod:`.vad` (or the push-to-talk key).
 
 :class:`VadSegmenter`, the endpointer, turns voiced frames into utterances at three stages
 (:data:`STAGES`):
