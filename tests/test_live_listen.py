@@ -205,6 +205,33 @@ def test_a_camera_lost_mid_stream_is_reported_and_its_commands_are_not_guessed(t
     assert [h.sentence for h in heard(out)] == ["grab the mouse", "go home"] and "camera lost" not in notices(out)
 
 
+def test_a_frozen_camera_is_reported_its_picture_is_not_read_and_it_comes_back(tmp_path):
+    wav, _ = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 1.0), ("s", 2.5), ("v", 0.9), ("s", 2.0)])
+    # The picture stops changing at 2.0 s (a hung driver repeats its last frame) and moves again at 5.5 s.
+    n = int(round(7.5 * FPS))
+    frames = np.stack([np.full(LIP_SHAPE, 200 if 50 <= i < 137 else 4 * i % 256, np.uint8) for i in range(n)])
+    write_video(tmp_path / "s.mp4", frames, FPS)
+    out, _ = hear(wav, tmp_path / "s.mp4")
+    events = [(o.event, round(o.t, 1)) for o in out if isinstance(o, Notice)]
+    frozen = [t for e, t in events if e == "camera frozen"]
+    back = [t for e, t in events if e == "camera back"]
+    assert frozen and 3.9 <= frozen[0] <= 4.2 and back == [5.5] and "camera lost" not in notices(out)
+    # The command said while it was frozen is not read from a still picture; the first one is heard.
+    assert [h.sentence for h in heard(out)] == ["grab the mouse"]
+    assert "not decoded" in notices(out)
+
+
+def test_a_microphone_giving_exact_zeros_is_reported_and_then_its_return(tmp_path):
+    x = np.concatenate([voice(0.6), np.zeros(int(1.5 * SR), np.float32), voice(0.9)])
+    x = x + np.concatenate([floor(0.6), np.zeros(int(1.5 * SR), np.float32), floor(0.9)])
+    x = np.concatenate([floor(0.5), x, floor(1.0)])
+    write_wav(tmp_path / "z.wav", x, SR)
+    out, _ = hear(tmp_path / "z.wav")
+    events = [(o.event, round(o.t, 1)) for o in out if isinstance(o, Notice)]
+    assert ("microphone silent", 2.1) in events and ("microphone back", 2.6) in events
+    assert [h.sentence for h in heard(out)] == ["grab the mouse", "go home"]  # the loop went on
+
+
 def test_a_face_that_leaves_makes_its_command_need_confirmation(tmp_path):
     wav, mp4 = write_stream(tmp_path / "s", [("s", 0.5), ("v", 0.6), ("s", 1.5), ("v", 0.9), ("s", 1.0)], face=True)
     out, _ = hear(wav, mp4, settings=ListenSettings(vad="energy", crop="face"))

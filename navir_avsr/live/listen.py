@@ -29,6 +29,10 @@ whoever acts on commands must ask the operator first. Sound that is not a comman
                           (``Recognition.outside``); the detail names the nearest command
 ``no face``/``face back`` the face left the picture / came back
 ``camera lost``/``back``  no frame for ``max_video_gap_s`` (unplugged, stalled) / frames again
+``camera frozen``         the same picture for ``max_frozen_s`` (a hung driver): its frames are not
+                          read as lips until the picture changes ("camera back")
+``microphone silent``     exact digital zeros for ``max_zeros_s`` (muted, a dead input); ``back``
+                          when sound returns
 ``microphone lost``       the audio stopped: the loop ends (nothing can be placed without it)
 ========================  =====================================================================
 
@@ -81,7 +85,8 @@ __all__ = ["listen", "Heard", "Notice", "ListenSettings", "NOTICES", "MODES"]
 MODES: tuple[str, ...] = ("vad", "push-to-talk")
 #: The kinds of :class:`Notice` (see the module docstring).
 NOTICES: tuple[str, ...] = ("too short", "too long", "no speech", "not decoded", "rejected", "no face", "face back",
-                            "camera lost", "camera back", "microphone lost")
+                            "camera lost", "camera back", "camera frozen", "microphone silent", "microphone back",
+                            "microphone lost")
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,8 @@ class ListenSettings:
         min_seen_share: a command with camera frames for less than this share of its instants is
             not decoded by a model that needs lips.
         max_video_gap_s: no camera frame for this long (on the audio clock) is a lost camera.
+        max_frozen_s: the same picture for this long is a frozen camera.
+        max_zeros_s: exact zeros from the microphone for this long are a silent microphone.
         max_splits: pauses tried (longest first) when splitting two commands run together.
         cross_check: a command is sure only if it also decodes, sure and the same, from a second cut
             with just ``probe_s`` of the silence after it (module docstring); no early "quiet" answer.
@@ -134,6 +141,8 @@ class ListenSettings:
     min_face_share: float = 0.5
     min_seen_share: float = 0.5
     max_video_gap_s: float = 0.5
+    max_frozen_s: float = 2.0
+    max_zeros_s: float = 1.0
     max_splits: int = 3
     cross_check: bool = False
     horizon_s: float = 30.0
@@ -248,6 +257,11 @@ class _Loop:
         self.after = 0.0  # end of the last command's speech: the next clip's margin starts no earlier
         self.camera_down = False
         self.face_down = False
+        self.last_image: np.ndarray | None = None
+        self.last_t = 0.0  # the instant of the last frame read
+        self.frozen_since: float | None = None  # the instant of the first frame of an unchanged picture
+        self.zeros_s = 0.0  # exact zeros from the microphone, in a row
+        self.mic_silent = False
         self.heard = False  # any speech or sound at all (for the "no speech" of a silent stream)
         self.chunk: AudioChunk | None = None
         self.held: tuple[Utterance, _Cut, float] | None = None  # a sure probe, its cut, its latency when decoded
@@ -288,6 +302,17 @@ class _Loop:
 
     def _audio(self, chunk: AudioChunk) -> Iterator[Heard | Notice]:
         self.chunk = chunk
+        if chunk.samples.size and not np.any(chunk.samples):
+            self.zeros_s += chunk.samples.size / SAMPLE_RATE
+            if self.zeros_s >= self.s.max_zeros_s and not self.mic_silent:
+                self.mic_silent = True
+                yield Notice("microphone silent", chunk.t, f"the microphone has given exact zeros for "
+                                                           f"{self.zeros_s:.1f} s: muted, or a dead input")
+        elif chunk.samples.size:
+            self.zeros_s = 0.0
+            if self.mic_silent:
+                self.mic_silent = False
+                yield Notice("microphone back", chunk.t)
         self.audio.append(chunk.samples)
         x = np.concatenate([self.pending, chunk.samples]) if self.pending.size else chunk.samples
         n = len(x) // FRAME_SAMPLES
@@ -329,6 +354,19 @@ class _Loop:
     def _frame(self, frame: VideoFrame) -> Iterator[Notice]:
         if not self.use_video:
             return
+        last, self.last_image = self.last_image, frame.image.copy()
+        if last is not None and last.shape == frame.image.shape and np.array_equal(last, frame.image):
+            self.frozen_since = self.frozen_since if self.frozen_since is not None else self.last_t
+            if frame.t - self.frozen_since >= self.s.max_frozen_s:
+                if not self.camera_down:  # the picture is not read as lips; "camera back" when it changes
+                    self.camera_down = True
+                    yield Notice("camera frozen", frame.t, f"the picture has not changed for "
+                                                           f"{frame.t - self.frozen_since:.1f} s: its lips are "
+                                                           f"not read until it does")
+                return
+        else:
+            self.frozen_since = None
+        self.last_t = frame.t
         crop, face = self.cropper(frame.image)
         for k, got in self.grid.push(frame.t, (crop, face)):
             self.lips.put(k, None if got is None else got[0], got is not None and got[1])
