@@ -356,3 +356,41 @@ def test_a_fusion_model_decodes_from_the_audio_when_the_camera_gives_nothing(tmp
     assert h.sentence == "grab the mouse" and rec.uses[-1] == "audio"
     audio, frames = rec.calls[-1]
     assert frames is not None and abs(len(frames) / 25 - len(audio) / 16000) <= 0.5 / 25 + 1e-9
+
+
+class JumpySource:
+    """A stream whose video timestamps jump (a capture clock that was reset or skipped), as a Source gives it.
+
+    The audio is ``wav``'s, in 10 ms chunks; the video frames are one per 40 ms of it, stamped with
+    their true time plus ``jump(t)``; items come in timestamp order.
+    """
+
+    has_video, realtime, name = True, False, "jumpy"
+
+    def __init__(self, x, jump):
+        self.x, self.jump, self.closed = x, jump, False
+
+    def __iter__(self):
+        from navir_avsr.live.stream import VideoFrame
+
+        n = len(self.x) // 160
+        for j in range(n):
+            t = j * 0.01
+            yield AudioChunk(t, self.x[j * 160:(j + 1) * 160], 0.0)
+            if j % 4 == 0:
+                yield VideoFrame(max(0.0, t + self.jump(t)), np.full(LIP_SHAPE, 4 * j % 256, np.uint8), 0.0)
+
+    def close(self):
+        self.closed = True
+
+
+@pytest.mark.parametrize("jump", [lambda t: 1.0 if t >= 2.0 else 0.0, lambda t: -0.7 if t >= 2.0 else 0.0])
+def test_video_timestamps_that_jump_are_placed_as_they_say_and_the_loop_goes_on(jump):
+    x = np.concatenate([voice(d) if k == "v" else np.zeros(int(round(d * SR)), np.float32)
+                        for k, d in [("s", 0.5), ("v", 0.6), ("s", 1.5), ("v", 0.9), ("s", 1.5)]])
+    x = x + floor(len(x) / SR)
+    src = JumpySource(x, jump)
+    out = list(listen(src, Bursts(), ListenSettings(vad="energy")))
+    # The loop cannot know a stamp is wrong: frames are placed where they say (a frame stamped before its
+    # predecessor counts as simultaneous), instants with no frame are missing, and the commands still come.
+    assert src.closed and [h.sentence for h in heard(out)] == ["grab the mouse", "go home"]
