@@ -107,3 +107,35 @@ def test_a_gap_in_the_camera_restarts_the_lips_measure():
     assert lips.last_moved == 15 / FPS and lips.moving(15 / FPS + 0.2) and not lips.moving(15 / FPS + 0.5)
     with pytest.raises(ValueError):
         LipActivity(FPS, threshold=0)
+
+
+@needs_silero
+def test_in_a_loud_room_the_loop_hears_the_command_the_energy_detector_cannot(tmp_path, clips):
+    import torch
+
+    from navir_avsr import Recognizer
+    from navir_avsr.live import FileSource, Heard, ListenSettings, listen
+    from navir_avsr.media.io import write_wav
+    from navir_avsr.model.recognizer import shipped_models
+
+    if "audio" not in shipped_models():
+        pytest.skip("the audio model is not shipped here")
+    torch.set_num_threads(1)
+    clip = clips[1]
+    spf = SAMPLE_RATE // int(FPS)
+    lead = np.zeros(int(FPS) * spf, np.float32)  # 1 s before and after the command
+    speech = np.concatenate([lead, clip.audio[: len(clip.frames) * spf], lead]).astype(np.float64)
+    noise = noise_source("machinery", "test").sample(speech.size, SAMPLE_RATE, np.random.default_rng(3))
+    inside = slice(lead.size, lead.size + clip.audio.size)
+    k = np.sqrt(np.mean(speech[inside] ** 2) / (np.mean(noise ** 2) * 10 ** 0.5))  # -5 dB over the command
+    x = speech + k * noise
+    write_wav(tmp_path / "loud.wav", (x / max(1.0, np.abs(x).max())).astype(np.float32), SAMPLE_RATE)
+    rec = Recognizer.load("audio")
+
+    def heard(vad: str) -> list:
+        return [o for o in listen(FileSource(tmp_path / "loud.wav"), rec, ListenSettings(vad=vad))
+                if isinstance(o, Heard)]
+
+    got = heard("silero")
+    assert len(got) == 1 and 0.8 < got[0].t_start < 1.0 + clip.words[0].start + 0.2
+    assert not heard("energy")  # the machine is the energy detector's floor: it hears no command

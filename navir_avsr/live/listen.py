@@ -96,9 +96,9 @@ class ListenSettings:
     Attributes:
         mode: one of :data:`MODES`.
         vad: the acoustic voice-activity detector of ``vad`` mode, one of
-            :data:`~navir_avsr.live.vad.VAD_KINDS`: ``silero`` (a trained network; in a quiet room,
-            its floor below :data:`~navir_avsr.live.segment.QUIET_FLOOR_DB`, speech also needs the
-            energy detector, which ends it sooner) or ``energy``.
+            :data:`~navir_avsr.live.vad.VAD_KINDS`: ``silero`` (a trained network, in a loud room;
+            in a quiet one, the energy floor below :data:`~navir_avsr.live.segment.QUIET_FLOOR_DB`,
+            the energy detector, which hears speech to the frame) or ``energy`` (everywhere).
         lips_gate: with a model that reads lips and a face in the picture, a frame is speech only
             while the mouth moves (:class:`~navir_avsr.live.vad.LipActivity`): talk around the
             operator is not theirs. Off by default: it can cut into a command whose mouth the
@@ -323,12 +323,14 @@ class _Loop:
             voiced = self.vad(frame)
             settled = False
             if self.vad is not self.energy:
-                # In a quiet room the energy detector hears the end of speech to the frame, some 70 ms before
-                # the trained one lets go of it; in a loud one only the trained detector can tell. The trained
-                # one's silence is settled: no pause inside a word reaches it.
-                settled = not voiced
-                loud = self.energy(frame)
-                voiced = voiced and (loud or self.energy.floor_db > QUIET_FLOOR_DB)
+                # In a quiet room the energy detector hears speech to the frame: its start, and its end some
+                # 70 ms before the trained one lets go of it. In a loud one only the trained detector can
+                # tell, and its silence is settled: no pause inside a word reaches it.
+                heard = self.energy(frame)
+                if self.energy.floor_db <= QUIET_FLOOR_DB:
+                    voiced = heard
+                else:
+                    settled = not voiced
             if voiced and self._lips_watched(t):
                 voiced = self.lip_motion.moving(t)
             for d in self.seg.step(voiced, t, settled):
