@@ -62,7 +62,7 @@ def test_outside_the_grammar_a_cough_and_silence_are_never_a_sure_command_when_c
     write_video(tmp_path / "s.mp4", np.concatenate(frames), FPS)
 
     source = FileSource(tmp_path / "s.wav", tmp_path / "s.mp4")
-    out = list(listen(source, recognizer, ListenSettings(cross_check=True)))
+    out = list(listen(source, recognizer, ListenSettings(cross_check=True, vad="energy")))
     heard = [o for o in out if isinstance(o, Heard)]
     assert heard  # the speech was heard, and decoded ...
     assert all(h.confirm and h.why for h in heard)  # ... but never as a sure command
@@ -70,6 +70,10 @@ def test_outside_the_grammar_a_cough_and_silence_are_never_a_sure_command_when_c
     cough_at = sum(len(a) for a in audio[:-2]) / SAMPLE_RATE
     at_cough = [o for o in out if abs((o.t_start if isinstance(o, Heard) else o.t) - cough_at) < 0.2]
     assert at_cough and all(isinstance(o, Notice) and o.event == "too short" or o.confirm for o in at_cough)
+    # The trained detector does not take the cough for speech at all, and the lips did not move.
+    out = list(listen(FileSource(tmp_path / "s.wav", tmp_path / "s.mp4"), recognizer, ListenSettings(cross_check=True)))
+    assert not [o for o in out if abs((o.t_start if isinstance(o, Heard) else o.t) - cough_at) < 0.2]
+    assert [o for o in out if isinstance(o, Heard)] and all(o.confirm for o in out if isinstance(o, Heard))
 
     # Silence alone: one notice, nothing decoded.
     write_wav(tmp_path / "q.wav", 1e-3 * np.random.default_rng(9).standard_normal(3 * SAMPLE_RATE), SAMPLE_RATE)

@@ -164,3 +164,19 @@ def test_a_settled_silence_brings_the_probe_and_quiet_sooner_and_an_unsettled_on
     assert [round(d.at, 2) for d in late[:2]] == [1.03, 1.06]
     with pytest.raises(ValueError):
         VadSegmenter(settled_probe_s=0.05, settled_quiet_s=0.02)
+
+
+def test_an_onset_starts_where_the_faster_detector_heard_it_within_the_backdate():
+    from navir_avsr.live.segment import MAX_BACKDATE_S
+
+    def start(since):
+        seg = VadSegmenter()
+        out, j = [], 0
+        for voiced in [False] * 100 + [True] * 100 + [False] * 40:
+            j += 1
+            out += seg.step(voiced, j * FRAME_S, since=since if voiced else None)
+        return out[-1].start
+
+    assert start(None) == pytest.approx(1.0)
+    assert start(0.95) == pytest.approx(0.95)  # 50 ms before the onset the slower detector gave
+    assert start(1.0 - MAX_BACKDATE_S - 0.1) == pytest.approx(1.0)  # too far back to be this voice

@@ -74,7 +74,7 @@ from navir_avsr.media.spec import MAX_CLIP_SECONDS, SAMPLE_RATE
 
 from .align import FrameGrid
 from .lips import CROP_MODES, LipCropper
-from .segment import FRAME_SAMPLES, QUIET_FLOOR_DB, EnergyVad, PushToTalk, Rejected, Utterance, VadSegmenter
+from .segment import FRAME_S, FRAME_SAMPLES, QUIET_FLOOR_DB, EnergyVad, PushToTalk, Rejected, Utterance, VadSegmenter
 from .stream import AudioChunk, DeviceBack, DeviceLost, KeyPress, LiveError, Source, VideoFrame
 from .timeline import AudioTimeline, LipSlice, LipTimeline
 from .vad import VAD_KINDS, LipActivity, SileroVad
@@ -96,9 +96,9 @@ class ListenSettings:
     Attributes:
         mode: one of :data:`MODES`.
         vad: the acoustic voice-activity detector of ``vad`` mode, one of
-            :data:`~navir_avsr.live.vad.VAD_KINDS`: ``silero`` (a trained network, in a loud room;
-            in a quiet one, the energy floor below :data:`~navir_avsr.live.segment.QUIET_FLOOR_DB`,
-            the energy detector, which hears speech to the frame) or ``energy`` (everywhere).
+            :data:`~navir_avsr.live.vad.VAD_KINDS`: ``silero`` (a trained network; in a quiet room,
+            the energy floor below :data:`~navir_avsr.live.segment.QUIET_FLOOR_DB`, the energy
+            detector must hear the speech too, and gives its start and end) or ``energy`` alone.
         lips_gate: with a model that reads lips and a face in the picture, a frame is speech only
             while the mouth moves (:class:`~navir_avsr.live.vad.LipActivity`): talk around the
             operator is not theirs. Off by default: it can cut into a command whose mouth the
@@ -253,6 +253,7 @@ class _Loop:
         else:
             self.seg = PushToTalk(self.energy, min_speech_s=settings.min_speech_s, max_speech_s=settings.max_speech_s)
         self.pending = np.zeros(0, np.float32)  # samples not yet making a whole VAD frame
+        self.energy_since: float | None = None  # where the energy detector's current voiced run began
         self.frames_done = 0
         self.after = 0.0  # end of the last command's speech: the next clip's margin starts no earlier
         self.camera_down = False
@@ -321,19 +322,22 @@ class _Loop:
             t = self.frames_done * FRAME_SAMPLES / SAMPLE_RATE
             frame = x[i * FRAME_SAMPLES:(i + 1) * FRAME_SAMPLES]
             voiced = self.vad(frame)
-            settled = False
+            settled, since = False, None
             if self.vad is not self.energy:
-                # In a quiet room the energy detector hears speech to the frame: its start, and its end some
-                # 70 ms before the trained one lets go of it. In a loud one only the trained detector can
-                # tell, and its silence is settled: no pause inside a word reaches it.
+                # Both must hear speech in a quiet room, where the energy detector hears it to the frame: its
+                # start (the trained one's onset lags by about 50 ms) and its end, some 70 ms before the
+                # trained one lets go of it. In a loud room only the trained detector can tell, and its
+                # silence is settled: no pause inside a word reaches it.
                 heard = self.energy(frame)
+                self.energy_since = (self.energy_since if self.energy_since is not None else t - FRAME_S) \
+                    if heard else None
                 if self.energy.floor_db <= QUIET_FLOOR_DB:
-                    voiced = heard
+                    voiced, since = voiced and heard, self.energy_since
                 else:
                     settled = not voiced
             if voiced and self._lips_watched(t):
                 voiced = self.lip_motion.moving(t)
-            for d in self.seg.step(voiced, t, settled):
+            for d in self.seg.step(voiced, t, settled, since):
                 yield from self._decide(d)
         self.pending = x[n * FRAME_SAMPLES:].copy()
         if self.streams:

@@ -46,8 +46,8 @@ import numpy as np
 
 from navir_avsr.media.spec import SAMPLE_RATE
 
-__all__ = ["FRAME_S", "FRAME_SAMPLES", "QUIET_FLOOR_DB", "EnergyVad", "Utterance", "Rejected", "Decision",
-           "VadSegmenter", "PushToTalk", "REJECTIONS", "STAGES"]
+__all__ = ["FRAME_S", "FRAME_SAMPLES", "QUIET_FLOOR_DB", "MAX_BACKDATE_S", "EnergyVad", "Utterance", "Rejected",
+           "Decision", "VadSegmenter", "PushToTalk", "REJECTIONS", "STAGES"]
 
 #: Length of one VAD frame in seconds, and in samples.
 FRAME_S: float = 0.01
@@ -57,6 +57,8 @@ STAGES: tuple[str, ...] = ("probe", "quiet", "final")
 #: An :class:`EnergyVad` floor (dBFS, after pre-emphasis) below which the room is quiet: the energy
 #: detector hears the voice there, to the frame (louder rooms drown it).
 QUIET_FLOOR_DB: float = -50.0
+#: How far before the detector's onset a faster one's may start an utterance (:meth:`VadSegmenter.step`).
+MAX_BACKDATE_S: float = 0.2
 #: Why heard sound is not a command.
 REJECTIONS: tuple[str, ...] = ("too short", "too long", "no speech")
 
@@ -197,13 +199,15 @@ class VadSegmenter:
         """The loop took the utterance offered at ``quiet`` as a whole command: it is over."""
         self._reset()
 
-    def step(self, voiced: bool, t: float, settled: bool = False) -> list[Decision]:
+    def step(self, voiced: bool, t: float, settled: bool = False, since: float | None = None) -> list[Decision]:
         """One frame ending at audio time ``t``; returns what it decides (mostly nothing).
 
         ``settled``: a slower detector, one that no pause inside a word silences (a trained one that
         lags the end of speech), says this silent frame is silent too; after ``settled_probe_s`` and
         ``settled_quiet_s`` of such frames the probe and quiet stages come at once, not waiting for
         ``probe_s`` and ``quiet_s``.
+        ``since``: where a faster detector heard this voice begin (the trained one's onset lags); an
+        utterance that starts at this frame starts there, if that is at most :data:`MAX_BACKDATE_S` earlier.
         """
         frame_start = t - FRAME_S
         if self._state == "idle":
@@ -212,7 +216,10 @@ class VadSegmenter:
                 return []
             self._run += 1
             if self._run >= self.onset:
-                self._state, self._start, self._end, self._run = "speech", t - self._run * FRAME_S, t, 0
+                start = t - self._run * FRAME_S
+                if since is not None and start - MAX_BACKDATE_S - 1e-9 <= since < start:
+                    start = since
+                self._state, self._start, self._end, self._run = "speech", start, t, 0
                 self._pauses = []
             return []
         if voiced:
@@ -291,8 +298,9 @@ class PushToTalk:
         """The key was pressed at audio time ``t``."""
         self._presses.append(float(t))
 
-    def step(self, voiced: bool, t: float, settled: bool = False) -> list[Decision]:
-        """One frame ending at audio time ``t`` (``settled`` as :meth:`VadSegmenter.step`'s: the key decides)."""
+    def step(self, voiced: bool, t: float, settled: bool = False, since: float | None = None) -> list[Decision]:
+        """One frame ending at audio time ``t`` (``settled``, ``since``: as :meth:`VadSegmenter.step`'s; the key
+        decides here)."""
         out: list[Decision] = []
         while self._presses and self._presses[0] <= t:
             press = self._presses.popleft()
