@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from navir_avsr.data.backends import Backend, JobFailure, LocalBackend, environment
-from navir_avsr.media.atomic import WriteError, atomic_write, remove_stale_temporaries, writing
+from navir_avsr.runtime.atomic import WriteError, atomic_write, remove_stale_temporaries, writing
+from navir_avsr.runtime.backends import Backend, JobFailure, LocalBackend, environment
 
 from .errors import AgentsError
 from .factory import ModelUnavailableError, check_modality, model_name, resolve_recognizer
@@ -287,7 +287,7 @@ def _assemble(out: Path, work: Path, n: int, settings: dict, env_kwargs: Mapping
     """
     from concurrent.futures.process import BrokenProcessPool
 
-    from navir_avsr.data.workers import worker_pool
+    from navir_avsr.runtime.workers import worker_pool
 
     staging = work / "dataset"
     shutil.rmtree(staging, ignore_errors=True)
@@ -340,7 +340,7 @@ def _build(out: Path, work: Path, staging: Path, n: int, settings: dict, env_kwa
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    from navir_avsr.training.evaluate import versions
+    from navir_avsr.runtime.versions import versions
 
     from .factory import command_env_spec
 

@@ -25,12 +25,12 @@ speaker and noise from the seed. So every command (every sentence family) is
 covered once ``n_episodes >= len(commands)``, in the env's own proportions
 (uniform over commands).
 
-Episodes run on a backend (:mod:`navir_avsr.data.backends`): spawn-safe worker processes of this
+Episodes run on a backend (:mod:`navir_avsr.runtime.backends`): spawn-safe worker processes of this
 machine (``workers > 1``), this process (``workers == 1``), or the actors of a Ray cluster
 (``backend=RayBackend(...)``); the records are the same on every backend. Each finished
 episode is appended to ``out_jsonl`` as one JSON line at once, so a crash loses nothing
 already computed, and ``resume=True`` runs only the episodes the file lacks; local workers die with this process
-(:mod:`navir_avsr.data.workers`). An episode that raises is recorded as a
+(:mod:`navir_avsr.runtime.workers`). An episode that raises is recorded as a
 failed episode (``error`` holds the reason) and the run goes on; when a worker
 process dies, the episodes it took down are re-run, so only the episode that
 kills its worker is recorded as failed.
@@ -50,10 +50,10 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from navir_avsr.data.backends import Backend, JobFailure, LocalBackend
-from navir_avsr.data.workers import trim_heap
 from navir_avsr.lang.grammar import COMMANDS, VERBS, Command, check_verbs
-from navir_avsr.media.atomic import JsonlAppender, atomic_write, writing
+from navir_avsr.runtime.atomic import JsonlAppender, atomic_write, writing
+from navir_avsr.runtime.backends import Backend, JobFailure, LocalBackend
+from navir_avsr.runtime.workers import trim_heap
 from navir_env.wrappers import Recognize
 
 from .factory import (
@@ -240,7 +240,7 @@ def run_episode(env_factory_kwargs: Mapping[str, Any], seed: int, policy: Policy
     return record
 
 
-#: Episodes between two :func:`~navir_avsr.data.workers.trim_heap` calls in one process.
+#: Episodes between two :func:`~navir_avsr.runtime.workers.trim_heap` calls in one process.
 TRIM_EVERY = 50
 _episodes_run = 0
 
@@ -292,9 +292,9 @@ def evaluate(n_episodes: int, *, modality: str = "oracle", snr_db: float | tuple
             is dropped) and run only the others. Episode ``i`` depends only on ``seed + i`` and the settings,
             so the summary equals that of an uninterrupted run (timings aside). A missing file starts afresh.
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
-        backend: where the episodes run (:mod:`navir_avsr.data.backends`), e.g. a ``RayBackend``; the
+        backend: where the episodes run (:mod:`navir_avsr.runtime.backends`), e.g. a ``RayBackend``; the
             caller keeps it open (and closes it), so one backend's workers can serve several runs.
-            None: a :class:`~navir_avsr.data.backends.LocalBackend` of ``workers`` processes.
+            None: a :class:`~navir_avsr.runtime.backends.LocalBackend` of ``workers`` processes.
 
     Returns:
         The summary of :func:`summarize` plus the run's settings (``workers`` and ``backend``: where it ran).

@@ -6,7 +6,7 @@
 modality changes. The folder gets, as cells finish:
 
 - ``results.jsonl``: one line per cell, appended whole (one write, fsynced:
-  :class:`~navir_avsr.media.atomic.JsonlAppender`) as the cell ends: the cell's
+  :class:`~navir_avsr.runtime.atomic.JsonlAppender`) as the cell ends: the cell's
   summary (``status: "ok"``), ``"not available"`` for a modality whose model is
   not shipped (never a made-up number), or ``"error"`` with the reason;
 - ``episodes/<modality>_snr<X>.jsonl``: every episode record of a cell, appended
@@ -40,9 +40,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from navir_avsr.data.backends import LocalBackend
-from navir_avsr.media.atomic import JsonlAppender, WriteError, atomic_write, writing
-from navir_avsr.training.evaluate import versions as software_versions
+from navir_avsr.runtime.atomic import JsonlAppender, WriteError, atomic_write, writing
+from navir_avsr.runtime.backends import LocalBackend
+from navir_avsr.runtime.versions import versions as software_versions
 
 __all__ = ["run_sweep", "markdown_table", "plot_success", "success_figure", "wilson"]
 
@@ -92,7 +92,7 @@ def run_sweep(out_dir: str | os.PathLike, snrs: Sequence[float], modalities: Seq
         resume: reuse matching finished cells of an existing ``results.jsonl`` and run the other cells on
             from the episodes their files hold (see the module docstring).
         log: a callable taking one line of progress text (e.g. ``print`` to stderr), or None.
-        backend: where every cell's episodes run (:mod:`navir_avsr.data.backends`, e.g. a ``RayBackend``,
+        backend: where every cell's episodes run (:mod:`navir_avsr.runtime.backends`, e.g. a ``RayBackend``,
             whose workers then keep their env and model from cell to cell); None: ``workers`` local processes.
 
     Returns:

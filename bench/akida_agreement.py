@@ -32,7 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from navir_avsr.data.corpus import Corpus, CorpusSpec  # noqa: E402
 from navir_avsr.lang.grammar import parse  # noqa: E402
-from navir_avsr.training.evaluate import sample_items, versions  # noqa: E402
+from navir_avsr.runtime.versions import versions  # noqa: E402
+from navir_avsr.training.evaluate import sample_items  # noqa: E402
 
 
 def _inputs(rec, clip) -> dict[str, np.ndarray]:

@@ -40,7 +40,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from navir_avsr.data.corpus import Corpus, CorpusSpec  # noqa: E402
-from navir_avsr.training.evaluate import evaluate, versions  # noqa: E402
+from navir_avsr.runtime.versions import versions  # noqa: E402
+from navir_avsr.training.evaluate import evaluate  # noqa: E402
 
 #: The recipe's corpus (recipes/avsr_capacity.sh).
 CORPUS = {"seed": 0, "train_speakers": 1200, "unseen_speakers": 8, "voices": "wide", "train_sentences": 24}

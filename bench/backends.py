@@ -55,7 +55,7 @@ def _first(path: Path, t0_unix: float) -> float:
 
 def run_one(backend_name: str, workers: int, args: argparse.Namespace, out: Path) -> dict:
     from agents import evaluate as ev
-    from navir_avsr.data.backends import make_backend
+    from navir_avsr.runtime.backends import make_backend
 
     path = out / f"{backend_name}_w{workers}.jsonl"
     t0, t0_unix = time.perf_counter(), time.time()

@@ -28,8 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from navir_avsr.data.corpus import CorpusSpec, default_cache_dir  # noqa: E402
+from navir_avsr.data.corpus import CorpusSpec
 from navir_avsr.lang.grammar import NAVIR  # noqa: E402
+from navir_avsr.runtime.cache import default_cache_dir  # noqa: E402
 from navir_avsr.speech.festival import FESTIVAL_VOICES, festival_voices_installed  # noqa: E402
 
 
@@ -80,7 +81,7 @@ def markdown(result: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> dict:
     from navir_avsr.data.folder import FolderCorpus
     from navir_avsr.data.importer import import_folder
-    from navir_avsr.training.evaluate import versions
+    from navir_avsr.runtime.versions import versions
     from navir_avsr.training.finetune import FinetuneConfig, finetune
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -53,10 +53,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from navir_avsr.data.corpus import CorpusSpec, default_cache_dir  # noqa: E402
+from navir_avsr.data.corpus import CorpusSpec
 from navir_avsr.lang.grammar import NAVIR, Command, GrammarError, parse  # noqa: E402
+from navir_avsr.runtime.cache import default_cache_dir  # noqa: E402
+from navir_avsr.runtime.versions import versions  # noqa: E402
 from navir_avsr.speech.festival import FESTIVAL_VOICES, festival_binary, festival_voices_installed  # noqa: E402
-from navir_avsr.training.evaluate import sample_items, score, versions  # noqa: E402
+from navir_avsr.training.evaluate import sample_items, score  # noqa: E402
 
 #: Speaking rates on espeak's scale (175 = each Festival voice's own tempo).
 DEFAULT_RATES: tuple[int, ...] = (150, 175, 200)

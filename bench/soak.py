@@ -9,7 +9,7 @@ Runs episodes of the scripted expert through :func:`agents.evaluate.run_episode`
 operator's clip cache, noise and physics; ``av``, ``audio`` or ``video`` adds the shipped model, as
 ``navir eval`` runs it. For each entry of ``--workers``, 1 runs in this process and ``W > 1`` runs the
 same episodes split into ``W`` contiguous shares, one per spawned worker process
-(:func:`navir_avsr.data.workers.worker_pool`). Every process builds its env first, then records its
+(:func:`navir_avsr.runtime.workers.worker_pool`). Every process builds its env first, then records its
 RSS (``/proc/self/status`` VmRSS, and VmHWM, the peak so far), on glibc the malloc heap in use and
 free (``mallinfo2``), and the operator's clip cache (:class:`navir_env.operator.ClipCache`: clips,
 bytes, evictions) before its first episode (sample ``episodes`` 0) and every ``--every`` of its
@@ -154,7 +154,7 @@ def run(episodes: int, workers: int, *, env_kwargs: dict, seed: int, every: int,
     if workers == 1:
         shares = [soak_share(env_kwargs, list(range(episodes)), seed, every, modality)]
     else:
-        from navir_avsr.data.workers import worker_pool
+        from navir_avsr.runtime.workers import worker_pool
 
         # Contiguous shares, one per worker: each process soaks for its whole share, as a worker of
         # navir eval does, and its samples are its own.

@@ -33,7 +33,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from navir_avsr.data.corpus import Corpus, CorpusSpec  # noqa: E402
-from navir_avsr.training.evaluate import sample_items, versions  # noqa: E402
+from navir_avsr.runtime.versions import versions  # noqa: E402
+from navir_avsr.training.evaluate import sample_items  # noqa: E402
 
 CORPUS = {"seed": 0, "train_speakers": 400, "unseen_speakers": 8, "voices": "wide", "train_sentences": 46}
 CORPUS_ARGS = ["--train-speakers", "400", "--voices", "wide", "--train-sentences", "46"]

@@ -29,7 +29,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from navir_avsr.training.evaluate import versions  # noqa: E402
+from navir_avsr.runtime.versions import versions  # noqa: E402
 
 
 def measure(alpha: float, repeats: int, chunk_ms: float, backend: str) -> dict:

@@ -4,9 +4,9 @@ Usable alone, without any robot: build corpora, train and evaluate recognizers.
 """
 
 from navir_avsr.errors import NavirError
+from navir_avsr.runtime.versions import __version__
 
-__version__ = "0.1.0"
-__all__ = ["NavirError", "Recognition", "RecognitionError", "Recognizer"]
+__all__ = ["__version__", "NavirError", "Recognition", "RecognitionError", "Recognizer"]
 
 
 def __getattr__(name: str):

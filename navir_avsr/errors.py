@@ -10,7 +10,7 @@ class also keeps the builtin base it had (e.g. ``ValueError``), so existing
 ``except ValueError`` callers keep working.
 
 :class:`WriteError` lives here too, beside the root: every layer that writes files raises it
-(:mod:`navir_avsr.media.atomic` first), and the ``navir`` command reports it in one line
+(:mod:`navir_avsr.runtime.atomic` first), and the ``navir`` command reports it in one line
 without importing the layers that raised it.
 
 This module imports nothing, so any layer may import it.

@@ -104,7 +104,7 @@ def test_episodes_trim_the_heap_every_trim_every(monkeypatch):
 def test_trim_heap_reports_whether_it_ran():
     import platform
 
-    from navir_avsr.data.workers import trim_heap
+    from navir_avsr.runtime.workers import trim_heap
 
     ran = trim_heap()
     assert isinstance(ran, bool)

@@ -15,7 +15,7 @@ from agents import bc, factory, sb3
 from agents import evaluate as ev
 from agents.oracle import OracleCommand
 from navir_avsr.lang.grammar import VERBS, check_verbs
-from navir_avsr.training.evaluate import AVSR_VERSIONS, versions
+from navir_avsr.runtime.versions import AVSR_VERSIONS, versions
 from navir_env.wrappers import DecodeCommand
 
 from .agents_helpers import SpyClips, always_go_home

@@ -144,7 +144,7 @@ def test_sigterm_saves_a_checkpoint_that_resume_continues(tmp_path):
     import os
     import signal
 
-    from navir_avsr.data.workers import Terminated, exit_on_sigterm
+    from navir_avsr.runtime.workers import Terminated, exit_on_sigterm
 
     heard = []
 

@@ -1,4 +1,4 @@
-"""navir_avsr.data.backends: every job exactly once, failures as data, dead workers' jobs re-run, Ray = local."""
+"""navir_avsr.runtime.backends: every job exactly once, failures as data, dead workers' jobs re-run, Ray = local."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navir_avsr.data.backends import (
+from navir_avsr.runtime.backends import (
     MAX_ATTEMPTS,
     WORKER_ENV,
     BackendError,
@@ -295,9 +295,9 @@ def test_navir_refuses_an_address_without_the_ray_backend_and_ray_when_absent(mo
 _FRESH_MACHINE = """
 import json, math, os, subprocess, sys
 import ray
-from navir_avsr.data.backends import JobFailure, RayBackend
+from navir_avsr.runtime.backends import JobFailure, RayBackend
 
-JOIN = "from navir_avsr.data.backends import RayBackend\\nRayBackend(%r, workers=1).start()"
+JOIN = "from navir_avsr.runtime.backends import RayBackend\\nRayBackend(%r, workers=1).start()"
 runs = []
 for _ in range(2):  # a second private cluster in the same process, as bench/backends.py makes
     with RayBackend(workers=2) as b:
@@ -334,7 +334,7 @@ def test_a_private_ray_cluster_starts_on_a_fresh_machine_and_a_join_without_its_
         assert list(home.iterdir()) == [] and list(tmp.iterdir()) == []
         assert out["stranger_rc"] == 1
         error = out["stranger_err"].strip().splitlines()[-1]
-        assert error.startswith("navir_avsr.data.backends.BackendError: cannot join the Ray cluster at "), error
+        assert error.startswith("navir_avsr.runtime.backends.BackendError: cannot join the Ray cluster at "), error
         assert "no token" in error and "~/.ray/auth_token" in error and "RAY_AUTH_TOKEN_PATH" in error
     finally:
         import shutil

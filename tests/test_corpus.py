@@ -186,7 +186,7 @@ def _dead_pid() -> int:
 
 
 def test_build_removes_only_temporaries_whose_writer_is_gone(corpus):
-    from navir_avsr.media.atomic import AtomicFile
+    from navir_avsr.runtime.atomic import AtomicFile
 
     clip_dir = corpus.clip_dir
     clip_dir.mkdir(parents=True)
@@ -211,7 +211,7 @@ def test_build_beside_another_process_writing_never_breaks_its_write(corpus):
     clip_dir.mkdir(parents=True)
     code = (
         "import sys\n"
-        "from navir_avsr.media.atomic import AtomicFile\n"
+        "from navir_avsr.runtime.atomic import AtomicFile\n"
         f"f = AtomicFile({str(clip_dir / 'x.npz')!r})\n"
         "f.tmp.write_bytes(b'from the child')\n"
         "print(f.tmp, flush=True)\n"
@@ -237,7 +237,7 @@ def test_build_beside_another_process_writing_never_breaks_its_write(corpus):
 def test_folder_corpus_writer_leaves_a_live_writers_temporary(tmp_path):
     from navir_avsr.data.folder import FolderCorpusWriter
     from navir_avsr.lang.grammar import NAVIR
-    from navir_avsr.media.atomic import AtomicFile
+    from navir_avsr.runtime.atomic import AtomicFile
 
     clips = tmp_path / "mine" / "clips"
     clips.mkdir(parents=True)

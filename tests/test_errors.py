@@ -29,7 +29,7 @@ def _exception_classes() -> list[type[BaseException]]:
     """Every exception class defined (not merely imported) in a module of the three packages.
 
     Warning categories (e.g. ``GridWarning``) are not errors: nothing raises them, so they are left out.
-    Nor are exits (``SystemExit`` subclasses, e.g. ``navir_avsr.data.workers.Terminated``): they end the
+    Nor are exits (``SystemExit`` subclasses, e.g. ``navir_avsr.runtime.workers.Terminated``): they end the
     program, and an ``except NavirError`` (or ``except Exception``) must never catch them.
     """
     found: dict[str, type[BaseException]] = {}

@@ -230,7 +230,7 @@ def test_killed_corpus_export_rerun_ends_as_an_uninterrupted_one(tmp_path, sig, 
     for line in written:  # a clip in the manifest is complete: its JSON record lands last
         assert all((out / f).is_file() for f in line["files"].values())
     # What a kill inside a file write leaves (a kill lands there only by chance): the rerun must remove it.
-    from navir_avsr.media.atomic import host_name
+    from navir_avsr.runtime.atomic import host_name
 
     reaped = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     (out / f".{written[0]['id']}.wav.{int(reaped.stdout)}@{host_name()}.7f00ab.tmp").write_bytes(b"RIFF")

@@ -196,7 +196,7 @@ def test_an_exception_raised_inside_the_synthesis_callback_reaches_the_caller(mo
 
 _SYNTHESIS_LOOP = """
 import sys
-from navir_avsr.data.workers import Terminated, exit_on_sigterm
+from navir_avsr.runtime.workers import Terminated, exit_on_sigterm
 from navir_avsr.speech.tts import synthesize
 synthesize("warm up", "en-us", rate=175, pitch=50)
 print("ready", flush=True)

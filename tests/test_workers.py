@@ -103,7 +103,7 @@ def test_a_worker_whose_parent_is_already_gone_exits_at_once():
 
 
 def test_sigterm_raises_terminated_in_the_main_thread():
-    from navir_avsr.data.workers import SIGTERM_EXIT, Terminated, exit_on_sigterm
+    from navir_avsr.runtime.workers import SIGTERM_EXIT, Terminated, exit_on_sigterm
 
     before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(Terminated) as caught:
@@ -119,7 +119,7 @@ def test_worker_pool_runs_jobs_under_every_start_method(method):
     """The parent checks must not mistake a fork server (the workers' parent under forkserver) for a death."""
     import multiprocessing
 
-    from navir_avsr.data.workers import worker_pool
+    from navir_avsr.runtime.workers import worker_pool
 
     if method not in multiprocessing.get_all_start_methods():
         pytest.skip(f"no {method} here")

@@ -62,7 +62,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES
-from navir_avsr.media.atomic import atomic_write
+from navir_avsr.runtime.atomic import atomic_write
 
 from .errors import ArmError
 from .sdk import (

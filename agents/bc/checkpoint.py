@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from navir_avsr.media.atomic import atomic_write
+from navir_avsr.runtime.atomic import atomic_write
 
 if TYPE_CHECKING:
     from .settings import BCSettings

@@ -47,10 +47,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     kept), 1 for a run past its ``--max-crash-rate``. After SIGTERM the process exits with 143 at once (``os._exit``,
     once the command has unwound), so this does not return.
 
-    SIGTERM unwinds the command (:func:`navir_avsr.data.workers.exit_on_sigterm`): worker pools are
+    SIGTERM unwinds the command (:func:`navir_avsr.runtime.workers.exit_on_sigterm`): worker pools are
     stopped, output files keep every complete record, and one line says so on stderr.
     """
-    from navir_avsr.data.workers import Terminated, exit_on_sigterm
+    from navir_avsr.runtime.workers import Terminated, exit_on_sigterm
 
     parser = build_parser()
     args = parser.parse_args(argv)

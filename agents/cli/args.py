@@ -426,7 +426,7 @@ def corpus_of(args: argparse.Namespace, *, needs_video: bool = False):
 
 def add_backend_args(p: argparse.ArgumentParser) -> None:
     """Add ``--backend local|ray`` and ``--address HOST:PORT`` (group "backend"), read by :func:`backend_of`."""
-    from navir_avsr.data.backends import BACKENDS
+    from navir_avsr.runtime.backends import BACKENDS
 
     g = p.add_argument_group("backend")
     g.add_argument("--backend", choices=BACKENDS, default="local",
@@ -443,14 +443,14 @@ def backend_of(args: argparse.Namespace, *, local_workers: int | None, preload: 
 
     ``local_workers`` is the local backend's worker count when ``--workers`` is not given (None: every
     core); the Ray backend then takes every CPU of its cluster. ``preload``: modules Ray actors import as
-    they start (:class:`~navir_avsr.data.backends.RayBackend`).
+    they start (:class:`~navir_avsr.runtime.backends.RayBackend`).
 
     Raises:
         UserError: ``--address`` without ``--backend ray``, Ray not installed, or a cluster that cannot be joined.
     """
     import os
 
-    from navir_avsr.data.backends import BackendError, make_backend
+    from navir_avsr.runtime.backends import BackendError, make_backend
 
     workers = args.workers
     if args.backend == "local" and workers is None:

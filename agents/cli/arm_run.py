@@ -326,7 +326,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from agents.arm.plan import Planner
     from agents.arm.session import run_session
     from agents.arm.xarm import ArmFault
-    from navir_avsr.media.atomic import JsonlAppender
+    from navir_avsr.runtime.atomic import JsonlAppender
 
     for out in (args.out, args.log):
         if out is not None:

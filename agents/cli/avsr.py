@@ -485,7 +485,7 @@ def _cmd_export_akida(args) -> int:
     paths = parts.save(args.out)
     report = {"model": rec.info(), "akida": parts.meta.get("akida"), "files": {p: str(v) for p, v in paths.items()},
               "parts": [m.to_dict() for m in mappings]}
-    from navir_avsr.media.atomic import atomic_write
+    from navir_avsr.runtime.atomic import atomic_write
 
     text = json.dumps(report, indent=2) + "\n"
     atomic_write(Path(args.out) / "mapping.json", lambda tmp: tmp.write_text(text))

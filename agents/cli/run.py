@@ -174,7 +174,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     except ValueError as exc:  # evaluate validates everything before its first episode
         raise UserError(str(exc)) from None
-    from navir_avsr.training.evaluate import versions
+    from navir_avsr.runtime.versions import versions
 
     summary["versions"] = versions("navir", "mujoco", "gymnasium", "numpy", model=summary.get("model"))
     if video is not None:

@@ -8,7 +8,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from navir_avsr.training.evaluate import versions
+from navir_avsr.runtime.versions import versions
 
 from ..policy_io import FOCUS_FIELDS, HEADING_HARMONICS, OBS_LAYOUT
 from ..seeds import EVAL_SEED0

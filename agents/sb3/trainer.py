@@ -9,7 +9,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from navir_avsr.data.workers import Terminated
+from navir_avsr.runtime.workers import Terminated
 
 from ..factory import RecognizerSpec, check_model, make_env, recognizer_name, resolve_recognizer
 from ..seeds import EVAL_SEED0, training_seed
@@ -57,8 +57,8 @@ def train(algo: str, verbs: Sequence[str], timesteps: int, envs: int, out_dir: s
     Raises:
         ValueError: bad settings, an occupied ``out_dir`` without ``resume``, or a
             resume with different settings, all before any env starts.
-        KeyboardInterrupt, navir_avsr.data.workers.Terminated: the run was stopped (Ctrl-C, or SIGTERM under
-            :func:`~navir_avsr.data.workers.exit_on_sigterm`); a checkpoint and ``run.json`` were saved
+        KeyboardInterrupt, navir_avsr.runtime.workers.Terminated: the run was stopped (Ctrl-C, or SIGTERM under
+            :func:`~navir_avsr.runtime.workers.exit_on_sigterm`); a checkpoint and ``run.json`` were saved
             first, so ``resume=True`` continues from where it stopped.
     """
     import torch

@@ -24,7 +24,7 @@ Every clip file is written under a temporary name and renamed into place, so
 an interrupted build leaves only complete clips and resumes where it stopped.
 A build removes the temporaries of writers that are gone (killed), never those
 of processes still writing into the same cache
-(:func:`navir_avsr.media.atomic.remove_stale_temporaries`).
+(:func:`navir_avsr.runtime.atomic.remove_stale_temporaries`).
 """
 
 from __future__ import annotations
@@ -42,15 +42,15 @@ from pathlib import Path
 
 import numpy as np
 
-from navir_avsr import __version__
 from navir_avsr.lang.grammar import NAVIR, Grammar
-from navir_avsr.media.atomic import remove_stale_temporaries
 from navir_avsr.media.clip import Clip, WordSpan, atomic_write
 from navir_avsr.media.spec import FPS, LIP_SHAPE, SAMPLE_RATE
+from navir_avsr.runtime.atomic import remove_stale_temporaries
+from navir_avsr.runtime.backends import Backend, JobFailure, LocalBackend
+from navir_avsr.runtime.cache import default_cache_dir
+from navir_avsr.runtime.versions import __version__
 
-from .backends import Backend, JobFailure, LocalBackend
-
-__all__ = ["CorpusSpec", "Corpus", "CorpusItem", "chatter_corpus", "PROTOCOLS", "SPLITS", "default_cache_dir",
+__all__ = ["CorpusSpec", "Corpus", "CorpusItem", "chatter_corpus", "PROTOCOLS", "SPLITS",
            "resolve_split", "write_clip_file", "read_clip_file", "clip_file_bytes"]
 
 PROTOCOLS = ("unseen", "overlapped")
@@ -80,11 +80,6 @@ def resolve_split(split: str, protocol: str = "unseen") -> tuple[str, str]:
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; expected one of {PROTOCOLS}")
     return split, protocol
-
-
-def default_cache_dir() -> Path:
-    """``$NAVIR_CACHE``, else ``~/.cache/navir``."""
-    return Path(os.environ.get("NAVIR_CACHE") or Path.home() / ".cache" / "navir")
 
 
 @dataclass(frozen=True)
@@ -255,7 +250,7 @@ class Corpus:
         """Synthesise and cache every missing clip of ``items`` (all by default).
 
         Runs in ``workers`` processes of this machine (default: all cores), which write the clip files,
-        or on ``backend`` (:mod:`navir_avsr.data.backends`); the workers of a backend that does not
+        or on ``backend`` (:mod:`navir_avsr.runtime.backends`); the workers of a backend that does not
         share this machine's files (``RayBackend``) synthesise and this process writes, so a cluster
         needs no shared folder. Resumes an interrupted build: clips already cached are skipped, and
         each file appears complete or not at all. Returns the number of clips synthesised now.

@@ -7,8 +7,8 @@ Output folder::
     contact_sheet.png                           lip frames with the words under them
 
 Every file is written whole: clips and the contact sheet atomically
-(:mod:`navir_avsr.media.atomic`), each manifest line in one write
-(:class:`~navir_avsr.media.atomic.JsonlAppender`), a line the disk has no room
+(:mod:`navir_avsr.runtime.atomic`), each manifest line in one write
+(:class:`~navir_avsr.runtime.atomic.JsonlAppender`), a line the disk has no room
 for not at all. The lines go to ``manifest.jsonl.partial`` as each clip lands,
 renamed to ``manifest.jsonl`` once every clip and the contact sheet are in: a
 folder with a ``manifest.jsonl`` holds a complete export, one with only the
@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from navir_avsr.lang.grammar import GrammarError, parse
-from navir_avsr.media.atomic import JsonlAppender, WriteError, atomic_write, remove_stale_temporaries, writing
 from navir_avsr.media.clip import Clip
+from navir_avsr.runtime.atomic import JsonlAppender, WriteError, atomic_write, remove_stale_temporaries, writing
 from navir_avsr.speech.room import REVERB_META, add_reverb, check_rt60
 
 from .corpus import Corpus

@@ -31,10 +31,10 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from navir_avsr import __version__
 from navir_avsr.lang.grammar import Grammar, GrammarError, grammar_key, grammar_named
-from navir_avsr.media.atomic import remove_stale_temporaries
 from navir_avsr.media.clip import Clip, atomic_write
+from navir_avsr.runtime.atomic import remove_stale_temporaries
+from navir_avsr.runtime.versions import __version__
 
 from .corpora import CorpusError, jsonl_objects
 from .corpus import CorpusSpec, read_clip_file, resolve_split, write_clip_file

@@ -516,7 +516,7 @@ class GridClipCorpus:
 
     def __init__(self, root: str | os.PathLike | GridCorpus, *, cache_dir: str | os.PathLike | None = None,
                  seed: int = 0, sample_rate: int = SAMPLE_RATE, size: tuple[int, int] = LIP_SHAPE) -> None:
-        from .corpus import default_cache_dir
+        from navir_avsr.runtime.cache import default_cache_dir
 
         self.corpus = root if isinstance(root, GridCorpus) else GridCorpus(root)
         self.root = self.corpus.root

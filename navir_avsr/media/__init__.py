@@ -5,7 +5,8 @@ The bottom layer of the flow with :mod:`navir_avsr.lang`: every other stage
 reads and writes clips through it.
 """
 
-from .atomic import AtomicFile, atomic_write
+from navir_avsr.runtime.atomic import AtomicFile, atomic_write
+
 from .clip import ALIGN_UNITS_PER_SECOND, Clip, WordSpan, read_align, write_align
 from .io import (
     MediaError,

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write  # re-exported: the clip's files are written with it
+from navir_avsr.runtime.atomic import atomic_write  # re-exported: the clip's files are written with it
+
 from .io import MediaError, read_audio, read_video, write_video, write_wav
 
 __all__ = ["WordSpan", "Clip", "ALIGN_UNITS_PER_SECOND", "read_align", "write_align", "atomic_write"]

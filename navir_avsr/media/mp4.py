@@ -8,7 +8,7 @@ write sound at all, and imageio-ffmpeg would need an external binary and a
 remux to add the audio.
 
 :class:`Mp4Writer` streams frames into a temporary file beside the target
-(:class:`navir_avsr.media.atomic.AtomicFile`) and renames it into place only
+(:class:`navir_avsr.runtime.atomic.AtomicFile`) and renames it into place only
 on :meth:`Mp4Writer.finish`; :meth:`Mp4Writer.abort` (or any exception inside
 a ``with`` block) removes it, so a reader never sees a half-written video under
 the target name. Every MP4 of the project is written by it: episode videos
@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import AtomicFile
+from navir_avsr.runtime.atomic import AtomicFile
 
 __all__ = ["Mp4Writer", "AUDIO_FRAME", "yuv420p_planes"]
 

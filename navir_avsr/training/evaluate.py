@@ -14,9 +14,7 @@ used only here, to score; it never reaches the recognizer.
 
 from __future__ import annotations
 
-import importlib
 import json
-import platform
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -24,7 +22,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Score", "score", "evaluate", "sample_items", "versions", "AVSR_VERSIONS"]
+from navir_avsr.runtime.versions import versions
+
+__all__ = ["Score", "score", "evaluate", "sample_items"]
 
 
 @dataclass(frozen=True)
@@ -80,40 +80,6 @@ def sample_items(items: Sequence, count: int | None, seed: int = 0) -> list:
         raise ValueError(f"count must be at least 1, got {count}")
     idx = np.sort(np.random.default_rng([seed, 0xE7A]).choice(len(items), size=count, replace=False))
     return [items[i] for i in idx]
-
-
-#: What a recognizer's results files (evaluation, report, model card) record: ``versions()``.
-AVSR_VERSIONS: tuple[str, ...] = ("navir_avsr", "torch", "numpy", "python")
-
-
-def versions(*libraries: str, **extra: Any) -> dict[str, Any]:
-    """The versions of the software behind a result, for its results file: one key per library, in order.
-
-    The one home of every results file's ``versions`` (recognizer reports and cards,
-    ``navir eval`` summaries, sweeps, policy cards); each records its own keys.
-
-    Args:
-        *libraries: the keys, in order (default :data:`AVSR_VERSIONS`): ``navir`` or
-            ``navir_avsr`` (``navir_avsr.__version__``, under the key given), ``python``
-            (``platform.python_version()``), or an importable module with a ``__version__``
-            (``torch``, ``numpy``, ``mujoco``, ``gymnasium``, ``stable_baselines3``), imported
-            only when asked for.
-        **extra: entries recorded after the libraries, as given (e.g. the models behind a result).
-
-    Raises:
-        ImportError: a library that is not installed.
-    """
-    from navir_avsr import __version__
-
-    out: dict[str, Any] = {}
-    for name in libraries or AVSR_VERSIONS:
-        if name in ("navir", "navir_avsr"):
-            out[name] = __version__
-        elif name == "python":
-            out[name] = platform.python_version()
-        else:
-            out[name] = importlib.import_module(name).__version__
-    return {**out, **extra}
 
 
 def evaluate(recognizer, corpus, *, split: str = "unseen", protocol: str = "unseen", snr_db: float | None = None,

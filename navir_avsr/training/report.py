@@ -248,8 +248,9 @@ def make_report(models: Mapping[str, str], corpus, out: str | os.PathLike, *, co
     """
     from navir_avsr.lang.grammar import GRID, NAVIR
     from navir_avsr.model.recognizer import Recognizer
+    from navir_avsr.runtime.versions import versions
 
-    from .evaluate import evaluate, versions
+    from .evaluate import evaluate
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

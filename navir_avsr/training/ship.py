@@ -92,8 +92,7 @@ def ship(checkpoint: str | os.PathLike, name: str, *, logs: Sequence[str | os.Pa
     """
     from navir_avsr.data.corpus import Corpus, CorpusSpec
     from navir_avsr.model.modelio import load_model_file
-
-    from .evaluate import versions
+    from navir_avsr.runtime.versions import versions
 
     ck = load_model_file(checkpoint)
     tc = ck["extra"].get("train_config", {})

@@ -133,7 +133,7 @@ class AkidaParts:
 
     def save(self, out: str | os.PathLike) -> dict[str, Path]:
         """Write each part as ``<out>/<part>.fbz`` (the engine's own format); returns the paths."""
-        from navir_avsr.media.atomic import atomic_write
+        from navir_avsr.runtime.atomic import atomic_write
 
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,7 @@ job finishes (completion order), every job exactly once. ``outcome`` is what ``f
 The caller writes results as they arrive, so a run cut short keeps everything already finished.
 
 - :class:`LocalBackend` runs ``workers`` processes of this machine (or this process, for one worker);
-  they die with this process (:func:`~navir_avsr.data.workers.worker_pool`).
+  they die with this process (:func:`~navir_avsr.runtime.workers.worker_pool`).
 - :class:`RayBackend` runs one actor per worker on a Ray cluster (the optional extra ``navir[ray]``).
   With no address it starts a private single-machine cluster that lives as long as the backend
   (and dies with this process on Linux, even by SIGKILL); with ``address`` it joins a running one.
@@ -114,7 +114,7 @@ class Backend(ABC):
 
         ``fn``, the jobs, ``initializer`` and ``initargs`` must be picklable (module-level functions and
         plain data) unless the backend runs them in this process. Closing the iterator early (a
-        ``break``, an exception in the caller, SIGTERM's :class:`~navir_avsr.data.workers.Terminated`)
+        ``break``, an exception in the caller, SIGTERM's :class:`~navir_avsr.runtime.workers.Terminated`)
         stops the jobs still running.
 
         Raises:
@@ -328,7 +328,7 @@ def _own_signal_handlers() -> Iterator[None]:
     """Keep this process's SIGTERM and SIGINT handlers through ``ray.init``, which replaces them.
 
     Ray's driver set-up installs a SIGTERM handler that calls ``sys.exit(15)`` and a C handler that
-    logs and ends the process; :func:`~navir_avsr.data.workers.exit_on_sigterm`'s handler (exit 143
+    logs and ends the process; :func:`~navir_avsr.runtime.workers.exit_on_sigterm`'s handler (exit 143
     after the ``finally`` blocks have closed files and stopped the cluster) is what navir's commands
     rely on.
     """

@@ -1,4 +1,4 @@
-"""navir_avsr.media.atomic: the one atomic-write helper (readers see the old file or the whole new one)."""
+"""navir_avsr.runtime.atomic: the one atomic-write helper (readers see the old file or the whole new one)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 
 import navir_avsr.media as media
 import navir_avsr.media.clip as clip
-from navir_avsr.media.atomic import AtomicFile, atomic_write
+from navir_avsr.runtime.atomic import AtomicFile, atomic_write
 
 
 def test_atomic_write_replaces_the_file_only_when_complete(tmp_path):
@@ -61,7 +61,7 @@ def test_a_temporary_is_stale_only_when_its_writer_is_gone(tmp_path):
     import sys
     import time
 
-    from navir_avsr.media.atomic import (
+    from navir_avsr.runtime.atomic import (
         STALE_TEMPORARY_AGE_S,
         is_stale_temporary,
         remove_stale_temporaries,
@@ -105,7 +105,7 @@ def test_a_temporary_names_its_host_and_is_judged_by_pid_only_on_that_host(tmp_p
     import time
 
     from navir_avsr.media import atomic
-    from navir_avsr.media.atomic import STALE_TEMPORARY_AGE_S, is_stale_temporary, temporary_host, temporary_owner
+    from navir_avsr.runtime.atomic import STALE_TEMPORARY_AGE_S, is_stale_temporary, temporary_host, temporary_owner
 
     monkeypatch.setattr(atomic.socket, "gethostname", lambda: "node 7.cluster_a.example.org")
     assert atomic.host_name() == "node-7-cluster-a-example-org"  # only [A-Za-z0-9-]
@@ -143,7 +143,7 @@ def test_jsonl_appender_writes_each_line_with_one_write(tmp_path, monkeypatch):
     import os
 
     from navir_avsr.media import atomic
-    from navir_avsr.media.atomic import JsonlAppender
+    from navir_avsr.runtime.atomic import JsonlAppender
 
     writes = []
     real_write = os.write
@@ -178,7 +178,7 @@ def test_jsonl_appender_loops_on_a_short_write_and_ends_a_torn_tail(tmp_path, mo
     import os
 
     from navir_avsr.media import atomic
-    from navir_avsr.media.atomic import JsonlAppender
+    from navir_avsr.runtime.atomic import JsonlAppender
 
     real_write = os.write
     chunks = []
@@ -203,7 +203,7 @@ def test_jsonl_appender_cuts_off_a_line_the_disk_has_no_room_for(tmp_path, monke
 
     from navir_avsr.errors import WriteError
     from navir_avsr.media import atomic
-    from navir_avsr.media.atomic import JsonlAppender
+    from navir_avsr.runtime.atomic import JsonlAppender
 
     real_write = os.write
     room = [None]  # bytes the disk still takes; None: no limit
@@ -237,7 +237,7 @@ def test_jsonl_appender_cuts_off_a_line_whose_fsync_fails(tmp_path, monkeypatch)
 
     from navir_avsr.errors import WriteError
     from navir_avsr.media import atomic
-    from navir_avsr.media.atomic import JsonlAppender
+    from navir_avsr.runtime.atomic import JsonlAppender
 
     p = tmp_path / "a.jsonl"
     with JsonlAppender(p, fsync=True) as out:
@@ -259,7 +259,7 @@ def test_jsonl_appender_under_a_file_size_limit_leaves_only_whole_lines(tmp_path
 
     resource = pytest.importorskip("resource")
     p = tmp_path / "a.jsonl"
-    code = ("import sys; from navir_avsr.media.atomic import JsonlAppender, WriteError\n"
+    code = ("import sys; from navir_avsr.runtime.atomic import JsonlAppender, WriteError\n"
             "with JsonlAppender(sys.argv[1]) as out:\n"
             "    try:\n"
             "        for i in range(100): out.append({'i': i, 'pad': 'x' * 77})\n"
