@@ -99,6 +99,52 @@ def _pixels(keyword: str, value: Any) -> int:
 class NavirCellEnv(gym.Env):
     """Spoken-command manipulation with the xArm 6 (see the module docstring).
 
+    ## Description
+    An xArm 6 with a gripper stands at a table with three cubes (blue, yellow, green), a white
+    ball, a mouse and a battery (:data:`~navir_env.scene.OBJECTS`), a box and a bin. Each
+    episode an operator speaks a command (verb, object, location); the policy hears it only as
+    an audio-visual clip with noise mixed in, and succeeds if the robot does what was
+    *spoken*. The task per verb is in :mod:`navir_env.tasks`.
+
+    ## Action space
+    ``control="ee"`` (default): ``Box(-1, 1, (5,), float32)``, (dx, dy, dz, dyaw, gripper), scaled
+    by ``ee_limits`` (:class:`~navir_env.robot.EELimits`: 2 cm and 0.1 rad per step at 20 Hz;
+    gripper -1 closed .. +1 open) and turned into joint targets by mink IK. ``control="joint"``:
+    ``Box`` of the 6 joint position targets and the gripper opening in metres (7,), within the
+    arm's limits. Actions outside the box are clipped; a wrong shape or a non-finite value is an
+    :class:`~navir_env.errors.EnvValueError`.
+
+    ## Observation space
+    ``Dict``, fixed shapes, no ground truth: ``robot`` and ``objects`` (the arm's state and every
+    object's and container's pose; layout, sizes and named slices in :mod:`navir_env.obs`), and
+    ``command``: ``audio`` (``max_audio_samples``,) float32 at 16 kHz, zero-padded, with
+    ``audio_length`` (1,), and ``video`` (``max_video_frames``, 44, 88) uint8 lip frames at 25 fps,
+    zero-padded, with ``video_length`` (1,).
+
+    ## Rewards
+    ``reward_type="sparse"`` (default): 1 on the step the task succeeds, else 0. ``"dense"``: that
+    plus a non-positive shaping term per verb (distances in metres, :mod:`navir_env.tasks`).
+
+    ## Starting state
+    ``reset(seed=...)`` draws a command from ``verbs`` (or takes ``options["command"]`` /
+    ``options["sentence"]``), a phrasing of it, and a layout of the cell (or
+    ``options["layout"]``, checked by :func:`~navir_env.scene.check_layout`); the arm starts at
+    the task's start pose with a seeded base-yaw jitter of up to 0.1 rad; for ``place`` the
+    object starts in the gripper. The clip source then speaks
+    the sentence. The same seed gives the same episode and clip.
+
+    ## Episode end
+    Terminated when the task succeeds (``terminate_on_success``, default True). Truncated after
+    300 steps (:data:`navir_env.MAX_EPISODE_STEPS`, the registration's ``max_episode_steps``,
+    15 s at 20 Hz), or at once on a physics fault (``info["physics_fault"]``, with the reason).
+    ``info`` carries the true command and the outcome, for scoring only.
+
+    ## Arguments
+    ``gym.make("NavirCell-v0", **kwargs)`` with the keywords below.
+
+    ## Version history
+    * v0: the first version (the cell, the five verbs, the spoken command clip).
+
     Args:
         snr_db: noise SNR in dB: a number, a ``(low, high)`` range drawn per
             episode, or None for clean speech.
