@@ -60,7 +60,7 @@ import numpy as np
 from gymnasium import spaces
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS
-from navir_env.obs import OBJECTS_SHAPE, POSE_POS, POSE_QUAT, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TURN, field_slices
+from navir_env.api import OBJECTS_SHAPE, POSE_POS, POSE_QUAT, ROBOT_SIZE, TARGET_POS, TARGET_YAW, TURN, field_slices
 from navir_env.tasks import twists_about_z
 from navir_env.wrappers import COMMAND_LOCATION, COMMAND_OBJECT, COMMAND_SIZE
 

@@ -42,8 +42,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from navir_avsr.lang.grammar import OBJECTS, Command
-from navir_env.robot import MAX_OPENING
-from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
+from navir_env.api import CONTAINER_SPECS, MAX_OPENING, OBJECT_SPECS, TABLE_TOP
 
 from .scripted import CLOSED, OPEN, ScriptedExpert, Waypoint
 

@@ -93,7 +93,7 @@ class RecordEpisode(gym.Wrapper):
                  height: int = 480, fps: float | None = None, with_audio: bool = True, *, captions: bool = True,
                  pip: bool = True, label: str | None = None, tail_s: float = 1.5):
         super().__init__(env)
-        from navir_env.scene import CAMERAS
+        from navir_env.api import CAMERAS
 
         base = env.unwrapped
         if not all(hasattr(base, name) for name in ("dt", "command_clip", "render_camera")):

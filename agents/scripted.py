@@ -44,20 +44,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from navir_avsr.lang.grammar import CONTAINERS, OBJECTS, POSES, Command
-from navir_env.obs import (
+from navir_env.api import (
+    CONTAINER_SPECS,
     GRIPPER,
     GRIPPER_TARGET,
+    MAX_OPENING,
+    OBJECT_SPECS,
     POSE_POS,
     POSE_QUAT,
+    TABLE_TOP,
     TARGET_POS,
     TARGET_YAW,
     TCP_POS,
     TCP_QUAT,
     TURN,
+    EELimits,
+    integrate_target,
     object_row,
+    pose_tcp,
 )
-from navir_env.robot import MAX_OPENING, EELimits, integrate_target, pose_tcp
-from navir_env.scene import CONTAINER_SPECS, OBJECT_SPECS, TABLE_TOP
 from navir_env.tasks import GOTO_CLEARANCE, LIFT_HEIGHT, ROTATE_ANGLE, twist_about_z
 from navir_env.wrappers import COMMAND_SIZE, command_from_one_hot
 

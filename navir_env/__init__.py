@@ -11,7 +11,8 @@ Modules: ``scene`` (the MJCF cell), ``robot`` (xArm 6 handles, mink IK), ``ik`` 
 differential-IK step with its constant parts cached),
 ``tasks`` (one per verb: initial state, success, reward), ``operator`` (the
 spoken, noisy command clip), ``env`` (the Gymnasium environment),
-``rendering`` (offscreen EGL / OSMesa).
+``rendering`` (offscreen EGL / OSMesa), ``api`` (the names the layers above use: the observation
+layout, the cell's geometry, the arm's limits and kinematics).
 """
 
 from gymnasium.envs.registration import register, registry

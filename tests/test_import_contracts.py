@@ -34,3 +34,12 @@ def test_the_ground_floor_importing_a_layer_above_breaks_the_contract(tmp_path):
     assert broken.returncode != 0
     assert "BROKEN" in broken.stdout and "navir_avsr.runtime.cache -> navir_avsr.data.corpus" in broken.stdout
 
+
+
+def test_agents_reaching_into_the_cells_internals_breaks_the_contract(tmp_path):
+    tree = _copy(tmp_path)
+    seeds = tree / "agents" / "seeds.py"
+    seeds.write_text(seeds.read_text() + "\nfrom navir_env.robot import REACH  # noqa: E402,F401\n")
+    broken = _lint(tree)
+    assert broken.returncode != 0
+    assert "navir_env.api, not its internals BROKEN" in broken.stdout and "agents.seeds -> navir_env.robot" in broken.stdout

@@ -77,7 +77,7 @@ from .sdk import (
 )
 
 if TYPE_CHECKING:  # the scene loads MuJoCo; a calibration is read without it
-    from navir_env.scene import Layout
+    from navir_env.api import Layout
 
 __all__ = [
     "CALIBRATION_VERSION",
@@ -241,7 +241,7 @@ class Calibration:
     # -- frames and units ----------------------------------------------------------------
     def layout(self) -> Layout:
         """The simulated cell's :class:`~navir_env.scene.Layout` (m, rad) of these positions."""
-        from navir_env.scene import Layout
+        from navir_env.api import Layout
 
         t = self.table_in_base
         objects = {n: t.table_to_cell(x, y, yaw) for n, (x, y, yaw) in self.objects.items()}
@@ -254,14 +254,14 @@ class Calibration:
 
     def pulse(self, opening_m: float) -> float:
         """The gripper position (pulses) of an opening (m, 0 .. the cell's full opening)."""
-        from navir_env.robot import MAX_OPENING
+        from navir_env.api import MAX_OPENING
 
         g = self.gripper
         return g.closed + (g.open - g.closed) * float(np.clip(opening_m / MAX_OPENING, 0.0, 1.0))
 
     def opening(self, pulse: float) -> float:
         """The opening (m) of a gripper position (pulses): the inverse of :meth:`pulse`."""
-        from navir_env.robot import MAX_OPENING
+        from navir_env.api import MAX_OPENING
 
         g = self.gripper
         return float(np.clip((pulse - g.closed) / (g.open - g.closed), 0.0, 1.0)) * MAX_OPENING
@@ -340,8 +340,7 @@ class Calibration:
         if not GRIPPER_SPEED_RANGE[0] <= g.speed <= GRIPPER_SPEED_RANGE[1]:
             raise CalibrationError(f"gripper.speed: {g.speed:g} is outside {GRIPPER_SPEED_RANGE[0]:g} .. "
                                    f"{GRIPPER_SPEED_RANGE[1]:g} r/min")
-        from navir_env.robot import REACH
-        from navir_env.scene import check_layout
+        from navir_env.api import REACH, check_layout
 
         layout = self.layout()
         try:
@@ -366,8 +365,7 @@ class Calibration:
         :data:`navir_env.robot.TCP_FLOOR` above the table top (the finger pads reach below the TCP), every
         angle in the SDK's :data:`~agents.arm.sdk.ANGLE_RANGE`.
         """
-        from navir_env.robot import REACH, TCP_FLOOR
-        from navir_env.scene import TABLE_CENTRE, TABLE_HALF
+        from navir_env.api import REACH, TABLE_CENTRE, TABLE_HALF, TCP_FLOOR
 
         reach, floor = REACH * 1000.0, TCP_FLOOR * 1000.0
         t = self.table_in_base
@@ -438,7 +436,7 @@ def cell_pose(name: str, table_in_base: TableInBase = TableInBase()) -> Pose:
     """Where the plans' ``name`` pose puts the TCP, as an SDK pose in the base frame."""
     import mujoco
 
-    from navir_env.robot import Arm, pose_q, robot_model
+    from navir_env.api import Arm, pose_q, robot_model
 
     m = robot_model()
     d = mujoco.MjData(m)
@@ -451,7 +449,7 @@ def cell_pose(name: str, table_in_base: TableInBase = TableInBase()) -> Pose:
 def cell_calibration() -> Calibration:
     """The simulated cell's calibration: :data:`EXAMPLE_LAYOUT`, the table frame = the base frame, the cell's
     poses, the controller's workspace (:class:`~navir_env.robot.EELimits`), moderate speeds."""
-    from navir_env.robot import EELimits
+    from navir_env.api import EELimits
 
     lim = EELimits()
     d = {
@@ -471,7 +469,7 @@ def cell_calibration() -> Calibration:
 
 def shipped_calibration() -> Path:
     """The shipped example, ``assets/calibration/sim_cell.json`` (the simulated cell's calibration)."""
-    from navir_env.scene import asset_path
+    from navir_env.api import asset_path
 
     return Path(asset_path("calibration", "sim_cell.json"))
 

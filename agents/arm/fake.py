@@ -127,7 +127,7 @@ class FakeXArm:
         # checked first: a fault that can never fire must not get as far as a run
         faults = {kind: check_fault(f"{kind}_on", f) for kind, f in (("fail", fail_on), ("drop", drop_on),
                                                                      ("raise", raise_on))}
-        from navir_env.robot import Arm, pose_q, robot_model, solve_pose
+        from navir_env.api import Arm, pose_q, robot_model, solve_pose
 
         self.port = port
         self.calibration = calibration

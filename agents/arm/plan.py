@@ -36,7 +36,7 @@ import numpy as np
 
 from navir_avsr.lang.grammar import Command
 from navir_avsr.media.spec import LIP_SHAPE
-from navir_env.obs import GRIPPER, GRIPPER_TARGET, JOINT_POS, TARGET_POS, TARGET_YAW
+from navir_env.api import GRIPPER, GRIPPER_TARGET, JOINT_POS, TARGET_POS, TARGET_YAW
 
 from .calibration import Calibration
 from .errors import ArmError

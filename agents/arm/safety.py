@@ -112,7 +112,7 @@ class PlanCheck:
         return not self.violations
 
     def to_dict(self) -> dict[str, Any]:
-        from navir_env.robot import MAX_JOINT_SPEED
+        from navir_env.api import MAX_JOINT_SPEED
 
         return {"ok": self.ok, "violations": [v.to_dict() for v in self.violations],
                 "max_joint_speed": round(self.max_joint_speed, 4), "joint_speed_limit": MAX_JOINT_SPEED,
@@ -172,7 +172,7 @@ def _samples(a: Sequence[float] | None, b: Sequence[float]) -> list[tuple[np.nda
 
 def check_plan(plan: MotionPlan, calibration: Calibration) -> PlanCheck:
     """Every violation of ``plan`` against ``calibration`` and the xArm 6's kinematics (module docstring)."""
-    from navir_env.robot import MAX_JOINT_SPEED, Arm, robot_model, solve_pose
+    from navir_env.api import MAX_JOINT_SPEED, Arm, robot_model, solve_pose
 
     arm = Arm(robot_model())
     violations: list[Violation] = []

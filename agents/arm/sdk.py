@@ -144,7 +144,7 @@ def tcp_offset_mm() -> Pose:
     """
     import mujoco
 
-    from navir_env.robot import robot_model
+    from navir_env.api import robot_model
 
     m = robot_model()
     site = m.site("tcp")

@@ -104,7 +104,7 @@ class SimArm:
             distance between a move's target and where the TCP settled); ``video`` with ``out``.
         """
         from agents.scripted import View
-        from navir_env.robot import MAX_OPENING, EELimits
+        from navir_env.api import MAX_OPENING, EELimits
 
         cal = self.calibration
         lim = EELimits()  # the cell_env's end-effector limits (its default)

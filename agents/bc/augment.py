@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from navir_env.obs import OBJECTS_SHAPE, POSE_POS, TARGET_POS, TCP_POS
-from navir_env.robot import EELimits
+from navir_env.api import OBJECTS_SHAPE, POSE_POS, TARGET_POS, TCP_POS, EELimits
 from navir_env.wrappers import COMMAND_LOCATION, COMMAND_OBJECT, COMMAND_VERB
 
 from ..policy_io import COMMAND_SLICE, OBS_LAYOUT, refresh_focus
@@ -117,8 +116,7 @@ def goto_position_labels(x: np.ndarray, limits: EELimits = EELimits()) -> np.nda
     ``ScriptedExpert._goto`` (object + clearance, container rim + clearance, or the named pose's TCP).
     """
     from navir_avsr.lang.grammar import CONTAINERS, LOCATIONS, OBJECTS
-    from navir_env.robot import pose_tcp
-    from navir_env.scene import CONTAINER_SPECS
+    from navir_env.api import CONTAINER_SPECS, pose_tcp
     from navir_env.tasks import GOTO_CLEARANCE
 
     n_obj = len(OBJECTS)

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from navir_env.obs import JOINT_STATE
+from navir_env.api import JOINT_STATE
 
 from ..policy_io import ACTION_SIZE, policy_space
 

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from navir_env.robot import EELimits
+from navir_env.api import EELimits
 
 from ..reactive import ReactiveExpert
 

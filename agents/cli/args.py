@@ -333,7 +333,7 @@ def check_camera(name: str) -> None:
     Raises:
         UserError: an unknown camera.
     """
-    from navir_env.scene import CAMERAS
+    from navir_env.api import CAMERAS
 
     if name not in CAMERAS:
         raise UserError(f"--camera: unknown camera {name!r}; expected one of {', '.join(CAMERAS)}")
