@@ -104,7 +104,7 @@ def test_a_temporary_names_its_host_and_is_judged_by_pid_only_on_that_host(tmp_p
     import os
     import time
 
-    from navir_avsr.media import atomic
+    from navir_avsr.runtime import atomic
     from navir_avsr.runtime.atomic import STALE_TEMPORARY_AGE_S, is_stale_temporary, temporary_host, temporary_owner
 
     monkeypatch.setattr(atomic.socket, "gethostname", lambda: "node 7.cluster_a.example.org")
@@ -142,7 +142,7 @@ def test_jsonl_appender_writes_each_line_with_one_write(tmp_path, monkeypatch):
     import json
     import os
 
-    from navir_avsr.media import atomic
+    from navir_avsr.runtime import atomic
     from navir_avsr.runtime.atomic import JsonlAppender
 
     writes = []
@@ -177,7 +177,7 @@ def test_jsonl_appender_writes_each_line_with_one_write(tmp_path, monkeypatch):
 def test_jsonl_appender_loops_on_a_short_write_and_ends_a_torn_tail(tmp_path, monkeypatch):
     import os
 
-    from navir_avsr.media import atomic
+    from navir_avsr.runtime import atomic
     from navir_avsr.runtime.atomic import JsonlAppender
 
     real_write = os.write
@@ -202,7 +202,7 @@ def test_jsonl_appender_cuts_off_a_line_the_disk_has_no_room_for(tmp_path, monke
     import os
 
     from navir_avsr.errors import WriteError
-    from navir_avsr.media import atomic
+    from navir_avsr.runtime import atomic
     from navir_avsr.runtime.atomic import JsonlAppender
 
     real_write = os.write
@@ -236,7 +236,7 @@ def test_jsonl_appender_cuts_off_a_line_whose_fsync_fails(tmp_path, monkeypatch)
     import errno
 
     from navir_avsr.errors import WriteError
-    from navir_avsr.media import atomic
+    from navir_avsr.runtime import atomic
     from navir_avsr.runtime.atomic import JsonlAppender
 
     p = tmp_path / "a.jsonl"
@@ -285,7 +285,7 @@ def test_a_failed_atomic_write_is_a_one_line_write_error_naming_the_target(tmp_p
     import os
 
     from navir_avsr.errors import NavirError, WriteError
-    from navir_avsr.media import atomic
+    from navir_avsr.runtime import atomic
 
     def read_only(*args, **kwargs):
         raise OSError(errno.EROFS, "Read-only file system", args[0])

@@ -64,7 +64,7 @@ def test_killed_corpus_build_leaves_no_worker_behind(tmp_path, sig):
 
 
 def _watched_child(parent_pid: int) -> None:
-    from navir_avsr.data import workers
+    from navir_avsr.runtime import workers
 
     workers._request_parent_death_signal = lambda sig: False  # the portable watchdog alone
     workers.die_with_parent(parent_pid, interval_s=0.1)
@@ -93,7 +93,7 @@ def test_the_watchdog_alone_ends_an_orphaned_worker(tmp_path):
 def test_a_worker_whose_parent_is_already_gone_exits_at_once():
     import multiprocessing
 
-    from navir_avsr.data import workers
+    from navir_avsr.runtime import workers
 
     ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     p = ctx.Process(target=workers.die_with_parent, args=(os.getpid() + 1_000_000,))  # not this child's parent
