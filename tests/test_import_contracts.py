@@ -42,4 +42,5 @@ def test_agents_reaching_into_the_cells_internals_breaks_the_contract(tmp_path):
     seeds.write_text(seeds.read_text() + "\nfrom navir_env.robot import REACH  # noqa: E402,F401\n")
     broken = _lint(tree)
     assert broken.returncode != 0
-    assert "navir_env.api, not its internals BROKEN" in broken.stdout and "agents.seeds -> navir_env.robot" in broken.stdout
+    assert "navir_env.api, not its internals BROKEN" in broken.stdout
+    assert "agents.seeds -> navir_env.robot" in broken.stdout
