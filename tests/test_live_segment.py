@@ -180,3 +180,19 @@ def test_an_onset_starts_where_the_faster_detector_heard_it_within_the_backdate(
     assert start(None) == pytest.approx(1.0)
     assert start(0.95) == pytest.approx(0.95)  # 50 ms before the onset the slower detector gave
     assert start(1.0 - MAX_BACKDATE_S - 0.1) == pytest.approx(1.0)  # too far back to be this voice
+
+
+def test_a_silence_settled_all_along_ends_the_utterance_after_its_own_hangover():
+    def final_at(settled: bool, hangover_s: float | None) -> float:
+        seg = VadSegmenter(settled_probe_s=0.01, settled_quiet_s=0.02, settled_hangover_s=hangover_s)
+        out, j = [], 0
+        for voiced in [True] * 100 + [False] * 100:
+            j += 1
+            out += seg.step(voiced, j * FRAME_S, settled and not voiced)
+        return next(d.at for d in out if d.stage == "final")
+
+    assert final_at(False, 0.6) == pytest.approx(1.3)  # the energy detector's silence: hangover_s
+    assert final_at(True, 0.6) == pytest.approx(1.6)  # the trained detector's alone: settled_hangover_s
+    assert final_at(True, None) == pytest.approx(1.3)
+    with pytest.raises(ValueError):
+        VadSegmenter(settled_hangover_s=0.05)

@@ -105,10 +105,11 @@ class ListenSettings:
             measure misses (docs/listen.md has the figures).
         crop: how video frames are read, one of :data:`~navir_avsr.live.lips.CROP_MODES`.
         pre_roll_s, post_roll_s: silence kept before and after the speech in the recognizer's clip.
-        probe_s, quiet_s, settled_probe_s, settled_quiet_s: the segmenter's
+        probe_s, quiet_s, settled_probe_s, settled_quiet_s, settled_hangover_s: the segmenter's
             (:class:`~navir_avsr.live.segment.VadSegmenter`); the settled ones count the silence the
-            trained detector hears too (it lags the end of speech by about 80 ms, and no pause inside a
-            word silences it, docs/listen.md).
+            trained detector hears alone, in a loud room (it lags the end of speech by about 80 ms, no
+            pause inside a word silences it, and at -10 dB it loses a voice for up to 0.5 s inside a
+            command; docs/listen.md).
         min_face_share: a command whose lip crops followed a detected face in less than this share
             of its frames needs confirmation.
         min_seen_share: a command with camera frames for less than this share of its instants is
@@ -134,6 +135,7 @@ class ListenSettings:
     quiet_s: float = 0.07
     settled_probe_s: float = 0.01
     settled_quiet_s: float = 0.02
+    settled_hangover_s: float = 0.6
     hangover_s: float = 0.3
     min_speech_s: float = 0.25
     max_speech_s: float = 8.0
@@ -247,6 +249,7 @@ class _Loop:
             self.seg: VadSegmenter | PushToTalk = VadSegmenter(
                 onset_s=settings.onset_s, probe_s=settings.probe_s, quiet_s=settings.quiet_s,
                 settled_probe_s=settings.settled_probe_s, settled_quiet_s=settings.settled_quiet_s,
+                settled_hangover_s=settings.settled_hangover_s,
                 hangover_s=settings.hangover_s,
                 min_speech_s=settings.min_speech_s, max_speech_s=settings.max_speech_s,
                 split_gap_s=settings.split_gap_s)

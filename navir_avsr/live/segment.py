@@ -159,13 +159,16 @@ class VadSegmenter:
     def __init__(self, *, onset_s: float = 0.03, probe_s: float = 0.03, quiet_s: float = 0.07,
                  hangover_s: float = 0.3, min_speech_s: float = 0.25, max_speech_s: float = 8.0,
                  split_gap_s: float = 0.16, settled_probe_s: float | None = None,
-                 settled_quiet_s: float | None = None) -> None:
+                 settled_quiet_s: float | None = None, settled_hangover_s: float | None = None) -> None:
         if not 0 < probe_s <= quiet_s < hangover_s:
             raise ValueError("need 0 < probe_s <= quiet_s < hangover_s")
         settled_probe_s = probe_s if settled_probe_s is None else settled_probe_s
         settled_quiet_s = quiet_s if settled_quiet_s is None else settled_quiet_s
         if not 0 < settled_probe_s <= settled_quiet_s <= quiet_s:
             raise ValueError("need 0 < settled_probe_s <= settled_quiet_s <= quiet_s")
+        settled_hangover_s = hangover_s if settled_hangover_s is None else settled_hangover_s
+        if not settled_hangover_s > quiet_s:
+            raise ValueError("need settled_hangover_s > quiet_s")
         if not 0 < min_speech_s < max_speech_s:
             raise ValueError("need 0 < min_speech_s < max_speech_s")
         self.onset = max(1, int(round(onset_s / FRAME_S)))
@@ -174,6 +177,7 @@ class VadSegmenter:
         self.hangover = max(self.quiet + 1, int(round(hangover_s / FRAME_S)))
         self.settled_probe = max(1, int(round(settled_probe_s / FRAME_S)))
         self.settled_quiet = max(self.settled_probe, int(round(settled_quiet_s / FRAME_S)))
+        self.settled_hangover = max(self.quiet + 1, int(round(settled_hangover_s / FRAME_S)))
         self.min_speech_s, self.max_speech_s, self.split_gap_s = min_speech_s, max_speech_s, split_gap_s
         self._reset()
 
@@ -205,7 +209,9 @@ class VadSegmenter:
         ``settled``: a slower detector, one that no pause inside a word silences (a trained one that
         lags the end of speech), says this silent frame is silent too; after ``settled_probe_s`` and
         ``settled_quiet_s`` of such frames the probe and quiet stages come at once, not waiting for
-        ``probe_s`` and ``quiet_s``.
+        ``probe_s`` and ``quiet_s``, and a silence settled all along ends the utterance after
+        ``settled_hangover_s``, not ``hangover_s`` (the slower detector loses a voice in loud noise
+        for longer than a pause inside a command).
         ``since``: where a faster detector heard this voice begin (the trained one's onset lags); an
         utterance that starts at this frame starts there, if that is at most :data:`MAX_BACKDATE_S` earlier.
         """
@@ -245,7 +251,8 @@ class VadSegmenter:
                 if stage not in self._offered and (self._run >= plain or self._settled >= fast):
                     self._offered.add(stage)
                     out.append(self._utterance(stage, t))
-        if self._run >= self.hangover:
+        # A silence the slower detector hears all along ends the utterance after its own hangover.
+        if self._run >= (self.settled_hangover if self._settled == self._run else self.hangover):
             out.append(self._utterance("final", t) if dur >= self.min_speech_s
                        else Rejected("too short", self._start, self._end, t))
             self._reset()
