@@ -2,7 +2,7 @@
 
     python bench/env_golden.py [--out tests/data/env_golden.npz]
 
-``tests/test_env_golden.py`` records the same episodes with the code as it is and
+``tests/navir_env/test_env_golden.py`` records the same episodes with the code as it is and
 compares them with the file, so a speed-up that changes what the env does fails
 there. The file was written before the issue-16 speed-ups (it is the reference
 for "behaviour unchanged").

@@ -3,7 +3,7 @@
 :class:`DiffIK` solves the quadratic program that ``mink.solve_ik(configuration,
 [frame_task, posture_task], dt, "daqp", damping=..., limits=[ConfigurationLimit,
 VelocityLimit])`` builds, and returns the same velocity **bit for bit**
-(``tests/test_env_ik.py`` checks it against mink on random configurations): the frame
+(``tests/navir_env/test_env_ik.py`` checks it against mink on random configurations): the frame
 task's residual comes from mink itself (``FrameTask.compute_qp_residual``), and every
 other number is formed by the same NumPy and MuJoCo operations, in the same order, on
 arrays of the same layout, before the same ``daqp.solve`` call that qpsolvers makes.

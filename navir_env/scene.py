@@ -309,7 +309,7 @@ def _draw_cylinders_as_meshes(spec: mujoco.MjSpec) -> None:
     stacks (~170 triangles): frames change by at most 2 levels in 0.05 % of their pixels
     (``docs/env/profile.md``). Twins are massless and collide with nothing; the primitives keep
     their mass, inertia and contacts in :data:`HIDDEN_GROUP`, so the physics is the same bit for
-    bit (``tests/test_env_golden.py``).
+    bit (``tests/navir_env/test_env_golden.py``).
     """
     slices = spec.visual.quality.numslices
     for geom in list(spec.geoms):
@@ -427,7 +427,7 @@ def check_layout(layout: Layout) -> None:
                 raise EnvValueError(f"layout: {a} and {b} overlap by {-gap * 1000:.0f} mm")
 
 
-# Reachable with the gripper pointing down (checked by tests/test_env_robot.py).
+# Reachable with the gripper pointing down (checked by tests/navir_env/test_env_robot.py).
 OBJECT_REGION = ((0.26, 0.56), (-0.26, 0.26))
 CONTAINER_REGION_X = (0.32, 0.50)
 CONTAINER_REGION_ABS_Y = (0.30, 0.40)

@@ -137,24 +137,24 @@ def parse_only(argv: list[str]) -> str | None:
     words = set(argv)
     sub = tuple(argv[1:3])
     if sub == ("corpus", "build"):
-        return "synthesises a whole corpus (tests/test_corpus.py builds small ones)"
+        return "synthesises a whole corpus (tests/navir_avsr/test_corpus.py builds small ones)"
     if argv[1] == "train-policy" or sub in (("avsr", "train"), ("avsr", "finetune")):
-        return "trains a model (tests/test_agents_sb3.py, test_avsr_train.py, test_avsr_finetune.py: tiny runs)"
+        return "trains a model (tests/agents/test_agents_sb3.py, test_avsr_train.py, test_avsr_finetune.py: tiny runs)"
     if sub in (("avsr", "report"), ("avsr", "energy")):
-        return "evaluates every slot on hundreds of clips (tests/test_avsr_cli.py: a small report)"
+        return "evaluates every slot on hundreds of clips (tests/agents/test_avsr_cli.py: a small report)"
     if "--sweep" in words:
-        return "a sweep of SNRs x modalities (tests/test_agents_sweep.py: a small one)"
+        return "a sweep of SNRs x modalities (tests/agents/test_agents_sweep.py: a small one)"
     if argv[1] == "render":
-        return "renders a whole episode offscreen with sound, about 10 s (tests/test_agents_render.py)"
+        return "renders a whole episode offscreen with sound, about 10 s (tests/agents/test_agents_render.py)"
     if "babble" in words:
-        return "babble: several synthetic talkers per clip, seconds each (tests/test_conditions_cli.py)"
+        return "babble: several synthetic talkers per clip, seconds each (tests/agents/test_conditions_cli.py)"
     if argv[1] == "listen" and "--from" not in words:
-        return "needs a microphone and a webcam (tests/test_live_cli.py: fakes)"
+        return "needs a microphone and a webcam (tests/navir_avsr/test_live_cli.py: fakes)"
     if argv[1] == "run" and ("--listen" in words or ("--execute" in words and not any(
             a.startswith("xarm:fake") for a in argv))):
-        return "needs a real xArm or a microphone (tests/test_arm_cli.py: the fake arm)"
+        return "needs a real xArm or a microphone (tests/agents/test_arm_cli.py: the fake arm)"
     if "akida" in words or sub == ("avsr", "export-akida"):
-        return "BrainChip's engine, per layer (tests/test_akida_engine.py, which skips without the extra)"
+        return "BrainChip's engine, per layer (tests/navir_avsr/test_akida_engine.py, which skips without the extra)"
     return None
 
 

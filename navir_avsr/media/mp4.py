@@ -35,7 +35,7 @@ before is pinned here:
   converted by :func:`yuv420p_planes` (integer BT.601 arithmetic in numpy, the
   same on every CPU) into a picture whose every byte is written.
 
-``tests/test_media_mp4.py`` encodes the same frames several times, at several
+``tests/navir_avsr/test_media_mp4.py`` encodes the same frames several times, at several
 sizes, and with one CPU against all of them.
 """
 

@@ -20,5 +20,5 @@ LIP_SHAPE: tuple[int, int] = (44, 88)
 #: Longest command clip, in seconds; it sizes the environment's fixed-shape observation.
 #: Every synthetic NAVIR clip fits: the slowest speaker of :mod:`navir_avsr.speech.speakers`
 #: (lowest rate, slowest variant, any accent) on the longest sentence measures under 3.0 s of
-#: speech (2.8 s with espeak-ng 1.52), plus at most 2 x 0.30 s of padding (tests/test_speech_speakers.py).
+#: speech (2.8 s with espeak-ng 1.52), plus at most 2 x 0.30 s of padding (tests/navir_avsr/test_speech_speakers.py).
 MAX_CLIP_SECONDS: float = 4.0

@@ -5,7 +5,7 @@ Spectrogram: 112 mel bands, 10 ms hop, 32 ms Hann window (512 points at
 is ``scipy.fft.rfft`` over strided frames (float32 throughout, one worker: 4x
 faster than ``numpy.fft`` here) and the filterbank is Slaney's mel
 filterbank, computed here with the formula of ``librosa.filters.mel``
-(``htk=False, norm='slaney'``; ``tests/test_features.py`` checks it against
+(``htk=False, norm='slaney'``; ``tests/navir_avsr/test_features.py`` checks it against
 librosa when librosa is installed).  Why not call librosa: importing it costs
 about a second (numba), it is not a dependency of the package, and the two
 pieces we need are 30 lines of numpy; a 3 s clip takes under 1 ms this way
