@@ -1,4 +1,5 @@
-"""The ``policy.json`` card of a behaviour-cloning run (the format of :mod:`agents.sb3.card`)."""
+"""The ``policy.json`` card of a behaviour-cloning run (the format of :mod:`agents.sb3.card`, whose shared
+entries are :mod:`agents.runs`')."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..sb3.card import ORACLE_NOTE, observation_entry
+from ..runs import ORACLE_NOTE, observation_entry
 from ..seeds import EVAL_SEED0
 from .fit import QF_ARCH
 from .settings import SEED_STRIDE, BCSettings, episode_seed0
@@ -24,7 +25,7 @@ def card(settings: BCSettings, iterations: list[dict], wall: float, collect_s: f
         iterations: one row per iteration (the log's); ``wall``, ``collect_s``, ``fit_s``: seconds.
         final: the held-out evaluation (None when skipped).
         recognizer_name: :func:`agents.factory.recognizer_name` of what decoded the commands.
-        command: the command line (default ``sys.argv``); ``versions``: :func:`agents.sb3.card.card_versions`.
+        command: the command line (default ``sys.argv``); ``versions``: :func:`agents.runs.card_versions`.
     """
     snr = "clean" if eval_snr_db is None else eval_snr_db
     n_eval = final["episodes"] if final else 100

@@ -13,14 +13,13 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from navir_avsr.runtime.atomic import atomic_write
 
-if TYPE_CHECKING:
-    from .settings import BCSettings
+from ..runs import RunSettings
 
 __all__ = ["CHECKPOINT_DIR", "DATA_KEYS", "save_checkpoint", "load_checkpoint", "has_checkpoint", "check_same_settings"]
 
@@ -58,7 +57,7 @@ def _same_settings(out: str | os.PathLike, saved: dict, settings: dict) -> None:
                          f"settings, or start a new output folder")
 
 
-def save_checkpoint(out: str | os.PathLike, settings: BCSettings, data: dict[str, list], iterations: list[dict],
+def save_checkpoint(out: str | os.PathLike, settings: RunSettings, data: dict[str, list], iterations: list[dict],
                     timings: dict[str, float], rng: np.random.Generator, model) -> None:
     """Save the state after the last finished iteration (``len(iterations) - 1``); see the module docstring."""
     folder = Path(out) / CHECKPOINT_DIR
@@ -89,7 +88,7 @@ def save_checkpoint(out: str | os.PathLike, settings: BCSettings, data: dict[str
             old.unlink(missing_ok=True)
 
 
-def load_checkpoint(out: str | os.PathLike, settings: BCSettings, model, rng: np.random.Generator) -> dict[str, Any]:
+def load_checkpoint(out: str | os.PathLike, settings: RunSettings, model, rng: np.random.Generator) -> dict[str, Any]:
     """Restore a cut run into ``model`` and ``rng``; returns ``data`` (lists as ``train_bc`` keeps them),
     ``iterations`` and ``timings``.
 

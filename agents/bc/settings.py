@@ -11,7 +11,7 @@ from typing import Any
 from navir_avsr.lang.grammar import check_verbs
 
 from ..factory import check_modality
-from ..sb3.config import TRAIN_MODALITIES
+from ..runs import TRAIN_MODALITIES
 from ..seeds import training_seed
 from .checkpoint import check_same_settings, has_checkpoint
 

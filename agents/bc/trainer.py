@@ -14,8 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..factory import check_model, make_env, recognizer_name, resolve_recognizer
-from ..sb3.card import card_versions
-from ..sb3.envs import training_env_kwargs
+from ..runs import JsonlLog, card_versions, training_env_kwargs
 from ..seeds import EVAL_SEED0
 from .augment import augment_distractors, augment_goto
 from .card import card
@@ -62,7 +61,6 @@ def train_bc(verbs: Sequence[str], out_dir: str | os.PathLike, *, modality: str 
     import torch
 
     from .. import evaluate as ev
-    from ..sb3.callbacks import JsonlLog
 
     settings = check_bc(verbs, out_dir, modality=modality, episodes=episodes, dagger_iters=dagger_iters,
                         dagger_episodes=dagger_episodes, beta=beta, steps=steps, net_arch=net_arch,

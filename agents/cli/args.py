@@ -413,7 +413,8 @@ def corpus_of(args: argparse.Namespace, *, needs_video: bool = False):
     from navir_avsr.data.corpus import Corpus, CorpusSpec
 
     if getattr(args, "corpus", None):
-        from navir_avsr.data.corpora import CorpusError, open_corpus
+        from navir_avsr.data.corpora import CorpusError
+        from navir_avsr.data.named import open_corpus
 
         try:
             return open_corpus(args.corpus, cache_dir=args.cache, needs_video=needs_video)

@@ -498,7 +498,8 @@ def _cmd_export_akida(args) -> int:
 
 
 def _cmd_finetune(args: argparse.Namespace) -> int:
-    from navir_avsr.data.corpora import CorpusError, open_corpus
+    from navir_avsr.data.corpora import CorpusError
+    from navir_avsr.data.named import open_corpus
     from navir_avsr.model.modelio import load_model_file
     from navir_avsr.model.recognizer import ModelFileError, model_path
     from navir_avsr.speech.noise import noise_source

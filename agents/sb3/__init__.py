@@ -41,10 +41,10 @@ The public names are re-exported here; episode seeds live in :mod:`agents.seeds`
 
 from __future__ import annotations
 
+from ..runs import ORACLE_NOTE, TRAIN_MODALITIES, training_env_kwargs
 from ..seeds import EVAL_SEED0, TRAIN_SEED0, training_seed
-from .card import ORACLE_NOTE
-from .config import DEFAULT_SNR_DB, TRAIN_MODALITIES, TrainSettings, check_run, default_hyperparameters
-from .envs import make_env_fn, make_training_env, training_env_kwargs
+from .config import DEFAULT_SNR_DB, TrainSettings, check_run, default_hyperparameters
+from .envs import make_env_fn, make_training_env
 from .run_folder import latest_checkpoint
 from .trainer import train
 

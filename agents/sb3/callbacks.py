@@ -12,12 +12,10 @@ through :class:`~agents.policy_io.SB3Policy`), so its figure is the one
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -26,32 +24,11 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from navir_avsr.lang.grammar import Command
 
 from ..policy_io import SB3Policy
+from ..runs import JsonlLog
 from ..timing import sum_stats
 
-__all__ = ["JsonlLog", "TqdmProgress", "TrainLog", "Checkpoints", "save_checkpoint", "prune_checkpoints",
+__all__ = ["TqdmProgress", "TrainLog", "Checkpoints", "save_checkpoint", "prune_checkpoints",
            "HeldOutEval", "held_out_success", "vec_timing"]
-
-
-class JsonlLog:
-    """Append-only JSON-lines log: one object per event, flushed at once (a crash loses nothing written)."""
-
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-
-    def write(self, event: str, **fields: Any) -> dict:
-        rec = {"event": event, "unix": round(time.time(), 3), **fields}
-        with self.path.open("a", encoding="utf-8") as f:
-            f.write(json.dumps(rec, default=_plain) + "\n")
-        return rec
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, Command):
-        return x.to_dict()
-    if isinstance(x, np.generic):
-        return x.item()
-    return str(x)
 
 
 def vec_timing(vec_env) -> dict:

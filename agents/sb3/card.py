@@ -8,31 +8,11 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from navir_avsr.runtime.versions import versions
-
-from ..policy_io import FOCUS_FIELDS, HEADING_HARMONICS, OBS_LAYOUT
+from ..runs import ORACLE_NOTE, card_versions, observation_entry
 from ..seeds import EVAL_SEED0
 from .config import TrainSettings
 
-__all__ = ["ORACLE_NOTE", "CARD_VERSIONS", "card_versions", "observation_entry", "card"]
-
-ORACLE_NOTE = ("oracle: trained and evaluated on the TRUE command (a control-side reference); "
-               "not a policy that hears the operator")
-#: The ``versions`` a policy card records, in order (:func:`navir_avsr.training.evaluate.versions`).
-CARD_VERSIONS: tuple[str, ...] = ("navir", "stable_baselines3", "torch", "mujoco", "gymnasium", "numpy", "python")
-
-
-def card_versions() -> dict[str, str]:
-    """The card's ``versions``: :data:`CARD_VERSIONS` of this process."""
-    return versions(*CARD_VERSIONS)
-
-
-def observation_entry() -> dict:
-    """The card's ``observation``: the policy input's layout and the action's meaning."""
-    return {"layout": [[k, list(s)] for k, s in OBS_LAYOUT] + [["focus", [sum(n for _, n in FOCUS_FIELDS)]]],
-            "focus": [[k, n] for k, n in FOCUS_FIELDS], "heading_harmonics": list(HEADING_HARMONICS),
-            "action": "ee (dx, dy, dz, dyaw, gripper)"}
-
+__all__ = ["card"]
 
 def card(settings: TrainSettings, timesteps: int, state: dict, final: dict, results: list[dict], timing: dict,
           recognizer_name: str, command: str | None, eval_snr_db, eval_speakers: str, noise: str,

@@ -12,16 +12,15 @@ from typing import Any
 
 from navir_avsr.lang.grammar import check_verbs
 
-from ..factory import MODEL_MODALITIES, ORACLE, check_modality
+from ..factory import check_modality
 from ..policy_io import ALGOS
+from ..runs import TRAIN_MODALITIES
 from ..seeds import training_seed
 from .run_folder import latest_checkpoint
 
-__all__ = ["TRAIN_MODALITIES", "DEFAULT_SNR_DB", "MUST_MATCH", "TrainSettings", "default_hyperparameters",
+__all__ = ["DEFAULT_SNR_DB", "MUST_MATCH", "TrainSettings", "default_hyperparameters",
            "check_resumable", "check_run"]
 
-#: The modalities a policy trains on (:data:`agents.factory.MODALITIES`, in the order this module's messages list them).
-TRAIN_MODALITIES: tuple[str, ...] = (*MODEL_MODALITIES, ORACLE)
 DEFAULT_SNR_DB = (-15.0, 0.0)
 
 

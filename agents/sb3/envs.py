@@ -17,10 +17,11 @@ from navir_avsr.lang.grammar import check_verbs
 
 from ..factory import RecognizerSpec, check_modality, make_env, resolve_recognizer
 from ..policy_io import PolicyObservation
+from ..runs import TRAIN_MODALITIES, training_env_kwargs
 from ..timing import EnvTiming, TimedRecognizer
-from .config import DEFAULT_SNR_DB, TRAIN_MODALITIES
+from .config import DEFAULT_SNR_DB
 
-__all__ = ["training_env_kwargs", "make_env_fn", "make_training_env"]
+__all__ = ["make_env_fn", "make_training_env"]
 
 
 @dataclass
@@ -40,20 +41,6 @@ class _EnvFn:
         timed = TimedRecognizer(recognizer) if recognizer is not None else None
         env = PolicyObservation(EnvTiming(make_env(self.env_kwargs, self.modality, timed), timed))
         return Monitor(env, info_keywords=("is_success",))
-
-
-def training_env_kwargs(verbs: Sequence[str], snr_db, noise: str, speakers: str, reward_type: str,
-                        max_episode_steps: int | None, env_kwargs: Mapping[str, Any] | None) -> dict:
-    """The ``gym.make("NavirCell-v0", ...)`` arguments of a policy-training condition (sb3 and bc).
-
-    End-effector control, the given verbs, noise, speakers and reward; ``env_kwargs`` is
-    added as is and ``max_episode_steps`` (when set) overrides the registered time limit.
-    """
-    kw = {"snr_db": snr_db, "noise": noise, "speakers": speakers, "reward_type": reward_type,
-          "verbs": tuple(verbs), "control": "ee", **dict(env_kwargs or {})}
-    if max_episode_steps is not None:
-        kw["max_episode_steps"] = int(max_episode_steps)
-    return kw
 
 
 def make_env_fn(verbs: Sequence[str], *, modality: str = "av", snr_db=DEFAULT_SNR_DB, noise: str = "machinery",

@@ -7,10 +7,8 @@ import os
 import re
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # annotations only (config imports this module)
-    from .config import TrainSettings
+from ..runs import RunSettings
 
 __all__ = ["latest_checkpoint", "record_run"]
 
@@ -29,7 +27,7 @@ def latest_checkpoint(out_dir: str | os.PathLike) -> tuple[Path, Path | None, in
     return path, (buffer if buffer.is_file() else None), steps
 
 
-def record_run(out: Path, settings: TrainSettings, state: dict | None, start: int, end: int, wall: float,
+def record_run(out: Path, settings: RunSettings, state: dict | None, start: int, end: int, wall: float,
                timing: dict, interrupted: bool) -> dict:
     """Append one (resumed) run's entry to ``out/run.json`` (written atomically); returns the new state."""
     state = dict(state or {"settings": settings.to_json(), "runs": []})

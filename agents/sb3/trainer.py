@@ -12,11 +12,12 @@ from typing import Any
 from navir_avsr.runtime.workers import Terminated
 
 from ..factory import RecognizerSpec, check_model, make_env, recognizer_name, resolve_recognizer
+from ..runs import ORACLE_NOTE, JsonlLog, training_env_kwargs
 from ..seeds import EVAL_SEED0, training_seed
 from ..timing import time_shares
-from .card import ORACLE_NOTE, card
+from .card import card
 from .config import DEFAULT_SNR_DB, check_run, default_hyperparameters
-from .envs import make_training_env, training_env_kwargs
+from .envs import make_training_env
 from .run_folder import latest_checkpoint, record_run
 
 __all__ = ["train"]
@@ -67,7 +68,7 @@ def train(algo: str, verbs: Sequence[str], timesteps: int, envs: int, out_dir: s
     from stable_baselines3.common.logger import configure
 
     from ..evaluate import episode_commands
-    from .callbacks import Checkpoints, HeldOutEval, JsonlLog, TqdmProgress, TrainLog, vec_timing
+    from .callbacks import Checkpoints, HeldOutEval, TqdmProgress, TrainLog, vec_timing
 
     settings, state = check_run(algo, verbs, timesteps, envs, out_dir, modality=modality, resume=resume,
                                 eval_freq=eval_freq, eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq,

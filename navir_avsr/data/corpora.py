@@ -23,7 +23,6 @@ is the path of a folder corpus.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -32,7 +31,7 @@ from navir_avsr.errors import NavirError
 from navir_avsr.lang.grammar import Grammar
 from navir_avsr.media.clip import Clip
 
-__all__ = ["ClipCorpus", "CorpusError", "GRID_PREFIX", "open_corpus", "speakers_in", "describe_corpus", "jsonl_objects"]
+__all__ = ["ClipCorpus", "CorpusError", "GRID_PREFIX", "speakers_in", "describe_corpus", "jsonl_objects"]
 
 #: ``--corpus grid:ROOT`` names a GRID root.
 GRID_PREFIX = "grid:"
@@ -104,30 +103,3 @@ def describe_corpus(corpus: Any) -> dict | None:
     return {"kind": type(corpus).__name__, "root": str(root), "grammar": corpus.grammar.name}
 
 
-def open_corpus(spec: str | os.PathLike, *, cache_dir: str | os.PathLike | None = None,
-                needs_video: bool = False) -> ClipCorpus:
-    """The corpus ``spec`` names: ``grid:ROOT`` (GRID) or the path of a folder corpus.
-
-    Args:
-        cache_dir: cache root for GRID's cropped clips (default ``$NAVIR_CACHE`` or ``~/.cache/navir``).
-        needs_video: keep only clips with lip video (a folder corpus may hold audio-only clips).
-
-    Raises:
-        CorpusError: an empty spec, a missing root or folder, or a folder that is no corpus.
-    """
-    text = os.fspath(spec)
-    if not text.strip():
-        raise CorpusError("--corpus needs a value: a folder written by 'navir corpus import', or grid:ROOT")
-    if text.startswith(GRID_PREFIX):
-        from .grid import GridClipCorpus, GridLayoutError
-
-        root = text[len(GRID_PREFIX):]
-        if not root:
-            raise CorpusError("grid: needs the GRID root folder, e.g. --corpus grid:/data/GRID")
-        try:
-            return GridClipCorpus(root, cache_dir=cache_dir)
-        except GridLayoutError as exc:
-            raise CorpusError(str(exc)) from exc
-    from .folder import FolderCorpus
-
-    return FolderCorpus(Path(text).expanduser(), needs_video=needs_video)

@@ -117,7 +117,7 @@ class TrainConfig:
             spectrogram; whichever they have and this model shares) start this
             float run, e.g. an ``av`` model from trained ``video`` and ``audio``
             models; the head always starts fresh.
-        corpus: ``--corpus`` spec of the training corpus (:func:`navir_avsr.data.corpora.open_corpus`:
+        corpus: ``--corpus`` spec of the training corpus (:func:`navir_avsr.data.named.open_corpus`:
             a folder corpus or ``grid:ROOT``); None: the synthetic corpus of the fields above.
         protocol: the split protocol whose ``train`` split is trained on (``unseen`` or ``overlapped``).
         finetune: a model file (shipped name or path, float or QAT) this run continues from,
@@ -426,7 +426,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.log_path = self.out / "log.jsonl"
         if corpus is None and cfg.corpus:
-            from navir_avsr.data.corpora import open_corpus
+            from navir_avsr.data.named import open_corpus
 
             corpus = open_corpus(cfg.corpus, needs_video=cfg.modality != "audio")
         self.corpus = corpus or Corpus(CorpusSpec(seed=cfg.corpus_seed, train_speakers=cfg.train_speakers,

@@ -168,8 +168,10 @@ def test_one_versions_function_records_each_callers_fields():
                           "python": platform.python_version()}
     assert versions("navir", "mujoco", models={"av": "x"}) == {"navir": __version__, "mujoco": mujoco.__version__,
                                                                "models": {"av": "x"}}
-    card = sb3.card.card_versions()
-    assert list(card) == list(sb3.card.CARD_VERSIONS) == ["navir", "stable_baselines3", "torch", "mujoco",
+    from agents import runs
+
+    card = runs.card_versions()
+    assert list(card) == list(runs.CARD_VERSIONS) == ["navir", "stable_baselines3", "torch", "mujoco",
                                                            "gymnasium", "numpy", "python"]
     json.dumps(card)
     with pytest.raises(ImportError):

@@ -10,9 +10,10 @@ import torch
 
 from agents.cli import main as navir
 from navir_avsr.data import grid
-from navir_avsr.data.corpora import ClipCorpus, CorpusError, describe_corpus, open_corpus
+from navir_avsr.data.corpora import ClipCorpus, CorpusError, describe_corpus
 from navir_avsr.data.folder import FolderCorpus, FolderCorpusWriter
 from navir_avsr.data.grid import GridClipCorpus
+from navir_avsr.data.named import open_corpus
 from navir_avsr.lang.grammar import GRID, NAVIR
 from navir_avsr.media.clip import Clip
 from navir_avsr.model.modelio import load_model_file, save_model_file

@@ -7,9 +7,10 @@ import pytest
 
 from agents.cli import main as navir
 from navir_avsr.data import importer
-from navir_avsr.data.corpora import CorpusError, open_corpus
+from navir_avsr.data.corpora import CorpusError
 from navir_avsr.data.folder import FolderCorpus
 from navir_avsr.data.importer import ClipRejected, import_folder
+from navir_avsr.data.named import open_corpus
 from navir_avsr.lang.grammar import GRID
 from tests.corpus_helpers import write_utterance
 
