@@ -122,6 +122,8 @@ def with_filler(blob: dict, *, seed: int = 0) -> dict:
     Raises:
         ModelFileError: a quantized model (its ranges were calibrated on the old head).
     """
+    from .nn.navir import FUSION_HEADS
+
     cfg = blob["config"]
     model_cfg = dict(cfg["model"])
     if model_cfg.get("filler"):
@@ -135,7 +137,7 @@ def with_filler(blob: dict, *, seed: int = 0) -> dict:
     wk, bk = f"head.layers.{last}.fc.weight", f"head.layers.{last}.fc.bias"
     w, b = state[wk].float(), state[bk].float()
     gen = torch.Generator().manual_seed(seed)
-    blocks = 3 if model_cfg.get("fusion") else 1  # a fusion head: av, audio, video heads, then the gate
+    blocks = len(FUSION_HEADS) if model_cfg.get("fusion") else 1  # a fusion head's heads, then its gate
     rows_w, rows_b = [], []
     for i in range(blocks):
         bw, bb = w[i * V:(i + 1) * V], b[i * V:(i + 1) * V]

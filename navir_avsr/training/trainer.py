@@ -433,7 +433,6 @@ class Trainer:
                                                   unseen_speakers=cfg.unseen_speakers, voices=cfg.voices,
                                                   train_sentences=cfg.train_sentences))
         self.fcfg = FeatureConfig(spec_norm=cfg.spec_norm, spec_lifter=cfg.spec_lifter, frame_norm=cfg.frame_norm)
-        self.vocab = Vocab(self.corpus.grammar, filler=cfg.chatter_p > 0)  # a new model's; see below
         items = self.corpus.items("train", cfg.protocol)
         if not items:
             raise ValueError(f"the corpus's {cfg.protocol}/train split is empty: nothing to train on")
@@ -501,6 +500,7 @@ class Trainer:
             self._start_from(start, cfg.finetune)
             self.quant = start["config"].get("quant")
         else:
+            self.vocab = Vocab(self.corpus.grammar, filler=cfg.chatter_p > 0)
             self.model = NavirAVSR(len(self.vocab), cfg.modality, **cfg.model_kwargs,
                                    **({"filler": True} if self.vocab.filler else {}))
             for path in cfg.init_encoders:
@@ -509,9 +509,7 @@ class Trainer:
         if (cfg.sparsity or cfg.threshold_lr) and not self.quant:
             raise ValueError("sparsity and threshold_lr act on quantized activations: use them with qat, a finetune "
                              "of a QAT model, or a resumed quantized run")
-        # The vocabulary is the model's: with the filler if it emits one (trained on chatter before or now).
-        self.decoder = BeamDecoder(self.corpus.grammar, beam=8, filler=bool(self.model.config.get("filler")))
-        self.vocab = self.decoder.vocab
+        self.decoder = BeamDecoder(self.corpus.grammar, beam=8, filler=self.vocab.filler)
         if cfg.chatter_p and not self.vocab.filler:
             raise ValueError(f"{self.out / 'last.pt'} has no filler token; a run with chatter_p trains one: "
                              f"train into another --out")
@@ -559,6 +557,7 @@ class Trainer:
 
         ``grow_filler``: a run with chatter gives a model without the filler token one (not a resumed run's).
         """
+        from navir_avsr.model.decode import Vocab
         from navir_avsr.model.features import FeatureConfig
         from navir_avsr.model.modelio import ModelFileError, build_model, with_filler
 
@@ -570,6 +569,8 @@ class Trainer:
                 raise ValueError(f"{source}: {exc}") from None
             self._log(event="filler_added", source=str(source))
         self.model = build_model(blob, source=str(source))
+        # The vocabulary is the model's: with the filler if it emits one (trained on chatter before or now).
+        self.vocab = Vocab(self.corpus.grammar, filler=bool(self.model.config.get("filler")))
         self.fcfg = FeatureConfig(**blob["config"]["features"])
 
     @property
