@@ -74,7 +74,7 @@ from navir_avsr.media.spec import MAX_CLIP_SECONDS, SAMPLE_RATE
 
 from .align import FrameGrid
 from .lips import CROP_MODES, LipCropper
-from .segment import FRAME_S, FRAME_SAMPLES, QUIET_FLOOR_DB, EnergyVad, PushToTalk, Rejected, Utterance, VadSegmenter
+from .segment import FRAME_SAMPLES, QUIET_FLOOR_DB, EnergyVad, PushToTalk, Rejected, Utterance, VadSegmenter
 from .stream import AudioChunk, DeviceBack, DeviceLost, KeyPress, LiveError, Source, VideoFrame
 from .timeline import AudioTimeline, LipSlice, LipTimeline
 from .vad import VAD_KINDS, LipActivity, SileroVad
@@ -256,7 +256,6 @@ class _Loop:
         else:
             self.seg = PushToTalk(self.energy, min_speech_s=settings.min_speech_s, max_speech_s=settings.max_speech_s)
         self.pending = np.zeros(0, np.float32)  # samples not yet making a whole VAD frame
-        self.energy_since: float | None = None  # where the energy detector's current voiced run began
         self.frames_done = 0
         self.after = 0.0  # end of the last command's speech: the next clip's margin starts no earlier
         self.camera_down = False
@@ -332,10 +331,8 @@ class _Loop:
                 # trained one lets go of it. In a loud room only the trained detector can tell, and its
                 # silence is settled: no pause inside a word reaches it.
                 heard = self.energy(frame)
-                self.energy_since = (self.energy_since if self.energy_since is not None else t - FRAME_S) \
-                    if heard else None
                 if self.energy.floor_db <= QUIET_FLOOR_DB:
-                    voiced, since = voiced and heard, self.energy_since
+                    voiced, since = voiced and heard, self.energy.onset_s
                 else:
                     settled = not voiced
             if voiced and self._lips_watched(t):

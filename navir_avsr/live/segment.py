@@ -86,6 +86,8 @@ class EnergyVad:
         self._speaking = False
         self.energy_db = -120.0
         self.floor_db = -120.0
+        #: Where the current voiced run began (seconds of frames given), None while silent.
+        self.onset_s: float | None = None
 
     def __call__(self, frame: np.ndarray) -> bool:
         x = np.asarray(frame, np.float32)
@@ -104,7 +106,12 @@ class EnergyVad:
         self._j += 1
         self.energy_db, self.floor_db = e, self._mins[0][1]
         margin = self.off_db if self._speaking else self.on_db
+        was = self._speaking
         self._speaking = e > self.min_db and e > self.floor_db + margin
+        if not self._speaking:
+            self.onset_s = None
+        elif not was:
+            self.onset_s = self._j * FRAME_SAMPLES / SAMPLE_RATE - FRAME_S  # the start of this frame
         return self._speaking
 
 

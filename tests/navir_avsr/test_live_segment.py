@@ -196,3 +196,15 @@ def test_a_silence_settled_all_along_ends_the_utterance_after_its_own_hangover()
     assert final_at(True, None) == pytest.approx(1.3)
     with pytest.raises(ValueError):
         VadSegmenter(settled_hangover_s=0.05)
+
+
+def test_the_energy_detector_says_where_its_voiced_run_began():
+    vad = EnergyVad()
+    x = stream(("s", 1.0), ("v", 0.5), ("s", 0.5))
+    onsets = []
+    for j in range(len(x) // FRAME_SAMPLES):
+        vad(x[j * FRAME_SAMPLES:(j + 1) * FRAME_SAMPLES])
+        onsets.append(vad.onset_s)
+    voiced = [o for o in onsets if o is not None]
+    assert voiced and set(voiced) == {voiced[0]} and voiced[0] == pytest.approx(1.0, abs=0.015)
+    assert onsets[-1] is None  # silent again
