@@ -83,7 +83,6 @@ import argparse
 import hashlib
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -257,12 +256,10 @@ def score_chatter(truth: list[dict], heard: list[dict]) -> dict:
                                   for t, p in zip(truth, per) if any(not h["confirm"] for h in p)][:10]}
 
 
-def versions(model: str) -> dict:
+def run_versions(model: str) -> dict:
     """The model (info, its card's training versions, sha256) and what runs here; no MuJoCo import."""
-    import torch
-
-    import navir_avsr
     from navir_avsr import Recognizer
+    from navir_avsr.runtime.versions import versions
 
     rec = Recognizer.load(model)
     sha = hashlib.sha256(rec.path.read_bytes()).hexdigest()[:16] if rec.path is not None else None
@@ -274,9 +271,7 @@ def versions(model: str) -> dict:
         commit, dirty = None, None
     return {"model": model, "model_info": rec.info(), "model_sha256": sha,
             "model_trained_with": rec.card.get("versions"),
-            "versions": {"navir_avsr": getattr(navir_avsr, "__version__", None), "torch": torch.__version__,
-                         "numpy": np.__version__, "python": platform.python_version(), "git_commit": commit or None,
-                         "navir_avsr_or_agents_modified": dirty}}
+            "versions": {**versions(), "git_commit": commit or None, "navir_avsr_or_agents_modified": dirty}}
 
 
 def targets(result: dict) -> dict:
@@ -296,13 +291,10 @@ def targets(result: dict) -> dict:
                                   "met": all(v is not None and v <= TARGETS["latency_median_ms"] for v in lat.values())
                                   if lat else None},
     }
-    na, ch = result.get("noise_alone"), result.get("chatter")
-    out["false_per_10_min<=1"] = {"value": na["false_per_10_min"] if na and "false_per_10_min" in na else None}
-    out["false_per_10_min<=1"]["met"] = (None if out["false_per_10_min<=1"]["value"] is None
-                                         else out["false_per_10_min<=1"]["value"] <= TARGETS["false_per_10_min"])
-    out["chatter_sure<=2%"] = {"value": ch["accepted_sure_share"] if ch and "accepted_sure_share" in ch else None}
-    out["chatter_sure<=2%"]["met"] = (None if out["chatter_sure<=2%"]["value"] is None
-                                      else out["chatter_sure<=2%"]["value"] <= TARGETS["chatter_sure_share"])
+    for name, stream, key, bound in (("false_per_10_min<=1", "noise_alone", "false_per_10_min", "false_per_10_min"),
+                                     ("chatter_sure<=2%", "chatter", "accepted_sure_share", "chatter_sure_share")):
+        value = (result.get(stream) or {}).get(key)
+        out[name] = {"value": value, "met": None if value is None else value <= TARGETS[bound]}
     if len(ok) < len(conds):
         for v in out.values():
             if "by_condition" in v:
@@ -397,7 +389,7 @@ def main() -> None:
     power = ls.speech_power(stream)
     prep_s = time.perf_counter() - t
 
-    result: dict = {**versions(args.model), "seed": args.seed, "clips": args.count, "pauses_s": list(pause_range),
+    result: dict = {**run_versions(args.model), "seed": args.seed, "clips": args.count, "pauses_s": list(pause_range),
                     "how": "library, scripted push-to-talk" if args.push_to_talk else "navir listen --from",
                     "realtime": args.realtime, "cross_check": args.cross_check,
                     "detector": args.detector or "silero", "lip_gate": args.lip_gate,

@@ -178,13 +178,11 @@ def speech_power(stream: Stream) -> float:
 def _draw(kind: str, n: int, seed: list[int]) -> tuple[np.ndarray, str | None]:
     """One ``kind`` track of ``n`` samples from generator ``seed``, and for ``machinery`` the class it drew
     (``MachineryNoise`` picks one class per draw: a whole stream hears one machine)."""
-    from navir_avsr.speech.noise import noise_source
-    from navir_avsr.speech.noise.base import NOISE_CLASSES, split_rng
+    from navir_avsr.speech.noise import MachineryNoise, noise_source
 
-    machine = None
-    if kind == "machinery":  # the pick MachineryNoise.sample makes, from a twin of the generator
-        machine = NOISE_CLASSES[int(split_rng("test", np.random.default_rng(seed)).integers(len(NOISE_CLASSES)))]
-    track = noise_source(kind, split="test").sample(n, SAMPLE_RATE, np.random.default_rng(seed))
+    source = noise_source(kind, split="test")
+    machine = source.class_of(np.random.default_rng(seed)) if isinstance(source, MachineryNoise) else None
+    track = source.sample(n, SAMPLE_RATE, np.random.default_rng(seed))
     return track.astype(np.float64), machine
 
 
@@ -196,7 +194,7 @@ def add_noise(stream: Stream, kind: str, snr_db: float, seed: int) -> tuple[np.n
     down together (peak :data:`~navir_avsr.speech.noise.mixing.PEAK`) if the sum leaves [-1, 1]. The noise is
     drawn from ``seed`` and the kind alone, so the conditions of one kind share one realisation.
     """
-    from navir_avsr.speech.noise.mixing import PEAK
+    from navir_avsr.speech.noise.mixing import headroom
 
     s = stream.audio.astype(np.float64)
     noise, machine = _draw(kind, s.size, [seed, salt(kind)])
@@ -204,13 +202,10 @@ def add_noise(stream: Stream, kind: str, snr_db: float, seed: int) -> tuple[np.n
     gain = math.sqrt(ps / (float(np.mean(noise * noise)) * 10.0 ** (snr_db / 10.0)))
     noise *= gain
     mixed = s + noise
-    peak = float(np.max(np.abs(mixed)))
-    k = PEAK / peak if peak > 1.0 else 1.0
-    spans = stream.spans()
-    sp = sum(float(np.dot(s[a:b], s[a:b])) for a, b in spans)
-    npow = sum(float(np.dot(noise[a:b], noise[a:b])) for a, b in spans)
-    per_clip = [10 * math.log10(float(np.dot(s[a:b], s[a:b])) / float(np.dot(noise[a:b], noise[a:b])))
-                for a, b in spans]
+    k = headroom(mixed)
+    energies = [(float(np.dot(s[a:b], s[a:b])), float(np.dot(noise[a:b], noise[a:b]))) for a, b in stream.spans()]
+    sp, npow = sum(e for e, _ in energies), sum(e for _, e in energies)
+    per_clip = [10 * math.log10(es / en) for es, en in energies]
     info = {"noise": kind, "machine": machine, "snr_db": snr_db,
             "noise_rms": round(math.sqrt(float(np.mean(noise * noise))) * k, 5),
             "headroom_scale": round(k, 4),
@@ -223,13 +218,12 @@ def add_noise(stream: Stream, kind: str, snr_db: float, seed: int) -> tuple[np.n
 def noise_alone(kind: str, power: float, seconds: float, face: np.ndarray, seed: int) -> tuple[Stream, dict]:
     """``seconds`` of ``kind`` noise at mean square ``power`` (headroom as :func:`add_noise`), and ``face``
     (lip frames of a face saying nothing, :func:`quiet_frames`) looped as between commands."""
-    from navir_avsr.speech.noise.mixing import PEAK
+    from navir_avsr.speech.noise.mixing import headroom
 
     n_frames = int(round(seconds * FPS))
     noise, machine = _draw(kind, n_frames * SPF, [seed, salt(f"{kind} alone")])
     noise *= math.sqrt(power / float(np.mean(noise * noise)))
-    peak = float(np.max(np.abs(noise)))
-    k = PEAK / peak if peak > 1.0 else 1.0
+    k = headroom(noise)
     info = {"noise": kind, "machine": machine, "power": round(power, 6), "noise_rms": round(math.sqrt(power) * k, 5),
             "headroom_scale": round(k, 4)}
     lips = _rest_lips(face, n_frames, np.random.default_rng([seed, salt("face alone")]))

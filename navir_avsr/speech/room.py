@@ -124,7 +124,7 @@ def add_reverb(clip: Clip, rt60: float | None, rng: np.random.Generator, split: 
         ValueError: ``clip`` already holds noise (reverberation acts on clean speech,
             before noise is mixed) or was reverberated already.
     """
-    from .noise.mixing import PEAK
+    from .noise.mixing import headroom
 
     if rt60 is None:
         return clip
@@ -136,7 +136,7 @@ def add_reverb(clip: Clip, rt60: float | None, rng: np.random.Generator, split: 
         raise ValueError(f"clip {clip.sentence!r} is reverberated already (RT60 {clip.meta[REVERB_META]} s)")
     rir = room_impulse_response(rt60, rng, clip.sample_rate, split)
     audio = reverberate(clip.audio, rir)
-    peak = float(np.max(np.abs(audio))) if audio.size else 0.0
-    if peak > 1.0:
-        audio = (audio * (PEAK / peak)).astype(np.float32)
+    k = headroom(audio)
+    if k != 1.0:
+        audio = (audio * k).astype(np.float32)
     return replace(clip, audio=audio, meta={**clip.meta, REVERB_META: rt60})

@@ -25,7 +25,7 @@ from navir_avsr.media.clip import Clip
 
 from .base import NoiseSource
 
-__all__ = ["mix", "mix_parts", "measure_snr_db", "add_noise", "PEAK"]
+__all__ = ["mix", "mix_parts", "measure_snr_db", "add_noise", "headroom", "PEAK"]
 
 #: Peak of a mix that had to be scaled down (a hair under 1 so 16-bit PCM never clips).
 PEAK = 0.99
@@ -63,6 +63,12 @@ def power(x: np.ndarray) -> float:
     return float(np.dot(x, x) / x.size)
 
 
+def headroom(x: np.ndarray) -> float:
+    """The factor that brings ``x``'s peak to :data:`PEAK` if it leaves [-1, 1]; 1 if it does not (or is empty)."""
+    peak = float(np.max(np.abs(x))) if x.size else 0.0
+    return PEAK / peak if peak > 1.0 else 1.0
+
+
 def measure_snr_db(speech: np.ndarray, noise_component: np.ndarray) -> float:
     """``10*log10(P_speech / P_noise)`` over the whole arrays (which must match in length)."""
     s = _check_signal(speech, "speech")
@@ -93,9 +99,8 @@ def mix_parts(speech: np.ndarray, noise: np.ndarray, snr_db: float) -> tuple[np.
     if pn < _SILENT_POWER:
         raise ValueError(f"noise is silent over the clip (RMS {math.sqrt(pn):.2g}): cannot scale it to an SNR")
     n = n * math.sqrt(ps / (pn * 10.0 ** (snr / 10.0)))
-    peak = float(np.max(np.abs(s + n)))
-    if peak > 1.0:
-        k = PEAK / peak
+    k = headroom(s + n)
+    if k != 1.0:
         s, n = s * k, n * k
     return s, n
 

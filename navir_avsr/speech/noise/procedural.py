@@ -279,8 +279,15 @@ class MachineryNoise:
     def sample(self, n_samples: int, sample_rate: int, rng: np.random.Generator) -> np.ndarray:
         check_request(n_samples, sample_rate)
         r = split_rng(self.split, rng)
-        kind = NOISE_CLASSES[int(r.integers(len(NOISE_CLASSES)))]
-        return generate(kind, n_samples, sample_rate, r)
+        return generate(_pick_class(r), n_samples, sample_rate, r)
+
+    def class_of(self, rng: np.random.Generator) -> str:
+        """The class :meth:`sample` draws with a generator in ``rng``'s state (the same seed, the same class)."""
+        return _pick_class(split_rng(self.split, rng))
 
     def __repr__(self) -> str:
         return f"MachineryNoise(split={self.split!r})"
+
+
+def _pick_class(r: np.random.Generator) -> str:
+    return NOISE_CLASSES[int(r.integers(len(NOISE_CLASSES)))]
