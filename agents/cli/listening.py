@@ -155,8 +155,9 @@ def listen_settings(args: argparse.Namespace) -> Any:
     """The :class:`navir_avsr.live.ListenSettings` of the options (a left-out option takes the loop's default)."""
     from navir_avsr.live import ListenSettings
 
-    return ListenSettings(mode=args.listen_mode or "vad", vad=args.detector or "silero", lips_gate=args.lip_gate,
-                          crop=args.crop or "auto", max_seconds=args.seconds, cross_check=args.cross_check)
+    return ListenSettings(mode=args.listen_mode or "vad", lips_gate=args.lip_gate, crop=args.crop or "auto",
+                          max_seconds=args.seconds, cross_check=args.cross_check,
+                          **({"vad": args.detector} if args.detector else {}))
 
 
 def listening_line(source: Any, recognizer: Any, args: argparse.Namespace) -> str:

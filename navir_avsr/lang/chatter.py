@@ -18,6 +18,7 @@ No two lists share a sentence, and no sentence of any is in :data:`~.grammar.NAV
 
 from __future__ import annotations
 
+import functools
 import itertools
 import random
 
@@ -58,13 +59,14 @@ def _nouns() -> tuple[str, ...]:
     return tuple(t.split(" ", 1)[1] for t in _THINGS if t.startswith("the "))
 
 
-def _all() -> list[str]:
+@functools.cache
+def _all() -> tuple[str, ...]:
     out = set(_PLAIN)
     for tpl in _TEMPLATES:
         for t, p, n in itertools.product(_THINGS, _PLACES, _nouns()):
             out.add(tpl.format(t=t, p=p, n=n))
     grammar_sentences = set(NAVIR.sentences)
-    return sorted(s for s in out if s not in grammar_sentences)
+    return tuple(sorted(s for s in out if s not in grammar_sentences))
 
 
 def chatter(split: str, n: int | None = None, seed: int = 0) -> tuple[str, ...]:

@@ -34,12 +34,14 @@ from navir_avsr.media.spec import SAMPLE_RATE
 
 from .stream import LiveError
 
-__all__ = ["SileroVad", "LipActivity", "silero_available", "SILERO_CHUNK", "LIP_WINDOW", "VAD_KINDS"]
+__all__ = ["SileroVad", "LipActivity", "silero_available", "SILERO_CHUNK", "LIP_WINDOW", "MOUTH_DARK", "VAD_KINDS"]
 
 #: Samples per Silero chunk at 16 kHz.
 SILERO_CHUNK: int = 512
 #: Lip frames the mouth's movement is measured over.
 LIP_WINDOW: int = 5
+#: A pixel of the mouth region is dark below this fraction of the crop's median.
+MOUTH_DARK: float = 0.55
 #: The acoustic detectors the loop offers (``ListenSettings.vad``).
 VAD_KINDS: tuple[str, ...] = ("silero", "energy")
 
@@ -111,12 +113,13 @@ class LipActivity:
             of the mouth region above which the mouth is moving.
         hold_s: the mouth counts as moving this long after it last moved (it is still at the
             closures of stop consonants and between words).
-        dark: a pixel of the mouth region is dark below this fraction of the crop's median.
+        dark: a pixel of the mouth region is dark below this fraction of the crop's median
+            (:data:`MOUTH_DARK`).
         floor_times, floor_window_s: the spread must also be this many times the face's floor
             (the 20th percentile of the spreads of the last ``floor_window_s``).
     """
 
-    def __init__(self, fps: float, *, threshold: float = 0.006, hold_s: float = 0.3, dark: float = 0.55,
+    def __init__(self, fps: float, *, threshold: float = 0.006, hold_s: float = 0.3, dark: float = MOUTH_DARK,
                  floor_times: float = 3.0, floor_window_s: float = 6.0) -> None:
         if not threshold > 0 or not hold_s >= 0 or not 0 < dark < 1 or not floor_times >= 0 or not floor_window_s > 0:
             raise ValueError("need threshold > 0, hold_s >= 0, 0 < dark < 1, floor_times >= 0, floor_window_s > 0")
@@ -128,7 +131,7 @@ class LipActivity:
         self.last_moved: float | None = None  # the instant (seconds) of the last frame that moved
 
     @staticmethod
-    def openness(crop: np.ndarray, dark: float = 0.55) -> float:
+    def openness(crop: np.ndarray, dark: float = MOUTH_DARK) -> float:
         """The dark share of the mouth region of one grayscale crop (H, W)."""
         import cv2
 
